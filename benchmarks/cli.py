@@ -1,0 +1,69 @@
+"""`edgefleet bench`: the benchmarks, one nested subcommand each.
+
+The argument definitions live here and cost nothing to import; a benchmark's module (numpy, scikit-fuzzy,
+torch, ...) is imported only when that benchmark runs, and exposes `run(args) -> int`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _control_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the results to FILE as JSON")
+    p.add_argument(
+        "--n-agreement",
+        type=_positive_int,
+        default=10_000,
+        metavar="N",
+        help="random inputs compared with scikit-fuzzy (default 10000)",
+    )
+    p.add_argument(
+        "--repeats",
+        type=_positive_int,
+        default=7,
+        metavar="R",
+        help="timing blocks per fast form; the median block is reported (default 7)",
+    )
+    p.add_argument(
+        "--skfuzzy-calls",
+        type=_positive_int,
+        default=200,
+        metavar="N",
+        help="scikit-fuzzy compute() calls timed; the median is reported (default 200)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the random inputs (default 0)")
+
+
+# name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
+BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
+    "control": (
+        "benchmarks.control",
+        "fuzzy controller: decision time against scikit-fuzzy, and their agreement",
+        _control_arguments,
+    ),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one nested subcommand per benchmark to the `bench` parser."""
+    sub = parser.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
+    for name, (module_name, help_text, add) in BENCHMARKS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_benchmark_module=module_name)
+        add(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen benchmark; its exit status."""
+    return int(importlib.import_module(args._benchmark_module).run(args))

@@ -1,0 +1,111 @@
+"""Route tracking: deviations from the current path segment, the fuzzy controller, off-track recovery.
+
+The tracker turns a pose into a wheel command every control tick. On track it runs the method's fuzzy
+controller on (angle deviation, centre deviation); beyond ±10° or ±100 mm (the method's off-track
+thresholds) it switches to a recovery that steers onto a point ahead on the path, and hands back to the
+fuzzy controller once both deviations are well inside the thresholds again (hysteresis).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+from robot_agent.control.fuzzy import FastFuzzyController, FuzzyConfig
+from robot_agent.kinematics import DiffDriveParams
+from robot_agent.paths import Projection, ReferencePath, wrap_angle
+
+TrackMode = Literal["tracking", "recovering", "arrived"]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tuning of the path tracker. Thresholds are the method's off-track limits."""
+
+    speed_mps: float = 0.5
+    angle_threshold_rad: float = math.radians(10.0)
+    centre_threshold_m: float = 0.100
+    rejoin_fraction: float = 0.9  # back on track when both deviations are within 90 % of the thresholds
+    recovery_lookahead_m: float = 1.0
+    recovery_speed_mps: float = 0.3
+    recovery_heading_gain: float = 6.0  # rad/s of turn per rad of bearing error
+    goal_tolerance_m: float = 0.05
+    approach_gain: float = 1.0  # slow down within the last metres: v <= gain · remaining
+    min_speed_mps: float = 0.05
+    curvature_feedforward: bool = True  # ω_ff = κ·v, the path's own turn rate
+
+
+@dataclass(frozen=True)
+class TrackCommand:
+    """One control decision: the commanded twist, the mode, the deviations it acted on."""
+
+    v_mps: float
+    w_radps: float
+    mode: TrackMode
+    projection: Projection
+    heading_dev_rad: float
+    wheel_diff_mps: float  # the fuzzy controller's output Δ = v_right − v_left (0 when not tracking)
+    decision_ns: int  # wall time this decision took
+
+
+class PathTracker:
+    """Tracks one ReferencePath. Keep one per route; it remembers its place on the path."""
+
+    def __init__(
+        self,
+        path: ReferencePath,
+        *,
+        params: DiffDriveParams | None = None,
+        config: TrackerConfig | None = None,
+        fuzzy: FastFuzzyController | None = None,
+    ) -> None:
+        self.path = path
+        self.params = params or DiffDriveParams()
+        self.config = config or TrackerConfig()
+        self.fuzzy = fuzzy or FastFuzzyController(FuzzyConfig())
+        self._segment = 0  # a route is driven from its start: search near it first
+        self.mode: TrackMode = "recovering"
+
+    def off_track(self, heading_dev_rad: float, lateral_dev_m: float, *, scale: float = 1.0) -> bool:
+        cfg = self.config
+        return (
+            abs(heading_dev_rad) > cfg.angle_threshold_rad * scale
+            or abs(lateral_dev_m) > cfg.centre_threshold_m * scale
+        )
+
+    def step(self, x_m: float, y_m: float, heading_rad: float) -> TrackCommand:
+        """The twist to command now, for the robot at (x, y, heading) in the path's frame."""
+        t0 = time.perf_counter_ns()
+        cfg = self.config
+        proj = self.path.project(x_m, y_m, hint=self._segment)
+        self._segment = proj.segment
+        heading_dev = wrap_angle(heading_rad - proj.path_heading_rad)
+        if proj.remaining_m <= cfg.goal_tolerance_m or self.mode == "arrived":
+            self.mode = "arrived"
+            return TrackCommand(0.0, 0.0, "arrived", proj, heading_dev, 0.0, time.perf_counter_ns() - t0)
+
+        if self.mode == "tracking" and self.off_track(heading_dev, proj.lateral_dev_m):
+            self.mode = "recovering"
+        elif self.mode == "recovering" and not self.off_track(
+            heading_dev, proj.lateral_dev_m, scale=cfg.rejoin_fraction
+        ):
+            self.mode = "tracking"
+
+        v_ref = min(cfg.speed_mps, max(cfg.min_speed_mps, cfg.approach_gain * proj.remaining_m))
+        diff = 0.0
+        if self.mode == "tracking":
+            diff = self.fuzzy.decide(heading_dev, proj.lateral_dev_m)
+            # Δ = v_r − v_l = ω·l  →  ω = Δ / l (kinematics (3) with wheel speeds)
+            w = diff / self.params.axle_length_m
+            if cfg.curvature_feedforward:
+                w += proj.curvature_1pm * v_ref
+            v = v_ref
+        else:
+            # recovery: head for a point ahead on the path (target approaching onto the path)
+            tx, ty = self.path.point_at(proj.s_m + cfg.recovery_lookahead_m)
+            bearing = wrap_angle(math.atan2(ty - y_m, tx - x_m) - heading_rad)
+            w = cfg.recovery_heading_gain * bearing
+            v = min(v_ref, cfg.recovery_speed_mps) * max(0.0, math.cos(bearing))
+        return TrackCommand(v, w, self.mode, proj, heading_dev, diff, time.perf_counter_ns() - t0)

@@ -1,0 +1,153 @@
+"""Ground truth of the simulated floor: the map's obstacles, hidden obstacles the map does not show, and
+moving obstacles (other robots). The simulator checks collisions against it and the range sensor casts
+its beams into it.
+
+Lengths are metres in the map frame. Obstacle interiors are open: a footprint that only touches an
+obstacle does not collide.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from shared.geometry.shapes import Circle, ConvexPolygon, Obstacle, ObstacleSet
+from shared.maps.grid import OccupancyGrid
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _bounds_array(obstacles: Sequence[Obstacle]) -> FloatArray:
+    """(O, 4) rows (xmin, ymin, xmax, ymax)."""
+    return np.array([o.bounds() for o in obstacles], dtype=np.float64).reshape(-1, 4)
+
+
+def _box_distance(bounds: FloatArray, x_m: float, y_m: float) -> FloatArray:
+    """(O,) distance from the point to each bounding box (0 inside): a lower bound of the distance to the
+    obstacle it bounds."""
+    dx = np.maximum(np.maximum(bounds[:, 0] - x_m, x_m - bounds[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(bounds[:, 1] - y_m, y_m - bounds[:, 3]), 0.0)
+    return np.asarray(np.hypot(dx, dy), dtype=np.float64)
+
+
+class SimWorld:
+    """Static obstacles (the grid's blocked cells merged into rectangles, plus `obstacles` the map does not
+    show), dynamic circles set each tick with `set_dynamic`, and, when a grid is given, its border.
+
+    Cells that are occupied or unknown count as blocked. Outside the grid's rectangle is solid.
+    """
+
+    def __init__(
+        self,
+        grid: OccupancyGrid | None = None,
+        obstacles: Sequence[Obstacle] = (),
+        *,
+        border_thickness_m: float = 1.0,
+    ) -> None:
+        self.grid = grid
+        self.hidden_obstacles: tuple[Obstacle, ...] = tuple(obstacles)
+        map_obstacles: list[ConvexPolygon] = []
+        border: list[ConvexPolygon] = []
+        self.bounds_m: tuple[float, float, float, float] | None = None
+        if grid is not None:
+            map_obstacles = grid.obstacles()
+            width_m, height_m = grid.size_m
+            x0, y0 = grid.origin_x_m, grid.origin_y_m
+            x1, y1 = x0 + width_m, y0 + height_m
+            self.bounds_m = (x0, y0, x1, y1)
+            t = border_thickness_m
+            # Four walls just outside the map, so beams and distances see its edge like any obstacle.
+            border = [
+                ConvexPolygon.rectangle(x0 - t, y0 - t, x1 + t, y0),
+                ConvexPolygon.rectangle(x0 - t, y1, x1 + t, y1 + t),
+                ConvexPolygon.rectangle(x0 - t, y0, x0, y1),
+                ConvexPolygon.rectangle(x1, y0, x1 + t, y1),
+            ]
+        self.map_obstacles: tuple[ConvexPolygon, ...] = tuple(map_obstacles)
+        self._static: tuple[Obstacle, ...] = (*self.map_obstacles, *self.hidden_obstacles, *border)
+        self._static_set = ObstacleSet(self._static)
+        self._static_bounds = _bounds_array(self._static)
+        self.set_dynamic(())
+
+    @property
+    def static_obstacles(self) -> tuple[Obstacle, ...]:
+        """The map's obstacles and the hidden ones (not the border walls)."""
+        return (*self.map_obstacles, *self.hidden_obstacles)
+
+    @property
+    def dynamic_obstacles(self) -> tuple[Circle, ...]:
+        return self._dynamic
+
+    def set_dynamic(self, circles: Sequence[Circle]) -> None:
+        """Replace the moving obstacles (other robots' footprints; leave out the robot that asks)."""
+        self._dynamic: tuple[Circle, ...] = tuple(circles)
+        self._dynamic_set = ObstacleSet(self._dynamic)
+        self._dynamic_bounds = _bounds_array(self._dynamic)
+
+    def _outside_map_m(self, x_m: float, y_m: float) -> float:
+        """How far the point lies outside the map rectangle (0 inside, or when there is no map)."""
+        if self.bounds_m is None:
+            return 0.0
+        x0, y0, x1, y1 = self.bounds_m
+        dx = max(x0 - x_m, 0.0, x_m - x1)
+        dy = max(y0 - y_m, 0.0, y_m - y1)
+        return math.hypot(dx, dy)
+
+    def _nearest(
+        self, obstacles: Sequence[Obstacle], bounds: FloatArray, x_m: float, y_m: float, limit_m: float
+    ) -> float:
+        """Smallest signed distance from the point to the obstacles, or `limit_m` if none is nearer.
+
+        Obstacles are visited in order of their bounding-box distance and the search stops once a box is
+        farther than the best distance found, so only a few exact distances are computed."""
+        if not len(obstacles):
+            return limit_m
+        box_d = _box_distance(bounds, x_m, y_m)
+        near = np.flatnonzero(box_d < limit_m)
+        best = limit_m
+        point = np.array([[x_m, y_m]])
+        for i in near[np.argsort(box_d[near], kind="stable")]:
+            if box_d[i] >= best:
+                break
+            best = min(best, float(obstacles[i].signed_distance(point)[0]))
+        return best
+
+    def clearance(self, x_m: float, y_m: float) -> float:
+        """Signed distance in metres from the point to the nearest obstacle surface or map edge (negative
+        inside an obstacle or outside the map); inf in an empty unbounded world."""
+        outside_m = self._outside_map_m(x_m, y_m)
+        if outside_m > 0.0:
+            return -outside_m
+        best = self._nearest(self._static, self._static_bounds, x_m, y_m, math.inf)
+        return self._nearest(self._dynamic, self._dynamic_bounds, x_m, y_m, best)
+
+    def collides(self, x_m: float, y_m: float, radius_m: float) -> bool:
+        """Whether a disc footprint of `radius_m` at the point overlaps an obstacle's interior or leaves
+        the map (touching is no collision)."""
+        if self._outside_map_m(x_m, y_m) > 0.0:
+            return True
+        best = self._nearest(self._static, self._static_bounds, x_m, y_m, radius_m)
+        if best < radius_m:
+            return True
+        return self._nearest(self._dynamic, self._dynamic_bounds, x_m, y_m, radius_m) < radius_m
+
+    def ray_cast(self, origin: npt.ArrayLike, angles_rad: npt.ArrayLike, max_range_m: float) -> FloatArray:
+        """(K,) metres along each ray from `origin` (2,) at map-frame `angles_rad` (K,) to the nearest
+        obstacle or map edge; inf when nothing lies within `max_range_m`; 0 from inside an obstacle or
+        outside the map.
+
+        Each ray only tests the obstacles whose bounding box overlaps the ray's own box (culling)."""
+        o = np.asarray(origin, dtype=np.float64).reshape(2)
+        angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
+        if self._outside_map_m(float(o[0]), float(o[1])) > 0.0:
+            return np.zeros(len(angles))
+        out = self._static_set.ray_cast(o, angles, max_range_m)
+        if len(self._dynamic):
+            out = np.minimum(out, self._dynamic_set.ray_cast(o, angles, max_range_m))
+        return out
+
+
+__all__ = ["SimWorld"]

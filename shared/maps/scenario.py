@@ -1,0 +1,431 @@
+"""The project's scenario files: a map, the robots' starts and goals, stations and hidden obstacles (TOML).
+
+Layout (lengths in metres, angles in radians, map frame of the grid convention in
+../shared/maps/README.md):
+
+    name = "warehouse-small"
+    description = "optional text"
+    [map]
+    file = "warehouse-small.map"   # relative to this file: a Moving AI .map or a ROS .yaml, or instead
+    # rows = ["@@@@", "@..@", "@@@@"]  # Moving AI characters, row 0 first (y grows with the row)
+    resolution_m = 0.5             # cell size for rows and .map files (default 1.0)
+    [[robots]]
+    id = "r1"
+    start = [1.25, 2.0, 0.0]       # x, y, heading_rad
+    goal = [30.0, 10.0]            # optional
+    radius_m = 0.25                # optional
+    [[stations]]
+    name = "dock-1"
+    position = [2.0, 3.0]
+    [[hidden_obstacles]]           # in the world but not on the map: robots discover them
+    kind = "circle"                # or "polygon" with vertices = [[x, y], ...], or "box" with min, max
+    center = [10.0, 5.0]
+    radius_m = 0.4
+
+Decoding is strict (msgspec, forbid_unknown_fields): a typo is an error, reported with its line.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from shared.geometry import Circle, ConvexPolygon, Obstacle
+from shared.maps.errors import MapFormatError
+from shared.maps.grid import OccupancyGrid
+from shared.maps.movingai import load_movingai_map, occupancy_from_rows
+from shared.maps.ros import load_ros_map
+
+log = logging.getLogger(__name__)
+
+ROBOT_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+"""Valid robot ids: 1-64 characters of [A-Za-z0-9_-], starting with a letter or digit (they go into
+Zenoh key expressions)."""
+
+DEFAULT_ROBOT_RADIUS_M = 0.25
+
+
+class _Spec(msgspec.Struct, forbid_unknown_fields=True):
+    """Base of the strict TOML schema structs."""
+
+
+class _MapSpec(_Spec):
+    file: str | None = None
+    rows: list[str] | None = None
+    resolution_m: float | None = None
+
+
+class _RobotSpec(_Spec):
+    id: str
+    start: tuple[float, float, float]
+    goal: tuple[float, float] | None = None
+    radius_m: float = DEFAULT_ROBOT_RADIUS_M
+
+
+class _StationSpec(_Spec):
+    name: str
+    position: tuple[float, float]
+
+
+class _CircleSpec(_Spec, tag="circle", tag_field="kind"):
+    center: tuple[float, float]
+    radius_m: float
+
+
+class _PolygonSpec(_Spec, tag="polygon", tag_field="kind"):
+    vertices: list[tuple[float, float]]
+
+
+class _BoxSpec(_Spec, tag="box", tag_field="kind"):
+    min: tuple[float, float]
+    max: tuple[float, float]
+
+
+class _ScenarioSpec(_Spec):
+    name: str
+    map: _MapSpec
+    description: str = ""
+    robots: list[_RobotSpec] = []
+    stations: list[_StationSpec] = []
+    hidden_obstacles: list[_CircleSpec | _PolygonSpec | _BoxSpec] = []
+
+
+@dataclass(frozen=True)
+class ScenarioRobot:
+    """A robot of a scenario: start (x_m, y_m, heading_rad), optional goal (x_m, y_m), body radius."""
+
+    robot_id: str
+    start: tuple[float, float, float]
+    goal: tuple[float, float] | None = None
+    radius_m: float = DEFAULT_ROBOT_RADIUS_M
+
+
+@dataclass(frozen=True)
+class Station:
+    """A named pick-up / drop-off point at `position` (x_m, y_m)."""
+
+    name: str
+    position: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario; `hidden_obstacles` exist in the world but not on `grid`."""
+
+    name: str
+    grid: OccupancyGrid
+    robots: tuple[ScenarioRobot, ...]
+    stations: tuple[Station, ...]
+    hidden_obstacles: tuple[Obstacle, ...]
+    path: Path
+    description: str = ""
+
+    def robot(self, robot_id: str) -> ScenarioRobot:
+        """The robot with this id (KeyError if none)."""
+        for r in self.robots:
+            if r.robot_id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+    def station(self, name: str) -> Station:
+        """The station with this name (KeyError if none)."""
+        for s in self.stations:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
+FieldPath = tuple[str | int, ...]
+
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(
+    r"""^\s*((?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*')(?:\s*\.\s*(?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*'))*)\s*="""
+)
+_STRING = re.compile(r""""(?:[^"\\\n]|\\.)*"|'[^'\n]*'""")
+
+
+def _split_key(text: str) -> list[str]:
+    parts = re.findall(r"""[A-Za-z0-9_-]+|"[^"]*"|'[^']*'""", text)
+    return [q[1:-1] if q[:1] in "\"'" else q for q in parts]
+
+
+def _bracket_balance(line: str) -> int:
+    """Opening minus closing brackets and braces on a TOML line, outside strings and comments."""
+    code = _STRING.sub('""', line).split("#", 1)[0]
+    return code.count("[") + code.count("{") - code.count("]") - code.count("}")
+
+
+class _TomlLines:
+    """Best-effort map from a field path (e.g. ("robots", 0, "start")) to its 1-based line in TOML text.
+
+    Enough for error messages: it follows [table] and [[array]] headers and `key =` lines, and skips
+    multi-line strings; it does not follow inline tables.
+    """
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+        self.lines: dict[FieldPath, int] = {}
+        self.offsets: dict[FieldPath, int] = {}  # text offset just after the key's '='
+        counts: dict[tuple[str, ...], int] = {}
+        table: FieldPath = ()
+        in_multiline = False  # inside a multi-line string
+        depth = 0  # open brackets of a multi-line array or inline table
+        offset = 0
+        for number, raw in enumerate(text.splitlines(keepends=True), start=1):
+            line = raw.rstrip("\r\n")
+            start = offset
+            offset += len(raw)
+            quotes = line.count('"""') + line.count("'''")
+            if in_multiline:
+                in_multiline = quotes % 2 == 0
+                continue
+            if depth > 0:
+                depth += _bracket_balance(line)
+                continue
+            header = _HEADER.match(line)
+            if header and not _KEY.match(line):
+                names = tuple(_split_key(header.group(2)))
+                if header.group(1) == "[[":
+                    idx = counts.get(names, 0)
+                    counts[names] = idx + 1
+                    table = (*names, idx)
+                else:
+                    table = names
+                self.lines.setdefault(table, number)
+                continue
+            key = _KEY.match(line)
+            if key:
+                path = (*table, *_split_key(key.group(1)))
+                self.lines.setdefault(path, number)
+                self.offsets.setdefault(path, start + key.end())
+                depth = max(0, _bracket_balance(line[key.end() :]))
+            in_multiline = quotes % 2 == 1
+
+    def line_of(self, path: FieldPath) -> int | None:
+        """The line of `path`, of its i-th string element, or of its nearest enclosing key or table."""
+        if path in self.lines:
+            return self.lines[path]
+        if path and isinstance(path[-1], int) and path[:-1] in self.offsets:
+            element = self._string_element_line(path[:-1], path[-1])
+            if element is not None:
+                return element
+        for n in range(len(path) - 1, 0, -1):
+            if path[:n] in self.lines:
+                return self.lines[path[:n]]
+        return None
+
+    def _string_element_line(self, path: FieldPath, index: int) -> int | None:
+        for k, m in enumerate(_STRING.finditer(self.text, self.offsets[path])):
+            if k == index:
+                return self.text.count("\n", 0, m.start()) + 1
+        return None
+
+
+_AT = re.compile(r"^(?P<detail>.*?)(?: - at `(?P<at>\$[^`]*)`)?$", re.DOTALL)
+
+
+def _parse_field_path(at: str) -> FieldPath:
+    """'$.robots[0].start[1]' -> ("robots", 0, "start", 1)."""
+    out: list[str | int] = []
+    for name, index in re.findall(r"\.([^.\[]+)|\[(\d+)\]", at[1:]):
+        out.append(int(index) if index else name)
+    return tuple(out)
+
+
+def _dotted(path: FieldPath) -> str:
+    text = ""
+    for part in path:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else part)
+    return text or "(top level)"
+
+
+class _Checker:
+    """Raises MapFormatError at the line of a field path."""
+
+    def __init__(self, path: Path, index: _TomlLines) -> None:
+        self.path = path
+        self.index = index
+
+    def fail(self, field: FieldPath, message: str) -> MapFormatError:
+        return MapFormatError(self.path, f"{_dotted(field)}: {message}", line=self.index.line_of(field))
+
+    def finite(self, field: FieldPath, values: tuple[float, ...]) -> None:
+        if not all(math.isfinite(v) for v in values):
+            raise self.fail(field, f"values must be finite, got {list(values)}")
+
+
+def _schema_error(checker: _Checker, exc: msgspec.ValidationError) -> MapFormatError:
+    m = _AT.match(str(exc))
+    detail = m.group("detail") if m else str(exc)
+    field = _parse_field_path(m.group("at")) if m and m.group("at") else ()
+    unknown = re.match(r"Object contains unknown field `([^`]+)`", detail)
+    if unknown:
+        field = (*field, unknown.group(1))
+        detail = "unknown field (a typo?)"
+    return checker.fail(field, detail)
+
+
+def _load_grid(checker: _Checker, spec: _MapSpec, name: str) -> OccupancyGrid:
+    if (spec.file is None) == (spec.rows is None):
+        raise checker.fail(("map",), "give exactly one of 'file' and 'rows'")
+    resolution = spec.resolution_m
+    if resolution is not None and not (math.isfinite(resolution) and resolution > 0):
+        raise checker.fail(("map", "resolution_m"), f"must be a positive number, got {resolution}")
+    if spec.rows is not None:
+        lines = [checker.index.line_of(("map", "rows", k)) for k in range(len(spec.rows))]
+        occ = occupancy_from_rows(spec.rows, path=checker.path, lines=lines)
+        return OccupancyGrid(occ, resolution_m=resolution or 1.0, name=name)
+    assert spec.file is not None
+    file = Path(spec.file)
+    if not file.is_absolute():
+        file = checker.path.parent / file
+    if not file.is_file():
+        raise checker.fail(("map", "file"), f"map file not found: {file}")
+    suffix = file.suffix.lower()
+    if suffix == ".map":
+        grid = load_movingai_map(file)
+        return OccupancyGrid(grid.occupancy, resolution_m=resolution or 1.0, name=grid.name)
+    if suffix in (".yaml", ".yml"):
+        if resolution is not None:
+            raise checker.fail(("map", "resolution_m"), "a ROS map sets its own resolution; remove this key")
+        return load_ros_map(file)
+    raise checker.fail(("map", "file"), f"unsupported map file type {suffix!r} (use .map, .yaml or .yml)")
+
+
+def _obstacle(checker: _Checker, k: int, spec: _CircleSpec | _PolygonSpec | _BoxSpec) -> Obstacle:
+    field: FieldPath = ("hidden_obstacles", k)
+    try:
+        match spec:
+            case _CircleSpec(center=center, radius_m=radius):
+                checker.finite((*field, "center"), (*center, radius))
+                return Circle(center[0], center[1], radius)
+            case _PolygonSpec(vertices=vertices):
+                checker.finite((*field, "vertices"), tuple(v for xy in vertices for v in xy))
+                return ConvexPolygon(np.array(vertices, dtype=np.float64).reshape(-1, 2))
+            case _BoxSpec(min=lo, max=hi):
+                checker.finite((*field, "min"), (*lo, *hi))
+                if not (hi[0] > lo[0] and hi[1] > lo[1]):
+                    raise checker.fail(
+                        (*field, "max"), f"max {list(hi)} must exceed min {list(lo)} in x and y"
+                    )
+                return ConvexPolygon.rectangle(lo[0], lo[1], hi[0], hi[1])
+    except ValueError as exc:
+        if isinstance(exc, MapFormatError):
+            raise
+        raise checker.fail(field, str(exc)) from exc
+    raise AssertionError(f"unhandled obstacle spec {spec!r}")
+
+
+def _check_point(
+    checker: _Checker,
+    field: FieldPath,
+    what: str,
+    xy: tuple[float, float],
+    grid: OccupancyGrid,
+    hidden: tuple[Obstacle, ...],
+) -> None:
+    checker.finite(field, xy)
+    cell = grid.world_to_cell([xy])
+    if not grid.in_bounds(cell)[0]:
+        w, h = grid.size_m
+        raise checker.fail(
+            field,
+            f"{what} ({xy[0]}, {xy[1]}) lies outside the map "
+            f"[{grid.origin_x_m}, {grid.origin_x_m + w}] x [{grid.origin_y_m}, {grid.origin_y_m + h}]",
+        )
+    if not grid.is_free_point([xy])[0]:
+        col, row = (int(v) for v in cell[0])
+        raise checker.fail(
+            field, f"{what} ({xy[0]}, {xy[1]}) lies in the blocked cell (col {col}, row {row})"
+        )
+    for k, ob in enumerate(hidden):
+        if ob.contains([xy])[0]:
+            raise checker.fail(field, f"{what} ({xy[0]}, {xy[1]}) lies inside hidden obstacle {k}")
+
+
+def _read_toml(path: Path) -> tuple[str, dict[str, object]]:
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise MapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise MapFormatError(path, f"not UTF-8 text: {exc.reason}") from exc
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = str(exc)
+        where = re.search(r"\(at line (\d+), column \d+\)", message)
+        line = int(where.group(1)) if where else text.count("\n") + 1
+        raise MapFormatError(path, f"invalid TOML: {message}", line=line) from exc
+
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Load and check a scenario TOML file (layout in the module docstring).
+
+    Raises MapFormatError with the line for TOML syntax errors, schema errors (unknown or missing
+    field, wrong type: the message names the field path) and semantic errors: an invalid or duplicate
+    robot id, a duplicate station name, a start, goal or station outside the map, in a blocked cell or
+    inside a hidden obstacle, a non-positive radius, an invalid hidden obstacle, a bad map.
+    """
+    p = Path(path)
+    text, data = _read_toml(p)
+    checker = _Checker(p, _TomlLines(text))
+    try:
+        spec = msgspec.convert(data, type=_ScenarioSpec)
+    except msgspec.ValidationError as exc:
+        raise _schema_error(checker, exc) from exc
+    if not spec.name.strip():
+        raise checker.fail(("name",), "must not be empty")
+    grid = _load_grid(checker, spec.map, spec.name)
+    hidden = tuple(_obstacle(checker, k, h) for k, h in enumerate(spec.hidden_obstacles))
+
+    robots: list[ScenarioRobot] = []
+    seen: dict[str, int] = {}
+    for k, r in enumerate(spec.robots):
+        field: FieldPath = ("robots", k)
+        if not ROBOT_ID_PATTERN.fullmatch(r.id):
+            raise checker.fail(
+                (*field, "id"), f"invalid robot id {r.id!r}: use 1-64 of [A-Za-z0-9_-], starting alphanumeric"
+            )
+        if r.id in seen:
+            raise checker.fail((*field, "id"), f"duplicate robot id {r.id!r} (also robots[{seen[r.id]}])")
+        seen[r.id] = k
+        if not (math.isfinite(r.radius_m) and r.radius_m > 0):
+            raise checker.fail((*field, "radius_m"), f"must be a positive number, got {r.radius_m}")
+        checker.finite((*field, "start"), r.start)
+        _check_point(checker, (*field, "start"), "start", r.start[:2], grid, hidden)
+        if r.goal is not None:
+            _check_point(checker, (*field, "goal"), "goal", r.goal, grid, hidden)
+        robots.append(ScenarioRobot(r.id, r.start, r.goal, r.radius_m))
+
+    stations: list[Station] = []
+    names: dict[str, int] = {}
+    for k, s in enumerate(spec.stations):
+        if not s.name.strip():
+            raise checker.fail(("stations", k, "name"), "must not be empty")
+        if s.name in names:
+            raise checker.fail(
+                ("stations", k, "name"), f"duplicate station name {s.name!r} (also stations[{names[s.name]}])"
+            )
+        names[s.name] = k
+        _check_point(checker, ("stations", k, "position"), "station", s.position, grid, hidden)
+        stations.append(Station(s.name, s.position))
+
+    log.debug("loaded scenario %s: %d robots, %d stations", p, len(robots), len(stations))
+    return Scenario(
+        name=spec.name,
+        grid=grid,
+        robots=tuple(robots),
+        stations=tuple(stations),
+        hidden_obstacles=hidden,
+        path=p,
+        description=spec.description,
+    )

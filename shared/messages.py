@@ -1,0 +1,136 @@
+"""Wire schemas of every message edgefleet sends, as tagged msgspec Structs.
+
+Schema evolution rules: a new field gets a default and is appended at the end; a field never changes
+type or position; the `type` tag names the message. Times are integer nanoseconds, lengths metres,
+angles radians. Encoded as MessagePack maps with field names, so a plain-msgpack peer reads a dict.
+Decoding is strict, unknown fields included: a peer of an older release rejects a message carrying a
+field appended later (counted as a `schema` reject), so upgrade the edge before the robots.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+RobotMode = Literal["idle", "tracking", "recovering", "avoiding", "approaching", "holding", "arrived"]
+
+
+class _Message(msgspec.Struct, tag_field="type", forbid_unknown_fields=True, frozen=True):
+    """Base of all messages (the tag field `type` is added by msgspec)."""
+
+
+class Pose(_Message, tag="pose", frozen=True):
+    """A robot's pose in the map frame and its measured velocity."""
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_mps: float = 0.0
+    yaw_rate_radps: float = 0.0
+    version: int = SCHEMA_VERSION
+
+
+class Sightings(_Message, tag="sightings", frozen=True):
+    """Range-sensor evidence from one scan, in the map frame.
+
+    The segment from the sensor origin to each hit point, and to each free end point, is free space;
+    each hit point is an obstacle surface point. `free_ends` are beams that found nothing within range.
+    """
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    origin_x_m: float
+    origin_y_m: float
+    hits: list[tuple[float, float]] = []
+    free_ends: list[tuple[float, float]] = []
+    version: int = SCHEMA_VERSION
+
+
+class Status(_Message, tag="status", frozen=True):
+    """What the robot is doing: its mode, which route it follows and how far along it is."""
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    mode: RobotMode
+    route_seq: int = -1
+    waypoint_index: int = 0
+    progress_m: float = 0.0
+    goal_id: str = ""
+    error: str = ""
+    version: int = SCHEMA_VERSION
+
+
+class Goal(_Message, tag="goal", frozen=True):
+    """A navigation goal for one robot, from a client or the task generator."""
+
+    robot_id: str
+    goal_id: str
+    stamp_ns: int
+    x_m: float
+    y_m: float
+    heading_rad: float | None = None
+    version: int = SCHEMA_VERSION
+
+
+class Route(_Message, tag="route", frozen=True):
+    """A planned route for one robot: a lease on its first `released` waypoints for `lease_s` seconds.
+
+    Robots accept a route only if (term, seq) is newer than the last one they accepted.
+    """
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    map_version: int
+    waypoints: list[tuple[float, float]]
+    released: int
+    lease_s: float
+    goal_id: str = ""
+    term: int = 0
+    version: int = SCHEMA_VERSION
+
+
+class MapUpdate(_Message, tag="map_update", frozen=True):
+    """A version of the fused occupancy grid: the full grid (`full`) or the cells changed since a base.
+
+    A delta holds the cells changed since `base_version`: `cells` holds flat row-major indices and
+    `values` the occupancy in [0, 100] (-1 unknown), as in ROS.
+    A full update carries every cell in `grid` (int8 bytes, row-major, row 0 at origin_y_m).
+    """
+
+    map_version: int
+    stamp_ns: int
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+    width: int
+    height: int
+    full: bool
+    base_version: int = 0
+    grid: bytes = b""
+    cells: list[int] = []
+    values: list[int] = []
+    version: int = SCHEMA_VERSION
+
+
+Message = Pose | Sightings | Status | Goal | Route | MapUpdate
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "Goal",
+    "MapUpdate",
+    "Message",
+    "Pose",
+    "RobotMode",
+    "Route",
+    "Sightings",
+    "Status",
+]

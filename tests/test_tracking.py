@@ -1,0 +1,107 @@
+"""The path tracker and the offline simulation: the method's tracking claims under perturbations."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from edgefleet.cli import main
+from robot_agent.control.tracking import PathTracker
+from robot_agent.kinematics import Perturbation
+from robot_agent.paths import s_curve, straight
+from robot_agent.sim import SimConfig, metrics, run_once, summarize
+
+# the issue's reference perturbations
+PERTURBED = SimConfig(
+    speed_mps=0.5,
+    rate_hz=20.0,
+    initial_offset_m=0.20,
+    perturbation=Perturbation(noise_v_mps=0.05, noise_w_radps=0.1, slip_radps=0.3, slip_tau_s=1.0),
+)
+
+
+def test_off_track_switches_to_recovery_and_back() -> None:
+    tracker = PathTracker(straight(10.0))
+    assert tracker.step(1.0, 0.30, 0.0).mode == "recovering"  # 30 cm off: beyond ±100 mm
+    assert tracker.step(1.0, 0.095, 0.0).mode == "recovering"  # inside the threshold, not yet within 90 %
+    assert tracker.step(1.0, 0.085, 0.0).mode == "tracking"
+    assert tracker.step(1.0, 0.095, 0.0).mode == "tracking"  # hysteresis: stays until beyond ±100 mm
+    assert tracker.step(1.0, 0.02, math.radians(15)).mode == "recovering"  # beyond ±10°
+
+
+def test_tracker_turns_back_towards_the_path() -> None:
+    tracker = PathTracker(straight(10.0))
+    tracker.step(1.0, 0.0, 0.0)
+    left = tracker.step(1.0, 0.04, 0.0)
+    right = tracker.step(1.0, -0.04, 0.0)
+    assert left.mode == right.mode == "tracking"
+    assert left.w_radps < 0 < right.w_radps
+    assert left.wheel_diff_mps < 0 < right.wheel_diff_mps
+
+
+def test_arrives_at_the_end() -> None:
+    tracker = PathTracker(straight(1.0))
+    cmd = tracker.step(0.98, 0.0, 0.0)
+    assert cmd.mode == "arrived" and cmd.v_mps == 0.0
+
+
+def test_noise_free_tracking_is_tight() -> None:
+    on_path = SimConfig(initial_offset_m=0.0)
+    m = metrics(run_once(s_curve(), on_path, seed=0), on_path, seed=0)
+    assert m.arrived and m.settle_time_s == 0.0
+    assert m.max_lateral_dev_m < 0.005  # curvature feed-forward: the S costs millimetres
+    offset = SimConfig(initial_offset_m=0.2)
+    m = metrics(run_once(s_curve(), offset, seed=0), offset, seed=0)
+    assert m.arrived and 0.0 < m.settle_time_s < 10.0
+    assert m.max_lateral_dev_m <= offset.settle_band_m + 1e-3  # no overshoot beyond the band
+
+
+@pytest.mark.parametrize("make_path", [straight, s_curve], ids=["straight", "s-curve"])
+def test_method_claim_within_5_cm_over_10_seeds(make_path: object) -> None:
+    path = make_path()  # type: ignore[operator]
+    per_seed = [metrics(run_once(path, PERTURBED, seed=s), PERTURBED, seed=s) for s in range(10)]
+    summary = summarize(per_seed)
+    assert summary["all_arrived"]
+    assert summary["max_lateral_dev_m"] <= 0.05, summary
+    assert summary["settle_time_s"] < 10.0
+    assert summary["collisions"] == 0
+
+
+def test_same_seed_same_trace_other_seed_other_trace() -> None:
+    a = run_once(s_curve(), PERTURBED, seed=3)
+    b = run_once(s_curve(), PERTURBED, seed=3)
+    c = run_once(s_curve(), PERTURBED, seed=4)
+    assert (a.x_m == b.x_m).all()
+    assert len(a.x_m) != len(c.x_m) or (a.x_m != c.x_m).any()
+
+
+def test_sim_cli_contract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "m.json"
+    png = tmp_path / "m.png"
+    argv = "sim --path s-curve --speed 0.5 --rate 20 --noise-v 0.05 --noise-w 0.1 --slip 0.3 --slip-tau 1.0"
+    rc = main([*argv.split(), "--seeds", "2", "--json", str(out), "--plot", str(png)])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    for key in (
+        "max_lateral_dev_m",
+        "rms_lateral_dev_m",
+        "max_heading_dev_rad",
+        "settle_time_s",
+        "decision_time_us",
+    ):
+        assert isinstance(data[key], float) and math.isfinite(data[key]), key
+    assert len(data["seeds"]) == 2
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "max lateral deviation" in capsys.readouterr().out
+
+
+def test_sim_cli_rejects_bad_arguments(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    assert main(["sim", "--speed", "-1"]) == 2
+    assert "--speed must be a positive number" in caplog.text
+    bad = tmp_path / "bad.txt"
+    bad.write_text("0,0\nzz\n")
+    assert main(["sim", "--path", str(bad)]) == 2
+    assert f"{bad}:2:" in caplog.text
