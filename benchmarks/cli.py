@@ -45,12 +45,45 @@ def _control_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the random inputs (default 0)")
 
 
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
+
+
+def _plan_arguments(p: argparse.ArgumentParser) -> None:
+    root = Path(__file__).resolve().parents[1]
+    p.add_argument(
+        "--maps-dir", type=Path, default=root.parent / "shared" / "maps", help="reference maps folder"
+    )
+    p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
+    p.add_argument("--planners", default="sa,astar,thetastar,apf,rrtstar", help="planners to compare")
+    p.add_argument("--slow-planners", default="apf,rrtstar", help="planners run on a sample of each map")
+    p.add_argument("--slow-sample", type=_positive_int, default=40, help="problems per map for slow planners")
+    p.add_argument("--limit", type=_positive_int, default=None, help="problems per map (default: all)")
+    p.add_argument("--batch", type=_positive_int, default=32, help="sa batch size for the optimality runs")
+    p.add_argument("--iterations", type=_int_list, default=[100, 200, 300, 400, 500], help="Table 1 budgets")
+    p.add_argument("--table1-problems", type=_positive_int, default=10)
+    p.add_argument("--batch-sizes", type=_int_list, default=[1, 8, 32, 64])
+    p.add_argument("--rrt-time-s", type=float, default=1.0, help="rrtstar time budget per problem")
+    p.set_defaults(command_line="")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
     "control": (
         "benchmarks.control",
         "fuzzy controller: decision time against scikit-fuzzy, and their agreement",
         _control_arguments,
+    ),
+    "plan": (
+        "benchmarks.plan",
+        "planners: optimality on MovingAI maps, the method's Table 1, batching",
+        _plan_arguments,
     ),
 }
 

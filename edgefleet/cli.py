@@ -17,7 +17,8 @@ from edgefleet import __version__
 # name -> (module, one-line help). `bench` has its own nested subcommands.
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("robot_agent.sim_cli", "simulate one robot tracking a path offline and report tracking metrics"),
-    "bench": ("benchmarks.cli", "run a benchmark (control, ...)"),
+    "plan": ("edge_server.plan_cli", "plan paths on a map with a chosen planner and print JSON"),
+    "bench": ("benchmarks.cli", "run a benchmark (control, plan, ...)"),
 }
 
 

@@ -1,0 +1,342 @@
+"""`edgefleet bench plan`: the planners against each other and against the exact optimum.
+
+Four parts, all measured in one run: the method's Table 1 (path length vs iterations on a warehouse map
+with ~100 m paths), optimality on the MovingAI `even-1` scenarios (length ÷ the exact any-angle optimum
+from `visibility`, success = a collision-free path), batching (problems per second for several batch
+sizes vs the same problems one by one), and what annealing adds over `sa`'s own initial path.
+Writes docs/benchmarks/planning.md, planning.json and planning.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
+from shared.maps import load_movingai_map, load_movingai_scen
+
+log = logging.getLogger(__name__)
+
+MOVINGAI_MAPS = (
+    "random-32-32-10",
+    "room-32-32-4",
+    "warehouse-10-20-10-2-1",
+    "warehouse-10-20-10-2-2",
+    "warehouse-20-40-10-2-2",
+)
+TABLE1_MAP = "warehouse-20-40-10-2-2"
+BATCH_MAP = "warehouse-10-20-10-2-2"
+
+
+@dataclass
+class Problems:
+    name: str
+    world: PlanningWorld
+    problems: list[PlanProblem]
+    octile: list[float]
+
+
+def load_problems(maps_dir: Path, name: str, *, limit: int | None = None) -> Problems:
+    grid = load_movingai_map(maps_dir / "movingai" / f"{name}.map")
+    scen = load_movingai_scen(maps_dir / "movingai" / f"{name}-even-1.scen")
+    if limit is not None and limit < len(scen):
+        # spread over the length buckets rather than the first (shortest) ones
+        scen = [scen[i] for i in np.linspace(0, len(scen) - 1, limit).round().astype(int)]
+    return Problems(
+        name,
+        PlanningWorld(grid),
+        [PlanProblem(s.start_xy, s.goal_xy) for s in scen],
+        [s.optimal_length for s in scen],
+    )
+
+
+def solve(
+    planner_name: str, world: PlanningWorld, problems: Sequence[PlanProblem], *, batch: int, **budget: Any
+) -> tuple[list[PlanResult], float]:
+    """Results and the total wall time, in batches of `batch` problems per call."""
+    planner = make_planner(planner_name)
+    out: list[PlanResult] = []
+    t0 = time.perf_counter()
+    for lo in range(0, len(problems), batch):
+        out += planner.plan(world, problems[lo : lo + batch], budget=PlanBudget(**budget), seed=lo)
+    return out, time.perf_counter() - t0
+
+
+def ratio_stats(results: Sequence[PlanResult], optimum: Sequence[float], wall_s: float) -> dict[str, Any]:
+    ok = [r.ok for r in results]
+    ratios = np.array([r.length_m / o for r, o in zip(results, optimum, strict=True) if r.ok and o > 0])
+    return {
+        "n": len(results),
+        "success_rate": float(np.mean(ok)) if ok else math.nan,
+        "median_ratio": float(np.median(ratios)) if len(ratios) else math.nan,
+        "p95_ratio": float(np.percentile(ratios, 95)) if len(ratios) else math.nan,
+        "max_ratio": float(np.max(ratios)) if len(ratios) else math.nan,
+        "median_time_s": float(np.median([r.time_s for r in results])) if results else math.nan,
+        "time_per_problem_s": wall_s / max(1, len(results)),
+        "failures": _failures(results),
+    }
+
+
+def _failures(results: Sequence[PlanResult]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in results:
+        if not r.ok:
+            out[str(r.failure)] = out.get(str(r.failure), 0) + 1
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.manual_seed(0)
+    maps_dir: Path = args.maps_dir
+    if not (maps_dir / "movingai").is_dir():
+        log.error("no MovingAI maps under %s (give --maps-dir)", maps_dir)
+        return 2
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    slow = {p.strip() for p in args.slow_planners.split(",") if p.strip()}
+    report: dict[str, Any] = {
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "platform": platform.platform(),
+        },
+        "args": {k: str(v) for k, v in vars(args).items() if not k.startswith("_")},
+    }
+    steps = len(MOVINGAI_MAPS) * (len(planners) + 1) + len(args.iterations) + len(args.batch_sizes) + 1
+    bar = tqdm(total=steps, desc="bench plan", unit="step")
+
+    # --- optimality on even-1 -----------------------------------------------------------------
+    optimality: dict[str, Any] = {}
+    sa_initial: dict[str, Any] = {}
+    for name in MOVINGAI_MAPS:
+        probs = load_problems(maps_dir, name, limit=args.limit)
+        bar.set_postfix_str(f"{name}: visibility")
+        exact, exact_s = solve("visibility", probs.world, probs.problems, batch=len(probs.problems))
+        bar.update()
+        optimum = [r.length_m if r.ok else math.nan for r in exact]
+        row: dict[str, Any] = {
+            "problems": len(probs.problems),
+            "visibility": ratio_stats(exact, optimum, exact_s),
+            "octile_over_optimum_median": float(np.nanmedian(np.array(probs.octile) / np.array(optimum))),
+        }
+        for planner in planners:
+            bar.set_postfix_str(f"{name}: {planner}")
+            idx = list(range(len(probs.problems)))
+            if planner in slow and args.slow_sample < len(idx):
+                idx = [int(i) for i in np.linspace(0, len(idx) - 1, args.slow_sample).round()]
+            sub = [probs.problems[i] for i in idx]
+            batch = args.batch if planner == "sa" else 1
+            budget = {"time_budget_s": args.rrt_time_s} if planner == "rrtstar" else {}
+            results, wall = solve(planner, probs.world, sub, batch=batch, **budget)
+            row[planner] = ratio_stats(results, [optimum[i] for i in idx], wall)
+            if planner == "sa":
+                init = np.array([r.info.get("initial_length_m", math.nan) for r in results])
+                opt = np.array([optimum[i] for i in idx])
+                sa_len = np.array([r.length_m if r.ok else math.nan for r in results])
+                sources = [r.info.get("source", "") for r in results]
+                sa_initial[name] = {
+                    "initial_over_optimum_median": float(np.nanmedian(init / opt)),
+                    "sa_over_optimum_median": float(np.nanmedian(sa_len / opt)),
+                    "sa_over_initial_median": float(np.nanmedian(sa_len / init)),
+                    "fell_back_to_initial": sum(s == "initial" for s in sources),
+                }
+            bar.update()
+        optimality[name] = row
+    report["optimality"] = optimality
+    report["sa_vs_initial"] = sa_initial
+
+    # --- Table 1: length vs iterations --------------------------------------------------------
+    t1 = load_problems(maps_dir, TABLE1_MAP)
+    pick = [i for i, o in enumerate(t1.octile) if 96.0 <= o <= 112.0][: args.table1_problems]
+    t1_probs = [t1.problems[i] for i in pick]
+    t1_exact, _ = solve("visibility", t1.world, t1_probs, batch=len(t1_probs))
+    table1: dict[str, Any] = {
+        "map": TABLE1_MAP,
+        "problems": len(t1_probs),
+        "optimum_mean_m": float(np.mean([r.length_m for r in t1_exact if r.ok])),
+        "rows": {},
+    }
+    for iters in args.iterations:
+        bar.set_postfix_str(f"table 1: {iters} iterations")
+        cells: dict[str, Any] = {}
+        for planner in planners:
+            limits: dict[str, Any] = {"max_iterations": iters}
+            if planner == "rrtstar":
+                limits["time_budget_s"] = args.rrt_time_s
+            batch = len(t1_probs) if planner == "sa" else 1
+            results, _ = solve(planner, t1.world, t1_probs, batch=batch, **limits)
+            lengths = [r.length_m for r in results if r.ok]
+            cells[planner] = {
+                "mean_length_m": float(np.mean(lengths)) if lengths else math.nan,
+                "success": f"{len(lengths)}/{len(results)}",
+            }
+        table1["rows"][str(iters)] = cells
+        bar.update()
+    report["table1"] = table1
+
+    # --- batching -----------------------------------------------------------------------------
+    bp = load_problems(maps_dir, BATCH_MAP)
+    n = max(args.batch_sizes)
+    step = max(1, len(bp.problems) // n)
+    b_probs = bp.problems[::step][:n]
+    bar.set_postfix_str("batching: one by one")
+    _, one_s = solve("sa", bp.world, b_probs, batch=1)
+    bar.update()
+    batching: dict[str, Any] = {"map": BATCH_MAP, "problems": len(b_probs), "one_by_one_s": one_s, "rows": {}}
+    for size in args.batch_sizes:
+        bar.set_postfix_str(f"batching: {size}")
+        _, wall = solve("sa", bp.world, b_probs, batch=size)
+        batching["rows"][str(size)] = {
+            "wall_s": wall,
+            "problems_per_s": len(b_probs) / wall,
+            "speedup_vs_one_by_one": one_s / wall,
+        }
+        bar.update()
+    report["batching"] = batching
+    bar.close()
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "planning.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "planning.md").write_text(render_markdown(report, planners, args))
+    plot(report, planners, out / "planning.png")
+    print((out / "planning.md").read_text())
+    log.info("wrote %s, planning.json and planning.png", out / "planning.md")
+    return 0
+
+
+def render_markdown(report: dict[str, Any], planners: list[str], args: argparse.Namespace) -> str:
+    lines = [
+        "# Planning benchmark",
+        "",
+        f"Made by `edgefleet bench plan {args.command_line}` (`make bench`) on {report['machine']['platform']}, "
+        f"Python {report['machine']['python']}, torch {report['machine']['torch']}. Maps: MovingAI MAPF "
+        "benchmarks (Stern et al., SoCS 2019, ODC-By), from `../shared/maps/`. Radius 0, geometry convention of "
+        "`../shared/maps/README.md`; the optimum is the exact any-angle shortest path (`visibility`).",
+        "",
+        "## Optimality on the even-1 scenarios",
+        "",
+        "Success = a collision-free path (validated segment by segment). Ratio = length ÷ exact optimum, over "
+        "successes. Time = median per problem (for `sa`, the wall time of its batch of "
+        f"{args.batch}, shared by the problems solved together; `per problem` divides the total).",
+        "",
+        "| map | planner | problems | success | median ratio | p95 ratio | max ratio | median time (s) | per problem (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in report["optimality"].items():
+        for planner in ["visibility", *planners]:
+            s = row[planner]
+            lines.append(
+                f"| {name} | {planner} | {s['n']} | {100 * s['success_rate']:.1f} % | {s['median_ratio']:.4f} | "
+                f"{s['p95_ratio']:.4f} | {s['max_ratio']:.4f} | {s['median_time_s']:.4f} | {s['time_per_problem_s']:.4f} |"
+            )
+    lines += [
+        "",
+        "The scenario files' own `optimal_length` is the 8-connected grid optimum; median octile ÷ any-angle "
+        "optimum per map: "
+        + ", ".join(f"{k} {v['octile_over_optimum_median']:.3f}" for k, v in report["optimality"].items())
+        + ".",
+        "",
+        "## What annealing adds over its initial path",
+        "",
+        "| map | initial ÷ optimum (median) | sa ÷ optimum (median) | sa ÷ initial (median) | kept the initial path |",
+        "|---|---|---|---|---|",
+    ]
+    for name, s in report["sa_vs_initial"].items():
+        lines.append(
+            f"| {name} | {s['initial_over_optimum_median']:.4f} | {s['sa_over_optimum_median']:.4f} | "
+            f"{s['sa_over_initial_median']:.4f} | {s['fell_back_to_initial']} |"
+        )
+    t1 = report["table1"]
+    lines += [
+        "",
+        "## The method's Table 1: path length vs iterations",
+        "",
+        f"{t1['problems']} problems of {TABLE1_MAP} with octile length 96-112 m; exact optimum mean "
+        f"{t1['optimum_mean_m']:.1f} m. Mean length of the successful paths (success count). `astar` and "
+        "`thetastar` do not iterate: the same at every budget. `apf` iterations are descent steps; `rrtstar` "
+        "iterations are OMPL planner iterations.",
+        "",
+        "| iterations | " + " | ".join(planners) + " |",
+        "|---|" + "---|" * len(planners),
+    ]
+    for iters, cells in t1["rows"].items():
+        lines.append(
+            f"| {iters} | "
+            + " | ".join(f"{cells[p]['mean_length_m']:.1f} m ({cells[p]['success']})" for p in planners)
+            + " |"
+        )
+    b = report["batching"]
+    lines += [
+        "",
+        "## Batching",
+        "",
+        f"`sa` on {b['problems']} problems of {b['map']}: one by one took {b['one_by_one_s']:.2f} s.",
+        "",
+        "| batch size | wall (s) | problems/s | speed-up vs one by one |",
+        "|---|---|---|---|",
+    ]
+    for size, s in b["rows"].items():
+        lines.append(
+            f"| {size} | {s['wall_s']:.2f} | {s['problems_per_s']:.2f} | {s['speedup_vs_one_by_one']:.2f}x |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def plot(report: dict[str, Any], planners: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    ax = axes[0]
+    maps = list(report["optimality"])
+    width = 0.8 / max(1, len(planners))
+    for k, planner in enumerate(planners):
+        vals = [report["optimality"][m][planner]["median_ratio"] for m in maps]
+        ax.bar(np.arange(len(maps)) + k * width, vals, width, label=planner)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xticks(
+        np.arange(len(maps)) + 0.4 - width / 2, [m.replace("warehouse", "wh") for m in maps], rotation=20
+    )
+    ax.set_ylim(0.98, None)
+    ax.set_ylabel("median length ÷ exact optimum")
+    ax.set_title("optimality (even-1, radius 0)")
+    ax.legend(fontsize=8)
+    ax = axes[1]
+    iters = [int(i) for i in report["table1"]["rows"]]
+    for planner in planners:
+        ax.plot(
+            iters,
+            [report["table1"]["rows"][str(i)][planner]["mean_length_m"] for i in iters],
+            "o-",
+            label=planner,
+        )
+    ax.axhline(report["table1"]["optimum_mean_m"], color="k", ls="--", lw=0.8, label="exact optimum")
+    ax.set_xlabel("iterations")
+    ax.set_ylabel("mean path length (m)")
+    ax.set_title("Table 1: length vs iterations")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    sizes = [int(s) for s in report["batching"]["rows"]]
+    ax.plot(sizes, [report["batching"]["rows"][str(s)]["speedup_vs_one_by_one"] for s in sizes], "o-")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("batch size")
+    ax.set_ylabel("speed-up vs one by one")
+    ax.set_title("sa batching")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,134 @@
+"""The method's neural-network collision penalty, batched on torch, with spatial culling.
+
+Penalty network of one convex obstacle k (method, three layers): input (x, y); one hidden sigmoid neuron
+per edge inequality a_e·x + b_e·y + c_e < 0 (inside), h_e = f(−(a_e·x + b_e·y + c_e)); an output neuron
+that ANDs them with threshold −(E_k − 0.5): Z^k = f_o(Σ_e h_e − (E_k − 0.5)); f(u) = 1 / (1 + e^(−u/T)).
+Z^k ≈ 1 inside the obstacle and ≈ 0 outside; the hidden temperature T (metres) sets how far the soft
+boundary reaches and is annealed from soft to sharp; the output neuron has its own fixed temperature.
+
+Culling: the obstacles are binned into square buckets; a point sees only the obstacles whose bounding
+box lies within `reach_m` of its bucket, padded to the most any bucket holds (Kp). The cost per point is
+O(Kp·E), independent of how many obstacles the map holds elsewhere.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from shared.geometry import ConvexPolygon
+
+# Temperature of the AND neuron (dimensionless); the hidden temperature is the annealed one. A point that
+# violates exactly one edge inequality (beside an obstacle, in line with it) still gets Z = f(−0.5) =
+# σ(−0.5/T_o), 4.5e-5 here; lower would sharpen the boundary beyond what the hidden temperature sets.
+OUTPUT_TEMPERATURE = 0.05
+
+
+class ObstacleField:
+    """Convex obstacles as padded half-plane tensors plus a bucket table for culling.
+
+    halfplanes: (K, E, 3) rows [a, b, c], unit normals, a·x + b·y + c < 0 inside; padded rows masked.
+    """
+
+    def __init__(
+        self,
+        polygons: Sequence[ConvexPolygon],
+        bounds: tuple[float, float, float, float],
+        *,
+        bucket_m: float,
+        reach_m: float,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.dtype = dtype
+        self.bucket_m = float(bucket_m)
+        self.reach_m = float(reach_m)
+        k = len(polygons)
+        e_max = max((len(p.vertices) for p in polygons), default=3)
+        hp = np.zeros((max(k, 1), e_max, 3))
+        hp[..., 2] = -1.0  # padded rows: 0·x + 0·y − 1 < 0, always "inside"; masked anyway
+        mask = np.zeros((max(k, 1), e_max), dtype=bool)
+        boxes = np.zeros((max(k, 1), 4))
+        for i, poly in enumerate(polygons):
+            rows = poly.halfplanes()
+            hp[i, : len(rows)] = rows
+            mask[i, : len(rows)] = True
+            boxes[i] = poly.bounds()
+        self.count = k
+        self.edges = e_max
+        self.halfplanes = torch.as_tensor(hp, dtype=dtype)
+        self.edge_mask = torch.as_tensor(mask)
+        self.n_edges = torch.as_tensor(mask.sum(1), dtype=dtype)
+        # bucket table
+        x0, y0, x1, y1 = bounds
+        self.x0 = x0 - reach_m
+        self.y0 = y0 - reach_m
+        self.nx = max(1, math.ceil((x1 - x0 + 2 * reach_m) / bucket_m))
+        self.ny = max(1, math.ceil((y1 - y0 + 2 * reach_m) / bucket_m))
+        lists: list[list[int]] = [[] for _ in range(self.nx * self.ny)]
+        for i in range(k):
+            bx0, by0, bx1, by1 = boxes[i]
+            c0 = int(np.clip(math.floor((bx0 - reach_m - self.x0) / bucket_m), 0, self.nx - 1))
+            c1 = int(np.clip(math.floor((bx1 + reach_m - self.x0) / bucket_m), 0, self.nx - 1))
+            r0 = int(np.clip(math.floor((by0 - reach_m - self.y0) / bucket_m), 0, self.ny - 1))
+            r1 = int(np.clip(math.floor((by1 + reach_m - self.y0) / bucket_m), 0, self.ny - 1))
+            for r in range(r0, r1 + 1):
+                base = r * self.nx
+                for c in range(c0, c1 + 1):
+                    lists[base + c].append(i)
+        self.per_point = max(1, max((len(v) for v in lists), default=1))
+        table = np.full((len(lists), self.per_point), -1, dtype=np.int64)
+        for b, ids in enumerate(lists):
+            table[b, : len(ids)] = ids
+        self.table = torch.as_tensor(table)
+
+    def nearby(self, points: torch.Tensor) -> torch.Tensor:
+        """(..., Kp) ids of the obstacles near each point of `points` (..., 2); −1 pads."""
+        c = torch.clamp(((points[..., 0] - self.x0) / self.bucket_m).floor().long(), 0, self.nx - 1)
+        r = torch.clamp(((points[..., 1] - self.y0) / self.bucket_m).floor().long(), 0, self.ny - 1)
+        return self.table[r * self.nx + c]
+
+    def penalty(
+        self, points: torch.Tensor, temperature_m: float, *, with_grad: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Σ_k Z^k at each point and its gradient.
+
+        points: (..., 2) metres. Returns Z: (...,) the summed penalty of the nearby obstacles, and
+        dZ/dp: (..., 2) (None unless with_grad). The gradient is analytic:
+        dZ/dp = Z(1 − Z)/T_o · Σ_e h_e(1 − h_e)·(−n_e)/T.
+        """
+        ids = self.nearby(points)  # (..., Kp)
+        valid = ids >= 0
+        safe = ids.clamp(min=0)
+        hp = self.halfplanes[safe]  # (..., Kp, E, 3)
+        emask = self.edge_mask[safe] & valid[..., None]  # (..., Kp, E)
+        x = points[..., 0, None, None]
+        y = points[..., 1, None, None]
+        u = hp[..., 0] * x + hp[..., 1] * y + hp[..., 2]  # (..., Kp, E), < 0 inside edge e
+        h = torch.sigmoid(-u / temperature_m)  # hidden layer
+        h = torch.where(emask, h, torch.ones_like(h))  # padded edges count as satisfied
+        # output (AND) neuron, threshold −(E_k − 0.5); padded edges add exactly 1 each, so use E_max
+        s = (h.sum(-1) - (self.edges - 0.5)) / OUTPUT_TEMPERATURE
+        z = torch.sigmoid(s) * valid
+        total = z.sum(-1)
+        if not with_grad:
+            return total, None
+        dh = torch.where(emask, h * (1 - h), torch.zeros_like(h)) / temperature_m  # d h / d(−u)
+        dz = (z * (1 - z) / OUTPUT_TEMPERATURE)[..., None]  # (..., Kp, 1)
+        gx = -(dz * dh * hp[..., 0]).sum((-1, -2))
+        gy = -(dz * dh * hp[..., 1]).sum((-1, -2))
+        return total, torch.stack([gx, gy], -1)
+
+    def inside_any(self, points: torch.Tensor, *, slack_m: float = 0.0) -> torch.Tensor:
+        """(...,) bool: the point lies more than `slack_m` deep inside a nearby obstacle (the hard test
+        behind the soft one)."""
+        ids = self.nearby(points)
+        valid = ids >= 0
+        safe = ids.clamp(min=0)
+        hp = self.halfplanes[safe]
+        emask = self.edge_mask[safe]
+        u = hp[..., 0] * points[..., 0, None, None] + hp[..., 1] * points[..., 1, None, None] + hp[..., 2]
+        inside = torch.where(emask, u < -slack_m, torch.ones_like(emask)).all(-1) & valid
+        return inside.any(-1)

@@ -1,0 +1,355 @@
+"""`sa`, the method's planner: simulated annealing over paths with the neural-network energy, on torch.
+
+Energy (8)-(9): F = δ·F_l + (1 − δ)·F_z with F_l = Σ L_i² over the M path points and F_z = Σ_i Σ_k Z_i^k,
+the penalty network's output for point i and obstacle k (`penalty.ObstacleField`), for the map's convex
+obstacles (merged rectangles of the grid, the extra polygons and circles) inflated by the robot radius
+plus a small margin. F_l is scaled by 1/ℓ² (ℓ = the straight-line distance / (M − 1)), which makes δ
+independent of the problem's size; this is the method's δ chosen per problem.
+
+Search: B problems × C chains × M points in one tensor program. Each iteration proposes a neighbouring
+path for every chain: a gradient step preconditioned by the inverse of the path's second-difference
+matrix A (the Hessian of F_l; CHOMP's covariant step) plus smooth Gaussian noise with covariance ∝ A⁻¹
+(STOMP's perturbation), accepts it with the Metropolis rule min(1, exp(−ΔF / T)), cools the acceptance
+temperature T and the sigmoid temperature (start soft, end sharp: at low temperature a point inside an
+obstacle sees a flat penalty and sticks), and keeps, per chain, the shortest path whose points are all
+outside the obstacles. The initial path comes from a coarse graph search (8-connected A* on the inflated
+grid), resampled to M points. Every returned path is validated segment by segment against the exact
+geometry; a segment that clips an obstacle between two free points is refined by wrapping it round the
+obstacle's corners, and a path that still fails comes back with ok = False.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any, ClassVar
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from edge_server.planning.base import (
+    PlanBudget,
+    PlanFailure,
+    PlanProblem,
+    PlanResult,
+    check_endpoints,
+    finish,
+    make_planner,
+    path_length,
+    register,
+)
+from edge_server.planning.gridsearch import grid_paths
+from edge_server.planning.penalty import ObstacleField
+from edge_server.planning.refine import refine_path
+from edge_server.planning.world import PlanningWorld
+
+log = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SAConfig:
+    """Tuning of the annealer. Lengths in cells are multiplied by the map resolution."""
+
+    chains: int = 4
+    initial: tuple[str, ...] = ("astar", "thetastar")  # graph searches giving the chains' initial paths
+    iterations: int = 300  # when the budget sets none
+    points: int = 0  # M; 0 = from the batch's longest initial path and `spacing_cells`
+    spacing_cells: float = 1.0
+    min_points: int = 12
+    max_points: int = 128
+    delta: float = 0.05  # δ of F = δ·F_l + (1 − δ)·F_z
+    step: float = 0.1  # initial preconditioned gradient step (1 = jump to the minimiser of F_l)
+    max_move_cells: float = 1.0  # cap of the gradient step per point and iteration
+    trust_sigmoids: float = 2.0  # ... and at most this many sigmoid temperatures
+    noise_gain: float = 0.3  # Langevin noise relative to the temperature's own scale
+    accept_t_start: float = 0.02  # Metropolis temperature, cooled geometrically (F_l/ℓ² ~ M − 1)
+    accept_t_end: float = 1e-4
+    sigmoid_t_start_cells: float = 0.5  # hidden-neuron temperature, cooled geometrically
+    sigmoid_t_end_cells: float = 0.01
+    margin_cells: float = 0.05  # extra inflation of the energy's obstacles beyond the robot radius
+    quench_fraction: float = 0.1  # the last iterations run without noise
+    subsamples: int = 3  # penalty samples inside each segment, besides its end points
+    bucket_cells: float = 2.0
+    reach_cells: float = 3.0
+    dtype: str = "float32"
+
+
+@register("sa")
+class SimulatedAnnealingPlanner:
+    """The method's planner; solves all problems of a call together."""
+
+    name: ClassVar[str] = "sa"
+
+    def __init__(self, config: SAConfig | None = None, **overrides: Any) -> None:
+        self.config = replace(config or SAConfig(), **overrides)
+        self._fields: dict[tuple[int, float], ObstacleField] = {}
+
+    def _field(self, world: PlanningWorld) -> ObstacleField:
+        cfg = self.config
+        res = world.resolution_m
+        key = (id(world), world.robot_radius_m)
+        if key not in self._fields:
+            # radius 0: the cells' rectangles grown by the margin stay rectangles (4 hidden neurons each);
+            # a radius rounds the corners, approximated by one chamfer per corner (8 neurons)
+            step = math.pi / 2 if world.robot_radius_m == 0 else math.pi / 4
+            polys = world.convex_obstacles(
+                inflate_m=world.robot_radius_m + cfg.margin_cells * res, corner_step_rad=step
+            )
+            self._fields = {
+                key: ObstacleField(
+                    polys,
+                    world.bounds,
+                    bucket_m=cfg.bucket_cells * res,
+                    reach_m=cfg.reach_cells * res + world.robot_radius_m,
+                    dtype=getattr(torch, cfg.dtype),
+                )
+            }
+        return self._fields[key]
+
+    def plan(
+        self,
+        world: PlanningWorld,
+        problems: Sequence[PlanProblem],
+        *,
+        budget: PlanBudget | None = None,
+        seed: int = 0,
+    ) -> list[PlanResult]:
+        budget = budget or PlanBudget()
+        t0 = time.perf_counter()
+        results: list[PlanResult | None] = [None] * len(problems)
+        todo = []
+        for i, problem in enumerate(problems):
+            bad = check_endpoints(world, problem)
+            if bad:
+                results[i] = PlanResult.failed(bad, time_s=time.perf_counter() - t0)
+            else:
+                todo.append(i)
+        initial = self._initial_paths(world, [problems[i] for i in todo])
+        solvable = [(i, paths) for i, paths in zip(todo, initial, strict=True) if paths]
+        for i, paths in zip(todo, initial, strict=True):
+            if not paths:
+                results[i] = PlanResult.failed(PlanFailure.NO_PATH, time_s=time.perf_counter() - t0)
+        if solvable:
+            best, iterations, stop = self._anneal(world, [paths for _, paths in solvable], budget, seed)
+            for j, (i, paths) in enumerate(solvable):
+                if stop is PlanFailure.CANCELLED:
+                    results[i] = PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
+                else:
+                    results[i] = self._finish(world, best[j], paths, t0=t0, iterations=iterations)
+        batch_s = time.perf_counter() - t0
+        out = []
+        for r in results:
+            assert r is not None
+            r.info.setdefault("batch_size", len(problems))
+            r.info.setdefault("batch_time_s", batch_s)
+            out.append(r)
+        return out
+
+    def _initial_paths(self, world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[list[FloatArray]]:
+        """Per problem, the initial paths of the configured graph searches on the inflated grid (valid
+        paths only, duplicates dropped); an empty list means no search connected start and goal."""
+        per_search: list[list[FloatArray | None]] = []
+        for name in self.config.initial:
+            if name == "astar":
+                per_search.append(list(grid_paths(world, problems)))
+            else:
+                found = make_planner(name).plan(world, problems)
+                per_search.append([r.waypoints if r.ok else None for r in found])
+        out: list[list[FloatArray]] = []
+        for i in range(len(problems)):
+            paths: list[FloatArray] = []
+            for found_paths in per_search:
+                p = found_paths[i]
+                if p is not None and not any(len(q) == len(p) and np.allclose(q, p) for q in paths):
+                    paths.append(p)
+            out.append(paths)
+        return out
+
+    # ---- the annealer --------------------------------------------------------------------------
+    def _anneal(
+        self, world: PlanningWorld, initial: list[list[FloatArray]], budget: PlanBudget, seed: int
+    ) -> tuple[list[FloatArray | None], int, PlanFailure]:
+        """Anneal B problems, chain j of a problem starting from its initial path j mod (its number of
+        initial paths); returns per problem the best feasible path (M, 2) or None."""
+        cfg = self.config
+        res = world.resolution_m
+        dtype = getattr(torch, cfg.dtype)
+        gen = torch.Generator().manual_seed(seed)
+        field = self._field(world)
+        longest = max(path_length(p) for paths in initial for p in paths)
+        m = cfg.points or int(
+            np.clip(math.ceil(longest / (cfg.spacing_cells * res)) + 1, cfg.min_points, cfg.max_points)
+        )
+        n = m - 2  # free interior points
+        b, c = len(initial), cfg.chains
+        starts = [[_resample(paths[j % len(paths)], m) for j in range(c)] for paths in initial]
+        x = torch.as_tensor(np.array(starts), dtype=dtype)  # (B, C, M, 2)
+        ends = x[:, :, [0, -1]].clone()
+        straight = torch.linalg.norm(x[:, 0, -1] - x[:, 0, 0], dim=-1).clamp(min=res)  # (B,)
+        seg_ref = straight / (m - 1)
+        delta_l = (cfg.delta / seg_ref**2)[:, None]  # (B, 1): δ scaled by 1/ℓ²
+        # second-difference matrix of the interior points; its inverse preconditions the steps
+        a = 2 * torch.eye(n, dtype=torch.float64) - torch.diag(torch.ones(n - 1, dtype=torch.float64), 1)
+        a = a - torch.diag(torch.ones(n - 1, dtype=torch.float64), -1)
+        p_inv = torch.linalg.inv(a)
+        chol = torch.linalg.cholesky(p_inv).to(dtype)
+        p_inv = p_inv.to(dtype)
+
+        iterations = cfg.iterations if budget.max_iterations is None else budget.max_iterations
+        deadline = budget.deadline(time.perf_counter())
+
+        # the penalty is evaluated at the path points and at `subsamples` points along each segment
+        # (weights w of the segment's two ends), so the energy also sees a chord clipping a corner
+        q = cfg.subsamples
+        tq = torch.arange(q + 1, dtype=dtype)[: q + 1] / (q + 1)  # 0 (the point itself), 1/(q+1), ...
+
+        def samples(xs: torch.Tensor) -> torch.Tensor:
+            """(B, C, M−1, q+1, 2): each segment's start and its q interior sample points."""
+            a, d = xs[:, :, :-1, None], (xs[:, :, 1:] - xs[:, :, :-1])[:, :, :, None]
+            return a + tq[:, None] * d
+
+        def energy(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            """F: (B, C) and dF/dx of the interior points, (B, C, n, 2), split into the length term's and
+            the penalty's parts."""
+            seg = xs[:, :, 1:] - xs[:, :, :-1]
+            f_l = (seg**2).sum((-1, -2))
+            z, gz = field.penalty(samples(xs), t_sig)  # (B, C, M−1, q+1), (..., 2)
+            assert gz is not None
+            z[:, :, 0, 0] = 0.0  # the start is fixed
+            f = delta_l * f_l + (1 - cfg.delta) * z.sum((-1, -2))
+            # a sample at a + t·(b − a) passes (1 − t) of its gradient to a and t to b
+            g_start = ((1 - tq)[:, None] * gz).sum(-2)  # (B, C, M−1, 2) onto each segment's start
+            g_end = (tq[:, None] * gz).sum(-2)  # onto each segment's end
+            gzp = g_start[:, :, 1:] + g_end[:, :, :-1]  # interior points
+            g_l = 2 * (seg[:, :, :-1] - seg[:, :, 1:])  # d Σ L² / d x_i = 2(2x_i − x_{i−1} − x_{i+1})
+            return f, delta_l[..., None, None] * g_l, (1 - cfg.delta) * gzp
+
+        t_s0, t_s1 = cfg.sigmoid_t_start_cells * res, cfg.sigmoid_t_end_cells * res
+        # a point counts as feasible within half the margin: the margin is a buffer against the chords
+        # between points, not part of the robot; exact validation comes after
+        slack = 0.5 * cfg.margin_cells * res
+        quench = int(cfg.quench_fraction * iterations)
+
+        def feasible_length(xs: torch.Tensor) -> torch.Tensor:
+            """(B, C) true length Σ L_i of each chain's path, inf where a point is inside an obstacle."""
+            feasible = ~field.inside_any(samples(xs), slack_m=slack).flatten(2).any(-1)
+            length = torch.linalg.norm(xs[:, :, 1:] - xs[:, :, :-1], dim=-1).sum(-1).double()
+            return torch.where(feasible, length, torch.full_like(length, math.inf))
+
+        self._last_energy = energy  # for tests: the energy and gradient of the last run
+        best = feasible_length(x)
+        best_x = x.clone()
+        f, g_len, g_pen = energy(x, t_s0)
+        eta = torch.full((b, c, 1, 1), cfg.step, dtype=dtype)  # per-chain step, adapted to acceptance
+        done = 0
+        stop = PlanFailure.NONE
+        for k in range(iterations):
+            if budget.cancelled():
+                stop = PlanFailure.CANCELLED
+                break
+            if deadline is not None and time.perf_counter() > deadline:
+                stop = PlanFailure.TIMEOUT
+                break
+            frac = k / max(1, iterations - 1)
+            t_sig = t_s0 * (t_s1 / t_s0) ** frac
+            t_acc = cfg.accept_t_start * (cfg.accept_t_end / cfg.accept_t_start) ** frac
+            if k >= iterations - quench:  # quench: no noise, downhill only, so every point settles where
+                t_acc = 0.0  # the penalty balances the pull of the path, just outside the boundary
+            if k:  # the temperature changed: re-evaluate the current paths on the new landscape
+                f, g_len, g_pen = energy(x, t_sig)
+            # preconditioned Langevin proposal: step along −A⁻¹∇F (scaled by the Hessian 2δ'A of F_l) plus
+            # noise with covariance 2·η·T·(2δ'A)⁻¹, so proposals are as wide as the temperature allows
+            scale = 1.0 / (2 * delta_l[..., None, None])
+            step = -eta * scale * torch.einsum("ij,bcjd->bcid", p_inv, g_len + g_pen)
+            # trust region: no point moves more than a few soft-boundary widths (else a sharp penalty's
+            # steep gradient overshoots and the proposal is always rejected); the whole step is scaled,
+            # which keeps it a descent direction
+            limit = min(cfg.max_move_cells * res, cfg.trust_sigmoids * t_sig)
+            longest = torch.linalg.norm(step, dim=-1).amax(-1)[..., None, None].clamp(min=1e-12)
+            step = step * torch.clamp(limit / longest, max=1.0)
+            z = torch.randn(b, c, n, 2, generator=gen, dtype=dtype)
+            noise = (
+                cfg.noise_gain * torch.sqrt(2 * eta * t_acc * scale) * torch.einsum("ij,bcjd->bcid", chol, z)
+            )
+            proposal = x.clone()
+            proposal[:, :, 1:-1] += step + noise
+            proposal[:, :, [0, -1]] = ends
+            f_new, g_len_new, g_pen_new = energy(proposal, t_sig)
+            # Metropolis: accept a worse path with probability exp(−ΔF / T)
+            if t_acc > 0:
+                accept = torch.rand(b, c, generator=gen, dtype=dtype) < torch.exp(-(f_new - f) / t_acc)
+            else:
+                accept = f_new <= f
+            if log.isEnabledFor(logging.DEBUG) and k % 25 == 0:
+                log.debug(
+                    "it %d T_sig %.3g T_acc %.3g accept %.2f |step| %.3g |noise| %.3g F %.4g dF %.3g",
+                    k,
+                    t_sig,
+                    t_acc,
+                    float(accept.float().mean()),
+                    float(step.norm(dim=-1).mean()),
+                    float(noise.norm(dim=-1).mean()),
+                    float(f.mean()),
+                    float((f_new - f).mean()),
+                )
+            # a chain whose proposals are rejected takes shorter steps, one whose proposals pass longer
+            eta = torch.where(accept[..., None, None], eta * 1.2, eta * 0.7).clamp(
+                cfg.step * 1e-3, cfg.step * 4
+            )
+            x = torch.where(accept[..., None, None], proposal, x)
+            f = torch.where(accept, f_new, f)
+            g_len = torch.where(accept[..., None, None], g_len_new, g_len)
+            g_pen = torch.where(accept[..., None, None], g_pen_new, g_pen)
+            # keep the shortest path with every point outside the obstacles
+            score = feasible_length(x)
+            better = score < best
+            best = torch.where(better, score, best)
+            best_x = torch.where(better[..., None, None], x, best_x)
+            done = k + 1
+        if stop is PlanFailure.CANCELLED:
+            return [None] * b, done, stop
+        pick = best.argmin(1)
+        chosen: list[FloatArray | None] = []
+        for j in range(b):
+            if math.isfinite(float(best[j, pick[j]])):
+                chosen.append(best_x[j, pick[j]].double().numpy())
+            else:
+                chosen.append(None)
+        return chosen, done, stop
+
+    def _finish(
+        self,
+        world: PlanningWorld,
+        annealed: FloatArray | None,
+        initial: list[FloatArray],
+        *,
+        t0: float,
+        iterations: int,
+    ) -> PlanResult:
+        """Refine and validate the annealed path; keep the best initial path instead where annealing made
+        nothing shorter (the initial paths are valid: they come from searches on the inflated grid)."""
+        info: dict[str, Any] = {"initial_length_m": min(path_length(p) for p in initial)}
+        candidates = []
+        if annealed is not None:
+            refined = refine_path(world, annealed)
+            if refined is not None:
+                candidates.append(("annealed", refined))
+        candidates += [("initial", p) for p in initial if world.path_valid(p)]
+        if not candidates:
+            return finish(world, annealed, t0=t0, iterations=iterations, **info)
+        source, path = min(candidates, key=lambda kv: path_length(kv[1]))
+        info["source"] = source
+        return finish(world, path, t0=t0, iterations=iterations, **info)
+
+
+def _resample(path: FloatArray, m: int) -> FloatArray:
+    """(m, 2) points equally spaced by arc length along the polyline `path` (P, 2)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    si = np.linspace(0.0, s[-1], m)
+    return np.stack([np.interp(si, s, path[:, 0]), np.interp(si, s, path[:, 1])], axis=1)

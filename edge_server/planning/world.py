@@ -1,0 +1,168 @@
+"""What every planner plans on: the map for one robot radius, with exact validation of points and segments.
+
+A `PlanningWorld` holds the occupancy grid (unknown cells blocked), extra convex obstacles (discovered
+by robots, not on the map), the robot radius, and derived views: the inflated grid that graph searches
+run on, the convex obstacles (merged rectangles of the grid plus the extra ones) that the energy of the
+SA planner is built from, and the exact validators every returned path must pass.
+
+Exactness: with radius 0 a segment is checked cell by cell against the grid (`validate.grid_segments_free`:
+it may touch obstacle boundaries but not enter a blocked cell or pass between two diagonally touching
+blocked cells); with a radius r > 0 its distance to every blocked cell and obstacle must be >= r
+(`validate.segments_clear_of_rects`, `validate.segments_clear_of_obstacles`). Outside the map counts as
+blocked.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from edge_server.planning import validate
+from shared.geometry import DEFAULT_CORNER_STEP_RAD, ConvexPolygon, Obstacle, decompose_rectangles
+from shared.maps.grid import OccupancyGrid
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class PlanningWorld:
+    """The map, as one robot of radius `robot_radius_m` must see it."""
+
+    def __init__(
+        self,
+        grid: OccupancyGrid,
+        *,
+        robot_radius_m: float = 0.0,
+        extra_obstacles: Sequence[Obstacle] = (),
+    ) -> None:
+        if not (math.isfinite(robot_radius_m) and robot_radius_m >= 0):
+            raise ValueError(f"robot_radius_m must be a finite number >= 0, got {robot_radius_m}")
+        self.grid = grid
+        self.robot_radius_m = float(robot_radius_m)
+        self.extra_obstacles: tuple[Obstacle, ...] = tuple(extra_obstacles)
+        self.blocked = grid.blocked(unknown_is_blocked=True)
+        self.resolution_m = grid.resolution_m
+        self.origin = np.array([grid.origin_x_m, grid.origin_y_m])
+        w, h = grid.size_m
+        self.bounds = (grid.origin_x_m, grid.origin_y_m, grid.origin_x_m + w, grid.origin_y_m + h)
+
+    # ---- derived views -------------------------------------------------------------------------
+    @functools.cached_property
+    def rects_m(self) -> FloatArray:
+        """(R, 4) the blocked cells as disjoint rectangles [x0, y0, x1, y1] in metres."""
+        rects = decompose_rectangles(self.blocked)
+        if not rects:
+            return np.zeros((0, 4))
+        r = np.asarray(rects, dtype=float)  # (col0, row0, col1, row1), half-open
+        res = self.resolution_m
+        ox, oy = self.origin
+        return np.stack([ox + r[:, 0] * res, oy + r[:, 1] * res, ox + r[:, 2] * res, oy + r[:, 3] * res], 1)
+
+    @functools.cached_property
+    def search_blocked(self) -> npt.NDArray[np.bool_]:
+        """(H, W) cells a graph search must avoid: blocked, or (radius > 0) a centre nearer than the radius
+        to a blocked cell, conservatively (centre-to-centre distance minus half a cell diagonal), plus
+        cells whose centre is not free of the extra obstacles.
+        """
+        out = self.blocked.copy()
+        if self.robot_radius_m > 0 and self.blocked.any():
+            d_centre = ndimage.distance_transform_edt(~self.blocked) * self.resolution_m
+            out |= d_centre < self.robot_radius_m + self.resolution_m * math.sqrt(0.5)
+        if self.extra_obstacles:
+            centres = self.cell_centres().reshape(-1, 2)
+            free = validate.points_clear_of_obstacles(self.extra_obstacles, centres, self.robot_radius_m)
+            out |= ~free.reshape(self.blocked.shape)
+        return out
+
+    def cell_centres(self) -> FloatArray:
+        """(H, W, 2) the centre of every cell in metres."""
+        h, w = self.blocked.shape
+        cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+        centres: FloatArray = (
+            np.stack([cols, rows], -1).astype(float) * self.resolution_m + self.origin + self.resolution_m / 2
+        )
+        return centres
+
+    def convex_obstacles(
+        self, inflate_m: float = 0.0, *, corner_step_rad: float = DEFAULT_CORNER_STEP_RAD
+    ) -> list[ConvexPolygon]:
+        """The grid's rectangles and the extra obstacles as convex polygons, each inflated by `inflate_m`
+        (conservatively: the polygons contain the Minkowski sums with the disc; each corner's arc becomes
+        tangent segments of at most `corner_step_rad`, so π/2 keeps a rectangle a rectangle)."""
+        polys: list[ConvexPolygon] = [ConvexPolygon.rectangle(*r) for r in self.rects_m]
+        for ob in self.extra_obstacles:
+            polys.append(ob if isinstance(ob, ConvexPolygon) else ob.as_polygon(16))
+        if inflate_m > 0:
+            polys = [p.inflated(inflate_m, max_corner_step_rad=corner_step_rad) for p in polys]
+        return polys
+
+    # ---- cells ---------------------------------------------------------------------------------
+    def cell_of(self, xy: npt.ArrayLike) -> tuple[int, int]:
+        """(col, row) of the cell holding the point (may lie outside the grid)."""
+        c = self.grid.world_to_cell(xy)[0]
+        return int(c[0]), int(c[1])
+
+    def cell_centre(self, col: int, row: int) -> tuple[float, float]:
+        x, y = self.grid.cell_center([[col, row]])[0]
+        return float(x), float(y)
+
+    # ---- exact validation ----------------------------------------------------------------------
+    def in_bounds(self, points: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """(N,) the points lie in the map, at least the robot radius inside its border."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        r = self.robot_radius_m
+        x0, y0, x1, y1 = self.bounds
+        return (p[:, 0] >= x0 + r) & (p[:, 0] <= x1 - r) & (p[:, 1] >= y0 + r) & (p[:, 1] <= y1 - r)
+
+    def points_free(self, points: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """(N,) a robot centred at each point is collision-free (it may touch obstacle boundaries)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        ok: npt.NDArray[np.bool_] = self.in_bounds(p) & np.all(np.isfinite(p), axis=1)
+        if not ok.any():
+            return ok
+        if self.robot_radius_m == 0:
+            ok[ok] = validate.grid_points_free(self.blocked, p[ok], self.resolution_m, self.origin)
+        else:
+            ok[ok] = validate.points_clear_of_rects(self.rects_m, p[ok], self.robot_radius_m)
+        if self.extra_obstacles and ok.any():
+            ok[ok] = validate.points_clear_of_obstacles(self.extra_obstacles, p[ok], self.robot_radius_m)
+        return ok
+
+    def point_free(self, point: npt.ArrayLike) -> bool:
+        return bool(self.points_free(point)[0])
+
+    def segments_free(self, starts: npt.ArrayLike, ends: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """(S,) each segment is collision-free for the robot, checked exactly (see the module docstring)."""
+        a = np.asarray(starts, dtype=float).reshape(-1, 2)
+        b = np.asarray(ends, dtype=float).reshape(-1, 2)
+        ok: npt.NDArray[np.bool_] = self.points_free(a) & self.points_free(b)
+        if not ok.any():
+            return ok
+        if self.robot_radius_m == 0:
+            ok[ok] = validate.grid_segments_free(self.blocked, a[ok], b[ok], self.resolution_m, self.origin)
+        else:
+            ok[ok] = validate.segments_clear_of_rects(self.rects_m, a[ok], b[ok], self.robot_radius_m)
+        if self.extra_obstacles and ok.any():
+            ok[ok] = validate.segments_clear_of_obstacles(
+                self.extra_obstacles, a[ok], b[ok], self.robot_radius_m
+            )
+        return ok
+
+    def path_valid(self, waypoints: npt.ArrayLike) -> bool:
+        """The polyline (P, 2) is collision-free segment by segment (and has finite points)."""
+        w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+        if len(w) == 0 or not np.all(np.isfinite(w)):
+            return False
+        if len(w) == 1:
+            return bool(self.points_free(w)[0])
+        return bool(np.all(self.segments_free(w[:-1], w[1:])))
+
+    def first_invalid_segment(self, waypoints: npt.ArrayLike) -> int | None:
+        """Index i of the first segment (w[i], w[i+1]) that fails validation, or None."""
+        w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+        bad = np.flatnonzero(~self.segments_free(w[:-1], w[1:]))
+        return int(bad[0]) if len(bad) else None

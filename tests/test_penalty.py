@@ -1,0 +1,117 @@
+"""The penalty network: output and gradient against hand-computed values and finite differences."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from edge_server.planning.penalty import OUTPUT_TEMPERATURE, ObstacleField
+from shared.geometry import Circle, ConvexPolygon
+
+SQUARE = ConvexPolygon.rectangle(0.0, 0.0, 1.0, 1.0)
+
+
+def field(polys: list[ConvexPolygon], *, reach: float = 2.0) -> ObstacleField:
+    return ObstacleField(polys, (-5.0, -5.0, 5.0, 5.0), bucket_m=1.0, reach_m=reach, dtype=torch.float64)
+
+
+def sig(u: float) -> float:
+    return 1.0 / (1.0 + math.exp(-u))
+
+
+def hand_z(x: float, y: float, t: float) -> float:
+    """The method's network for the unit square, written out neuron by neuron."""
+    # edge inequalities of [0,1]²: −x < 0, x − 1 < 0, −y < 0, y − 1 < 0
+    u = [-x, x - 1.0, -y, y - 1.0]
+    hidden = [sig(-ui / t) for ui in u]
+    return sig((sum(hidden) - (4 - 0.5)) / OUTPUT_TEMPERATURE)
+
+
+def test_centre_of_the_square_by_hand() -> None:
+    # centre: every edge is 0.5 away, h = σ(0.5/0.1) = 0.993307, Σh = 3.973229, Z = σ(4.73229/1) ...
+    h = 1 / (1 + math.exp(-5.0))
+    z_expected = 1 / (1 + math.exp(-(4 * h - 3.5) / OUTPUT_TEMPERATURE))
+    z, _ = field([SQUARE]).penalty(torch.tensor([[0.5, 0.5]], dtype=torch.float64), 0.1)
+    assert float(z[0]) == pytest.approx(z_expected, rel=1e-12)
+    assert z_expected > 0.99
+
+
+@pytest.mark.parametrize(
+    "xy", [(0.5, 0.5), (0.05, 0.5), (-0.05, 0.5), (1.02, 1.03), (-0.3, 0.2), (0.9, -0.01)]
+)
+@pytest.mark.parametrize("t", [0.5, 0.1, 0.02])
+def test_output_matches_the_neuron_by_neuron_network(xy: tuple[float, float], t: float) -> None:
+    z, _ = field([SQUARE]).penalty(torch.tensor([xy], dtype=torch.float64), t)
+    assert float(z[0]) == pytest.approx(hand_z(*xy, t), rel=1e-10, abs=1e-14)
+
+
+def test_inside_is_one_outside_is_zero_at_low_temperature() -> None:
+    f = field([SQUARE])
+    pts = torch.tensor([[0.5, 0.5], [0.2, 0.8], [1.5, 0.5], [-0.5, -0.5], [3.0, 3.0]], dtype=torch.float64)
+    z, _ = f.penalty(pts, 0.01)
+    assert z[:2].min() > 0.99
+    assert z[2:].max() < 0.01
+    assert f.inside_any(pts).tolist() == [True, True, False, False, False]
+
+
+def test_gradient_matches_finite_differences() -> None:
+    f = field([SQUARE, ConvexPolygon([[2, 2], [3, 2], [2.5, 3]]), Circle(-2.0, 1.0, 0.7).as_polygon(12)])
+    rng = np.random.default_rng(0)
+    pts = torch.tensor(rng.uniform(-3.5, 3.5, size=(300, 2)), dtype=torch.float64)
+    for t in (0.3, 0.05):
+        _, g = f.penalty(pts, t)
+        assert g is not None
+        eps = 1e-6
+        for d in range(2):
+            dp = torch.zeros_like(pts)
+            dp[:, d] = eps
+            zp, _ = f.penalty(pts + dp, t, with_grad=False)
+            zm, _ = f.penalty(pts - dp, t, with_grad=False)
+            fd = (zp - zm) / (2 * eps)
+            assert torch.allclose(g[:, d], fd, rtol=1e-5, atol=1e-6)
+
+
+def test_gradient_points_out_of_the_obstacle() -> None:
+    _, g = field([SQUARE]).penalty(torch.tensor([[0.05, 0.5], [0.5, 0.97]], dtype=torch.float64), 0.1)
+    assert g is not None
+    assert g[0, 0] > 0  # moving +x (deeper in) raises Z: descent goes −x, out through the near edge
+    assert g[1, 1] < 0
+
+
+def test_culling_keeps_far_obstacles_out_and_cost_bounded() -> None:
+    # 400 unit boxes spread over a big map; a point sees only those within reach of its bucket
+    boxes = [
+        ConvexPolygon.rectangle(i * 3.0, j * 3.0, i * 3.0 + 1, j * 3.0 + 1)
+        for i in range(20)
+        for j in range(20)
+    ]
+    f = ObstacleField(boxes, (0.0, 0.0, 60.0, 60.0), bucket_m=2.0, reach_m=2.0, dtype=torch.float64)
+    assert f.per_point <= 9  # bounded by the neighbourhood, not by the 400 obstacles
+    ids = f.nearby(torch.tensor([[30.5, 30.5]], dtype=torch.float64))[0]
+    near = {int(i) for i in ids if i >= 0}
+    assert 10 * 20 + 10 in near  # the box at (30, 30)
+    assert all(abs(boxes[i].bounds()[0] - 30) <= 6 for i in near)
+    # culled and brute-force penalties agree up to what the far obstacles add: a far obstacle in line
+    # with the point violates one edge inequality and adds at most σ(−0.5/T_o) (the AND neuron's floor)
+    full = ObstacleField(boxes, (0.0, 0.0, 60.0, 60.0), bucket_m=100.0, reach_m=100.0, dtype=torch.float64)
+    pts = torch.tensor(np.random.default_rng(1).uniform(0, 60, size=(200, 2)), dtype=torch.float64)
+    z_culled, _ = f.penalty(pts, 0.05, with_grad=False)
+    z_full, _ = full.penalty(pts, 0.05, with_grad=False)
+    floor = 1 / (1 + math.exp(0.5 / OUTPUT_TEMPERATURE))
+    in_line = 2 * 20  # a point is in line with at most one row and one column of boxes
+    assert torch.all((z_full - z_culled).abs() <= in_line * floor * 1.01)
+    assert torch.all(z_full >= z_culled - 1e-12)
+
+
+def test_padded_edges_do_not_change_the_output() -> None:
+    tri = ConvexPolygon([[0, 0], [1, 0], [0, 1]])
+    alone = field([tri])
+    mixed = field([tri, ConvexPolygon([[3, 3], [4, 3], [4.5, 3.5], [4, 4], [3, 4], [2.8, 3.5]])])
+    pts = torch.tensor([[0.2, 0.2], [0.6, 0.6], [-0.1, 0.3]], dtype=torch.float64)
+    for t in (0.5, 0.05):
+        a, _ = alone.penalty(pts, t)
+        b, _ = mixed.penalty(pts, t)
+        assert torch.allclose(a, b, atol=1e-12)

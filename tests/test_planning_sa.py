@@ -1,0 +1,156 @@
+"""The `sa` planner: validity, quality against the exact optimum, batching, budgets and determinism."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge_server.planning import PlanBudget, PlanFailure, PlanningWorld, PlanProblem, make_planner
+from edge_server.planning.refine import refine_path
+from shared.geometry import Circle
+from shared.maps.grid import OccupancyGrid
+
+MAPS = Path(__file__).resolve().parents[1].parent / "shared" / "maps" / "movingai"
+
+
+def grid_from(rows: list[str]) -> OccupancyGrid:
+    """Rows as in a MovingAI file ('.' free, '@' blocked), row 0 first (y grows with the row)."""
+    occ = np.array([[100 if ch == "@" else 0 for ch in row] for row in rows], dtype=np.int8)
+    return OccupancyGrid(occ)
+
+
+BOX = grid_from(
+    ["..........", "..........", "....@@....", "....@@....", "....@@....", "..........", ".........."]
+)
+
+
+def test_goes_round_a_box_nearly_optimally() -> None:
+    world = PlanningWorld(BOX)
+    problem = PlanProblem((1.5, 3.5), (8.5, 3.5))
+    exact = make_planner("visibility").plan(world, [problem])[0]
+    result = make_planner("sa").plan(world, [problem], seed=1)[0]
+    assert result.ok and world.path_valid(result.waypoints)
+    assert result.length_m == pytest.approx(
+        float(np.sum(np.linalg.norm(np.diff(result.waypoints, axis=0), axis=1)))
+    )
+    assert exact.length_m <= result.length_m <= 1.02 * exact.length_m
+    assert result.waypoints[0].tolist() == [1.5, 3.5] and result.waypoints[-1].tolist() == [8.5, 3.5]
+    assert result.length_m < result.info["initial_length_m"]  # annealing shortened the graph-search path
+
+
+def test_radius_keeps_clearance_from_a_circle_obstacle() -> None:
+    free = OccupancyGrid(np.zeros((10, 12), dtype=np.int8))
+    world = PlanningWorld(free, robot_radius_m=0.3, extra_obstacles=[Circle(6.0, 5.0, 1.5)])
+    result = make_planner("sa").plan(world, [PlanProblem((1.0, 5.0), (11.0, 5.2))])[0]
+    assert result.ok
+    dense = np.concatenate(
+        [np.linspace(a, b, 50) for a, b in zip(result.waypoints[:-1], result.waypoints[1:], strict=True)]
+    )
+    assert np.min(np.linalg.norm(dense - [6.0, 5.0], axis=1)) >= 1.5 + 0.3 - 1e-6
+
+
+def test_deterministic_for_a_seed() -> None:
+    world = PlanningWorld(BOX)
+    problems = [PlanProblem((1.5, 3.5), (8.5, 3.5)), PlanProblem((0.5, 0.5), (9.5, 6.5))]
+    a = make_planner("sa").plan(world, problems, seed=7)
+    b = make_planner("sa").plan(world, problems, seed=7)
+    for ra, rb in zip(a, b, strict=True):
+        assert np.array_equal(ra.waypoints, rb.waypoints)
+
+
+def test_failures_are_typed() -> None:
+    walled = grid_from(["..@..", "..@..", "..@.."])
+    world = PlanningWorld(walled)
+    sa = make_planner("sa")
+    no_path, start_blocked, goal_off_map = sa.plan(
+        world,
+        [
+            PlanProblem((0.5, 0.5), (4.5, 0.5)),
+            PlanProblem((2.5, 1.5), (0.5, 0.5)),
+            PlanProblem((0.5, 0.5), (9.0, 9.0)),
+        ],
+    )
+    assert (no_path.ok, no_path.failure) == (False, PlanFailure.NO_PATH)
+    assert start_blocked.failure == PlanFailure.START_BLOCKED
+    assert goal_off_map.failure == PlanFailure.GOAL_BLOCKED
+    assert no_path.waypoints.shape == (0, 2) and math.isinf(no_path.length_m)
+
+
+def test_cancel_and_budgets() -> None:
+    world = PlanningWorld(BOX)
+    problem = PlanProblem((1.5, 3.5), (8.5, 3.5))
+    sa = make_planner("sa")
+    cancelled = sa.plan(world, [problem], budget=PlanBudget(cancel=lambda: True))[0]
+    assert cancelled.failure == PlanFailure.CANCELLED
+    few = sa.plan(world, [problem], budget=PlanBudget(max_iterations=7))[0]
+    assert few.ok and few.iterations == 7
+    timed = sa.plan(world, [problem], budget=PlanBudget(time_budget_s=0.0))[0]
+    assert timed.ok and timed.iterations == 0  # no time to anneal: the valid initial path comes back
+    assert timed.info["source"] == "initial"
+
+
+def test_refine_wraps_a_clipped_corner_and_never_passes_an_invalid_path() -> None:
+    world = PlanningWorld(BOX)
+    clipping = np.array([[1.5, 3.5], [8.5, 3.5]])  # straight through the box
+    assert not world.path_valid(clipping)
+    fixed = refine_path(world, clipping)
+    assert fixed is not None and world.path_valid(fixed)
+    assert len(fixed) > 2
+    inside = np.array([[1.5, 3.5], [4.5, 3.5], [8.5, 3.5]])  # a waypoint inside the box is dropped first
+    again = refine_path(world, inside)
+    assert again is not None and world.path_valid(again)
+
+
+def test_batch_gives_valid_paths_for_every_problem() -> None:
+    world = PlanningWorld(BOX)
+    rng = np.random.default_rng(3)
+    free = [tuple(c) for c in np.argwhere(~world.blocked)[:, ::-1] + 0.5]
+    pairs = [(free[i], free[j]) for i, j in rng.integers(0, len(free), size=(12, 2)) if i != j]
+    results = make_planner("sa").plan(world, [PlanProblem(a, b) for a, b in pairs])
+    exact = make_planner("visibility").plan(world, [PlanProblem(a, b) for a, b in pairs])
+    for r, e in zip(results, exact, strict=True):
+        assert r.ok and world.path_valid(r.waypoints)
+        assert e.length_m - 1e-9 <= r.length_m <= 1.05 * e.length_m
+        assert r.info["batch_size"] == len(pairs)
+
+
+@pytest.mark.skipif(not (MAPS / "random-32-32-10.map").exists(), reason="reference maps not found")
+def test_quality_on_a_movingai_sample() -> None:
+    from shared.maps import load_movingai_map, load_movingai_scen
+
+    world = PlanningWorld(load_movingai_map(MAPS / "random-32-32-10.map"))
+    scen = load_movingai_scen(MAPS / "random-32-32-10-even-1.scen")[::9]
+    problems = [PlanProblem(s.start_xy, s.goal_xy) for s in scen]
+    sa = make_planner("sa").plan(world, problems)
+    exact = make_planner("visibility").plan(world, problems)
+    ratios = [r.length_m / e.length_m for r, e in zip(sa, exact, strict=True)]
+    assert all(r.ok for r in sa)
+    assert all(r >= 1 - 1e-9 for r in ratios)
+    assert float(np.median(ratios)) <= 1.02
+    # never longer than the 8-connected grid optimum the scenario file gives
+    assert all(r.length_m <= s.optimal_length + 1e-6 for r, s in zip(sa, scen, strict=True))
+
+
+def test_energy_gradient_matches_finite_differences() -> None:
+    import torch
+
+    world = PlanningWorld(BOX)
+    sa = make_planner("sa", points=12, chains=1, dtype="float64")
+    sa.plan(world, [PlanProblem((1.5, 3.5), (8.5, 3.5))], budget=PlanBudget(max_iterations=1))
+    energy = sa._last_energy  # type: ignore[attr-defined]
+    x = torch.stack([torch.linspace(1.5, 8.5, 12), 3.5 + 1.2 * torch.sin(torch.linspace(0, 3.14, 12))], -1)
+    x = x.to(torch.float64)[None, None]
+    for t_sig in (0.3, 0.05):
+        _, g_len, g_pen = energy(x, t_sig)
+        grad = (g_len + g_pen)[0, 0]
+        eps = 1e-6
+        for i in range(10):
+            for d in range(2):
+                xp, xm = x.clone(), x.clone()
+                xp[0, 0, i + 1, d] += eps
+                xm[0, 0, i + 1, d] -= eps
+                fd = (energy(xp, t_sig)[0] - energy(xm, t_sig)[0]) / (2 * eps)
+                assert float(grad[i, d]) == pytest.approx(float(fd), rel=1e-5, abs=1e-7)
