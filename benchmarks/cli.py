@@ -62,7 +62,9 @@ def _plan_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--planners", default="sa,astar,thetastar,apf,rrtstar", help="planners to compare")
-    p.add_argument("--slow-planners", default="apf,rrtstar", help="planners run on a sample of each map")
+    p.add_argument(
+        "--slow-planners", default="thetastar,apf,rrtstar", help="planners run on a sample of each map"
+    )
     p.add_argument("--slow-sample", type=_positive_int, default=40, help="problems per map for slow planners")
     p.add_argument("--limit", type=_positive_int, default=None, help="problems per map (default: all)")
     p.add_argument("--batch", type=_positive_int, default=32, help="sa batch size for the optimality runs")
@@ -70,7 +72,6 @@ def _plan_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--table1-problems", type=_positive_int, default=10)
     p.add_argument("--batch-sizes", type=_int_list, default=[1, 8, 32, 64])
     p.add_argument("--rrt-time-s", type=float, default=1.0, help="rrtstar time budget per problem")
-    p.set_defaults(command_line="")
 
 
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.

@@ -14,6 +14,7 @@ import json
 import logging
 import math
 import platform
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -220,7 +221,7 @@ def render_markdown(report: dict[str, Any], planners: list[str], args: argparse.
     lines = [
         "# Planning benchmark",
         "",
-        f"Made by `edgefleet bench plan {args.command_line}` (`make bench`) on {report['machine']['platform']}, "
+        f"Made by `edgefleet bench plan {' '.join(sys.argv[3:])}` on {report['machine']['platform']}, "
         f"Python {report['machine']['python']}, torch {report['machine']['torch']}. Maps: MovingAI MAPF "
         "benchmarks (Stern et al., SoCS 2019, ODC-By), from `../shared/maps/`. Radius 0, geometry convention of "
         "`../shared/maps/README.md`; the optimum is the exact any-angle shortest path (`visibility`).",

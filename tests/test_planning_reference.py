@@ -120,7 +120,9 @@ def test_budget_and_cancel() -> None:
     problem = [PlanProblem((5.5, 0.5), (5.5, 10.5))]
     for name in ("visibility", "thetastar"):
         r = make_planner(name).plan(world, problem, budget=PlanBudget(max_iterations=1))[0]
-        assert r.failure == PlanFailure.TIMEOUT or r.ok  # budgets are polled every few expansions
+        assert r.failure == PlanFailure.TIMEOUT
+        r = make_planner(name).plan(world, problem, budget=PlanBudget(time_budget_s=0.0))[0]
+        assert r.failure == PlanFailure.TIMEOUT
         r = make_planner(name).plan(world, problem, budget=PlanBudget(cancel=lambda: True))[0]
         assert r.failure == PlanFailure.CANCELLED
     assert make_planner("astar").plan(world, problem, budget=PlanBudget(cancel=lambda: True))[0].failure == (

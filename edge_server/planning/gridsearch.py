@@ -211,6 +211,17 @@ class AStarPlanner:
         return results
 
 
+def _over_budget(budget: PlanBudget, deadline: float | None, expanded: int) -> PlanFailure | None:
+    """CANCELLED, TIMEOUT (wall time or `max_iterations` expansions), or None to go on."""
+    if budget.cancelled():
+        return PlanFailure.CANCELLED
+    if deadline is not None and time.perf_counter() > deadline:
+        return PlanFailure.TIMEOUT
+    if budget.max_iterations is not None and expanded >= budget.max_iterations:
+        return PlanFailure.TIMEOUT
+    return None
+
+
 def _centre_segment_test(world: PlanningWorld) -> SegmentTest:
     """The exact segment test between centres of free search cells, which are free points (so their own
     test is skipped): the radius-0 grid rule, or the clearance to the rectangles and extra obstacles."""
@@ -275,13 +286,10 @@ class ThetaStarPlanner(SequentialPlanner):
                 break
             closed[u] = True
             expanded += 1
-            if expanded % _DEADLINE_EVERY == 0:
-                if budget.cancelled():
-                    return PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
-                if deadline is not None and time.perf_counter() > deadline:
-                    return PlanResult.failed(PlanFailure.TIMEOUT, time_s=time.perf_counter() - t0)
-                if budget.max_iterations is not None and expanded >= budget.max_iterations:
-                    return PlanResult.failed(PlanFailure.TIMEOUT, time_s=time.perf_counter() - t0)
+            if expanded % _DEADLINE_EVERY == 1:  # from the first expansion on
+                stop = _over_budget(budget, deadline, expanded)
+                if stop:
+                    return PlanResult.failed(stop, time_s=time.perf_counter() - t0, iterations=expanded)
             nb = indices[indptr[u] : indptr[u + 1]]
             step = data[indptr[u] : indptr[u + 1]]
             open_ = ~closed[nb]

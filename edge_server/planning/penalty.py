@@ -25,6 +25,7 @@ from shared.geometry import ConvexPolygon
 # violates exactly one edge inequality (beside an obstacle, in line with it) still gets Z = f(−0.5) =
 # σ(−0.5/T_o), 4.5e-5 here; lower would sharpen the boundary beyond what the hidden temperature sets.
 OUTPUT_TEMPERATURE = 0.05
+_BIG = 1e4  # metres: a half-plane row this far off is exactly satisfied (or violated) by every point
 
 
 class ObstacleField:
@@ -47,20 +48,20 @@ class ObstacleField:
         self.reach_m = float(reach_m)
         k = len(polygons)
         e_max = max((len(p.vertices) for p in polygons), default=3)
-        hp = np.zeros((max(k, 1), e_max, 3))
-        hp[..., 2] = -1.0  # padded rows: 0·x + 0·y − 1 < 0, always "inside"; masked anyway
-        mask = np.zeros((max(k, 1), e_max), dtype=bool)
+        # Row k is a dummy obstacle that no point is inside (every row 0·x + 0·y + BIG < 0 fails, so Z = 0
+        # exactly); the buckets pad with it. A polygon's unused rows are 0·x + 0·y − BIG < 0, always true
+        # (h = 1 exactly). Both have h(1 − h) = 0: no gradient, and no masks in the hot loop.
+        hp = np.zeros((k + 1, e_max, 3))
+        hp[:, :, 2] = -_BIG
+        hp[k, :, 2] = _BIG
         boxes = np.zeros((max(k, 1), 4))
         for i, poly in enumerate(polygons):
             rows = poly.halfplanes()
             hp[i, : len(rows)] = rows
-            mask[i, : len(rows)] = True
             boxes[i] = poly.bounds()
         self.count = k
         self.edges = e_max
         self.halfplanes = torch.as_tensor(hp, dtype=dtype)
-        self.edge_mask = torch.as_tensor(mask)
-        self.n_edges = torch.as_tensor(mask.sum(1), dtype=dtype)
         # bucket table
         x0, y0, x1, y1 = bounds
         self.x0 = x0 - reach_m
@@ -79,13 +80,13 @@ class ObstacleField:
                 for c in range(c0, c1 + 1):
                     lists[base + c].append(i)
         self.per_point = max(1, max((len(v) for v in lists), default=1))
-        table = np.full((len(lists), self.per_point), -1, dtype=np.int64)
+        table = np.full((len(lists), self.per_point), k, dtype=np.int64)
         for b, ids in enumerate(lists):
             table[b, : len(ids)] = ids
         self.table = torch.as_tensor(table)
 
     def nearby(self, points: torch.Tensor) -> torch.Tensor:
-        """(..., Kp) ids of the obstacles near each point of `points` (..., 2); −1 pads."""
+        """(..., Kp) ids of the obstacles near each point of `points` (..., 2); `count` (the dummy) pads."""
         c = torch.clamp(((points[..., 0] - self.x0) / self.bucket_m).floor().long(), 0, self.nx - 1)
         r = torch.clamp(((points[..., 1] - self.y0) / self.bucket_m).floor().long(), 0, self.ny - 1)
         return self.table[r * self.nx + c]
@@ -99,36 +100,35 @@ class ObstacleField:
         dZ/dp: (..., 2) (None unless with_grad). The gradient is analytic:
         dZ/dp = Z(1 − Z)/T_o · Σ_e h_e(1 − h_e)·(−n_e)/T.
         """
-        ids = self.nearby(points)  # (..., Kp)
-        valid = ids >= 0
-        safe = ids.clamp(min=0)
-        hp = self.halfplanes[safe]  # (..., Kp, E, 3)
-        emask = self.edge_mask[safe] & valid[..., None]  # (..., Kp, E)
+        z, g, _ = self.evaluate(points, temperature_m, with_grad=with_grad)
+        return z, g
+
+    def evaluate(
+        self, points: torch.Tensor, temperature_m: float, *, with_grad: bool = True, slack_m: float = 0.0
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """`penalty`, plus the hard test of `inside_any` from the same half-plane values (one gather)."""
+        hp = self.halfplanes[self.nearby(points)]  # (..., Kp, E, 3)
         x = points[..., 0, None, None]
         y = points[..., 1, None, None]
         u = hp[..., 0] * x + hp[..., 1] * y + hp[..., 2]  # (..., Kp, E), < 0 inside edge e
+        inside = (u < -slack_m).all(-1).any(-1)
         h = torch.sigmoid(-u / temperature_m)  # hidden layer
-        h = torch.where(emask, h, torch.ones_like(h))  # padded edges count as satisfied
-        # output (AND) neuron, threshold −(E_k − 0.5); padded edges add exactly 1 each, so use E_max
+        # output (AND) neuron, threshold −(E_k − 0.5); unused rows add exactly 1 each, so use E_max
         s = (h.sum(-1) - (self.edges - 0.5)) / OUTPUT_TEMPERATURE
-        z = torch.sigmoid(s) * valid
+        z = torch.sigmoid(s)
         total = z.sum(-1)
         if not with_grad:
-            return total, None
-        dh = torch.where(emask, h * (1 - h), torch.zeros_like(h)) / temperature_m  # d h / d(−u)
+            return total, None, inside
+        dh = h * (1 - h) / temperature_m  # d h / d(−u)
         dz = (z * (1 - z) / OUTPUT_TEMPERATURE)[..., None]  # (..., Kp, 1)
-        gx = -(dz * dh * hp[..., 0]).sum((-1, -2))
-        gy = -(dz * dh * hp[..., 1]).sum((-1, -2))
-        return total, torch.stack([gx, gy], -1)
+        w = dz * dh
+        gx = -(w * hp[..., 0]).sum((-1, -2))
+        gy = -(w * hp[..., 1]).sum((-1, -2))
+        return total, torch.stack([gx, gy], -1), inside
 
     def inside_any(self, points: torch.Tensor, *, slack_m: float = 0.0) -> torch.Tensor:
         """(...,) bool: the point lies more than `slack_m` deep inside a nearby obstacle (the hard test
         behind the soft one)."""
-        ids = self.nearby(points)
-        valid = ids >= 0
-        safe = ids.clamp(min=0)
-        hp = self.halfplanes[safe]
-        emask = self.edge_mask[safe]
+        hp = self.halfplanes[self.nearby(points)]
         u = hp[..., 0] * points[..., 0, None, None] + hp[..., 1] * points[..., 1, None, None] + hp[..., 2]
-        inside = torch.where(emask, u < -slack_m, torch.ones_like(emask)).all(-1) & valid
-        return inside.any(-1)
+        return (u < -slack_m).all(-1).any(-1)

@@ -58,10 +58,10 @@ class SAConfig:
     chains: int = 4
     initial: tuple[str, ...] = ("astar", "thetastar")  # graph searches giving the chains' initial paths
     iterations: int = 300  # when the budget sets none
-    points: int = 0  # M; 0 = from the batch's longest initial path and `spacing_cells`
-    spacing_cells: float = 1.0
-    min_points: int = 12
-    max_points: int = 128
+    points: int = 0  # M; 0 = per problem from its initial path's length and `spacing_cells`
+    spacing_cells: float = 2.0  # target distance between path points
+    min_points: int = 12  # size classes: 12, 24, 48, 96
+    max_points: int = 96
     delta: float = 0.05  # δ of F = δ·F_l + (1 − δ)·F_z
     step: float = 0.1  # initial preconditioned gradient step (1 = jump to the minimiser of F_l)
     max_move_cells: float = 1.0  # cap of the gradient step per point and iteration
@@ -73,9 +73,10 @@ class SAConfig:
     sigmoid_t_end_cells: float = 0.01
     margin_cells: float = 0.05  # extra inflation of the energy's obstacles beyond the robot radius
     quench_fraction: float = 0.1  # the last iterations run without noise
-    subsamples: int = 3  # penalty samples inside each segment, besides its end points
-    bucket_cells: float = 2.0
-    reach_cells: float = 3.0
+    subsamples: int = 2  # penalty samples inside each segment, besides its end points
+    sigmoid_levels: int = 20
+    bucket_cells: float = 1.0
+    reach_cells: float = 2.0
     dtype: str = "float32"
 
 
@@ -134,9 +135,16 @@ class SimulatedAnnealingPlanner:
         for i, paths in zip(todo, initial, strict=True):
             if not paths:
                 results[i] = PlanResult.failed(PlanFailure.NO_PATH, time_s=time.perf_counter() - t0)
-        if solvable:
-            best, iterations, stop = self._anneal(world, [paths for _, paths in solvable], budget, seed)
-            for j, (i, paths) in enumerate(solvable):
+        # one tensor batch per path-size class: a batch runs with the most points any of its problems
+        # needs, so mixing a 5 m and a 150 m problem would make the short one pay for the long one
+        groups: dict[int, list[tuple[int, list[FloatArray]]]] = {}
+        for item in solvable:
+            groups.setdefault(self._points_for(world, item[1]), []).append(item)
+        for m, group in sorted(groups.items()):
+            best, iterations, stop = self._anneal(
+                world, [paths for _, paths in group], budget, seed, points=m
+            )
+            for j, (i, paths) in enumerate(group):
                 if stop is PlanFailure.CANCELLED:
                     results[i] = PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
                 else:
@@ -171,8 +179,25 @@ class SimulatedAnnealingPlanner:
         return out
 
     # ---- the annealer --------------------------------------------------------------------------
+    def _points_for(self, world: PlanningWorld, paths: list[FloatArray]) -> int:
+        """M for a problem: its longest initial path over `spacing_cells`, rounded up to a size class."""
+        cfg = self.config
+        if cfg.points:
+            return cfg.points
+        need = math.ceil(max(path_length(p) for p in paths) / (cfg.spacing_cells * world.resolution_m)) + 1
+        size = cfg.min_points
+        while size < need and size < cfg.max_points:
+            size *= 2
+        return min(size, cfg.max_points)
+
     def _anneal(
-        self, world: PlanningWorld, initial: list[list[FloatArray]], budget: PlanBudget, seed: int
+        self,
+        world: PlanningWorld,
+        initial: list[list[FloatArray]],
+        budget: PlanBudget,
+        seed: int,
+        *,
+        points: int | None = None,
     ) -> tuple[list[FloatArray | None], int, PlanFailure]:
         """Anneal B problems, chain j of a problem starting from its initial path j mod (its number of
         initial paths); returns per problem the best feasible path (M, 2) or None."""
@@ -181,10 +206,7 @@ class SimulatedAnnealingPlanner:
         dtype = getattr(torch, cfg.dtype)
         gen = torch.Generator().manual_seed(seed)
         field = self._field(world)
-        longest = max(path_length(p) for paths in initial for p in paths)
-        m = cfg.points or int(
-            np.clip(math.ceil(longest / (cfg.spacing_cells * res)) + 1, cfg.min_points, cfg.max_points)
-        )
+        m = points or max(self._points_for(world, paths) for paths in initial)
         n = m - 2  # free interior points
         b, c = len(initial), cfg.chains
         starts = [[_resample(paths[j % len(paths)], m) for j in range(c)] for paths in initial]
@@ -203,6 +225,12 @@ class SimulatedAnnealingPlanner:
         iterations = cfg.iterations if budget.max_iterations is None else budget.max_iterations
         deadline = budget.deadline(time.perf_counter())
 
+        # a point counts as feasible within half the margin: the margin is a buffer against the chords
+        # between points, not part of the robot; exact validation comes after
+        slack = 0.5 * cfg.margin_cells * res
+        quench = int(cfg.quench_fraction * iterations)
+        infeasible = [torch.zeros(b, c, dtype=torch.bool)]  # (B, C) of the last energy call
+
         # the penalty is evaluated at the path points and at `subsamples` points along each segment
         # (weights w of the segment's two ends), so the energy also sees a chord clipping a corner
         q = cfg.subsamples
@@ -218,8 +246,9 @@ class SimulatedAnnealingPlanner:
             the penalty's parts."""
             seg = xs[:, :, 1:] - xs[:, :, :-1]
             f_l = (seg**2).sum((-1, -2))
-            z, gz = field.penalty(samples(xs), t_sig)  # (B, C, M−1, q+1), (..., 2)
+            z, gz, inside = field.evaluate(samples(xs), t_sig, slack_m=slack)  # (B, C, M−1, q+1), (..., 2)
             assert gz is not None
+            infeasible[0] = inside.flatten(2).any(-1)
             z[:, :, 0, 0] = 0.0  # the start is fixed
             f = delta_l * f_l + (1 - cfg.delta) * z.sum((-1, -2))
             # a sample at a + t·(b − a) passes (1 − t) of its gradient to a and t to b
@@ -230,21 +259,18 @@ class SimulatedAnnealingPlanner:
             return f, delta_l[..., None, None] * g_l, (1 - cfg.delta) * gzp
 
         t_s0, t_s1 = cfg.sigmoid_t_start_cells * res, cfg.sigmoid_t_end_cells * res
-        # a point counts as feasible within half the margin: the margin is a buffer against the chords
-        # between points, not part of the robot; exact validation comes after
-        slack = 0.5 * cfg.margin_cells * res
-        quench = int(cfg.quench_fraction * iterations)
 
-        def feasible_length(xs: torch.Tensor) -> torch.Tensor:
-            """(B, C) true length Σ L_i of each chain's path, inf where a point is inside an obstacle."""
-            feasible = ~field.inside_any(samples(xs), slack_m=slack).flatten(2).any(-1)
+        def feasible_length(xs: torch.Tensor, bad: torch.Tensor) -> torch.Tensor:
+            """(B, C) true length Σ L_i of each chain's path, inf where `bad` (a point inside an obstacle)."""
             length = torch.linalg.norm(xs[:, :, 1:] - xs[:, :, :-1], dim=-1).sum(-1).double()
-            return torch.where(feasible, length, torch.full_like(length, math.inf))
+            return torch.where(bad, torch.full_like(length, math.inf), length)
 
         self._last_energy = energy  # for tests: the energy and gradient of the last run
-        best = feasible_length(x)
+        t_sig = t_s0
+        f, g_len, g_pen = energy(x, t_sig)
+        bad = infeasible[0]
+        best = feasible_length(x, bad)
         best_x = x.clone()
-        f, g_len, g_pen = energy(x, t_s0)
         eta = torch.full((b, c, 1, 1), cfg.step, dtype=dtype)  # per-chain step, adapted to acceptance
         done = 0
         stop = PlanFailure.NONE
@@ -256,12 +282,17 @@ class SimulatedAnnealingPlanner:
                 stop = PlanFailure.TIMEOUT
                 break
             frac = k / max(1, iterations - 1)
-            t_sig = t_s0 * (t_s1 / t_s0) ** frac
+            # the sigmoid temperature cools in `sigmoid_levels` steps: the current paths' energy has to be
+            # recomputed only when the landscape changes
+            level = min(cfg.sigmoid_levels - 1, int(frac * cfg.sigmoid_levels))
+            t_sig_new = t_s0 * (t_s1 / t_s0) ** (level / max(1, cfg.sigmoid_levels - 1))
             t_acc = cfg.accept_t_start * (cfg.accept_t_end / cfg.accept_t_start) ** frac
             if k >= iterations - quench:  # quench: no noise, downhill only, so every point settles where
                 t_acc = 0.0  # the penalty balances the pull of the path, just outside the boundary
-            if k:  # the temperature changed: re-evaluate the current paths on the new landscape
+            if t_sig_new != t_sig:  # the landscape changed: re-evaluate the current paths on it
+                t_sig = t_sig_new
                 f, g_len, g_pen = energy(x, t_sig)
+                bad = infeasible[0]
             # preconditioned Langevin proposal: step along −A⁻¹∇F (scaled by the Hessian 2δ'A of F_l) plus
             # noise with covariance 2·η·T·(2δ'A)⁻¹, so proposals are as wide as the temperature allows
             scale = 1.0 / (2 * delta_l[..., None, None])
@@ -280,6 +311,7 @@ class SimulatedAnnealingPlanner:
             proposal[:, :, 1:-1] += step + noise
             proposal[:, :, [0, -1]] = ends
             f_new, g_len_new, g_pen_new = energy(proposal, t_sig)
+            bad_new = infeasible[0]
             # Metropolis: accept a worse path with probability exp(−ΔF / T)
             if t_acc > 0:
                 accept = torch.rand(b, c, generator=gen, dtype=dtype) < torch.exp(-(f_new - f) / t_acc)
@@ -302,11 +334,12 @@ class SimulatedAnnealingPlanner:
                 cfg.step * 1e-3, cfg.step * 4
             )
             x = torch.where(accept[..., None, None], proposal, x)
+            bad = torch.where(accept, bad_new, bad)
             f = torch.where(accept, f_new, f)
             g_len = torch.where(accept[..., None, None], g_len_new, g_len)
             g_pen = torch.where(accept[..., None, None], g_pen_new, g_pen)
             # keep the shortest path with every point outside the obstacles
-            score = feasible_length(x)
+            score = feasible_length(x, bad)
             better = score < best
             best = torch.where(better, score, best)
             best_x = torch.where(better[..., None, None], x, best_x)

@@ -266,7 +266,7 @@ class VisibilityPlanner(SequentialPlanner):
                 continue
             closed[u] = True
             expanded += 1
-            if expanded % _DEADLINE_EVERY == 0:
+            if expanded % _DEADLINE_EVERY == 1:  # from the first expansion on
                 failure = _over_budget(budget, deadline, expanded)
                 if failure:
                     return PlanResult.failed(failure, time_s=time.perf_counter() - t0, iterations=expanded)

@@ -49,6 +49,7 @@ class PlanningWorld:
         self.origin = np.array([grid.origin_x_m, grid.origin_y_m])
         w, h = grid.size_m
         self.bounds = (grid.origin_x_m, grid.origin_y_m, grid.origin_x_m + w, grid.origin_y_m + h)
+        self._convex_cache: dict[tuple[float, float], list[ConvexPolygon]] = {}
 
     # ---- derived views -------------------------------------------------------------------------
     @functools.cached_property
@@ -65,13 +66,20 @@ class PlanningWorld:
     @functools.cached_property
     def search_blocked(self) -> npt.NDArray[np.bool_]:
         """(H, W) cells a graph search must avoid: blocked, or (radius > 0) a centre nearer than the radius
-        to a blocked cell, conservatively (centre-to-centre distance minus half a cell diagonal), plus
-        cells whose centre is not free of the extra obstacles.
+        to a blocked cell, plus cells whose centre is not free of the extra obstacles.
+
+        The distance is from the centre to the square of the nearest blocked cell by centre distance
+        (the Euclidean distance transform's nearest cell): exact in straight corridors, an estimate
+        near corners; graph-search paths are validated exactly afterwards.
         """
         out = self.blocked.copy()
         if self.robot_radius_m > 0 and self.blocked.any():
-            d_centre = ndimage.distance_transform_edt(~self.blocked) * self.resolution_m
-            out |= d_centre < self.robot_radius_m + self.resolution_m * math.sqrt(0.5)
+            _, (rows, cols) = ndimage.distance_transform_edt(~self.blocked, return_indices=True)
+            h, w = self.blocked.shape
+            rr, cc = np.mgrid[0:h, 0:w]
+            dy = np.maximum(np.abs(rows - rr) - 0.5, 0.0)
+            dx = np.maximum(np.abs(cols - cc) - 0.5, 0.0)
+            out |= np.hypot(dx, dy) * self.resolution_m < self.robot_radius_m
         if self.extra_obstacles:
             centres = self.cell_centres().reshape(-1, 2)
             free = validate.points_clear_of_obstacles(self.extra_obstacles, centres, self.robot_radius_m)
@@ -93,12 +101,15 @@ class PlanningWorld:
         """The grid's rectangles and the extra obstacles as convex polygons, each inflated by `inflate_m`
         (conservatively: the polygons contain the Minkowski sums with the disc; each corner's arc becomes
         tangent segments of at most `corner_step_rad`, so π/2 keeps a rectangle a rectangle)."""
-        polys: list[ConvexPolygon] = [ConvexPolygon.rectangle(*r) for r in self.rects_m]
-        for ob in self.extra_obstacles:
-            polys.append(ob if isinstance(ob, ConvexPolygon) else ob.as_polygon(16))
-        if inflate_m > 0:
-            polys = [p.inflated(inflate_m, max_corner_step_rad=corner_step_rad) for p in polys]
-        return polys
+        key = (inflate_m, corner_step_rad)
+        if key not in self._convex_cache:
+            polys: list[ConvexPolygon] = [ConvexPolygon.rectangle(*r) for r in self.rects_m]
+            for ob in self.extra_obstacles:
+                polys.append(ob if isinstance(ob, ConvexPolygon) else ob.as_polygon(16))
+            if inflate_m > 0:
+                polys = [p.inflated(inflate_m, max_corner_step_rad=corner_step_rad) for p in polys]
+            self._convex_cache[key] = polys
+        return list(self._convex_cache[key])
 
     # ---- cells ---------------------------------------------------------------------------------
     def cell_of(self, xy: npt.ArrayLike) -> tuple[int, int]:
