@@ -64,10 +64,16 @@ def load_problems(maps_dir: Path, name: str, *, limit: int | None = None) -> Pro
 
 
 def solve(
-    planner_name: str, world: PlanningWorld, problems: Sequence[PlanProblem], *, batch: int, **budget: Any
+    planner_name: str,
+    world: PlanningWorld,
+    problems: Sequence[PlanProblem],
+    *,
+    batch: int,
+    options: dict[str, Any] | None = None,
+    **budget: Any,
 ) -> tuple[list[PlanResult], float]:
     """Results and the total wall time, in batches of `batch` problems per call."""
-    planner = make_planner(planner_name)
+    planner = make_planner(planner_name, **(options or {}))
     out: list[PlanResult] = []
     t0 = time.perf_counter()
     for lo in range(0, len(problems), batch):
@@ -114,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         },
         "args": {k: str(v) for k, v in vars(args).items() if not k.startswith("_")},
     }
-    steps = len(MOVINGAI_MAPS) * (len(planners) + 1) + len(args.iterations) + len(args.batch_sizes) + 1
+    steps = len(MOVINGAI_MAPS) * (len(planners) + 1) + len(args.iterations) + 2
     bar = tqdm(total=steps, desc="bench plan", unit="step")
 
     # --- optimality on even-1 -----------------------------------------------------------------
@@ -172,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(f"table 1: {iters} iterations")
         cells: dict[str, Any] = {}
         for planner in planners:
-            limits: dict[str, Any] = {"max_iterations": iters}
+            # astar and thetastar do not iterate: an iteration budget would only cap their expansions
+            limits: dict[str, Any] = {} if planner in ("astar", "thetastar") else {"max_iterations": iters}
             if planner == "rrtstar":
                 limits["time_budget_s"] = args.rrt_time_s
             batch = len(t1_probs) if planner == "sa" else 1
@@ -191,18 +198,20 @@ def run(args: argparse.Namespace) -> int:
     n = max(args.batch_sizes)
     step = max(1, len(bp.problems) // n)
     b_probs = bp.problems[::step][:n]
-    bar.set_postfix_str("batching: one by one")
-    _, one_s = solve("sa", bp.world, b_probs, batch=1)
-    bar.update()
-    batching: dict[str, Any] = {"map": BATCH_MAP, "problems": len(b_probs), "one_by_one_s": one_s, "rows": {}}
-    for size in args.batch_sizes:
-        bar.set_postfix_str(f"batching: {size}")
-        _, wall = solve("sa", bp.world, b_probs, batch=size)
-        batching["rows"][str(size)] = {
-            "wall_s": wall,
-            "problems_per_s": len(b_probs) / wall,
-            "speedup_vs_one_by_one": one_s / wall,
-        }
+    batching: dict[str, Any] = {"map": BATCH_MAP, "problems": len(b_probs), "configs": {}}
+    for label, options in (("sa", {}), ("sa, A* initial paths only", {"initial": ("astar",)})):
+        bar.set_postfix_str(f"batching ({label}): one by one")
+        _, one_s = solve("sa", bp.world, b_probs, batch=1, options=options)
+        rows: dict[str, Any] = {}
+        for size in args.batch_sizes:
+            bar.set_postfix_str(f"batching ({label}): {size}")
+            _, wall = solve("sa", bp.world, b_probs, batch=size, options=options)
+            rows[str(size)] = {
+                "wall_s": wall,
+                "problems_per_s": len(b_probs) / wall,
+                "speedup_vs_one_by_one": one_s / wall,
+            }
+        batching["configs"][label] = {"one_by_one_s": one_s, "rows": rows}
         bar.update()
     report["batching"] = batching
     bar.close()
@@ -283,15 +292,22 @@ def render_markdown(report: dict[str, Any], planners: list[str], args: argparse.
         "",
         "## Batching",
         "",
-        f"`sa` on {b['problems']} problems of {b['map']}: one by one took {b['one_by_one_s']:.2f} s.",
+        f"`sa` on {b['problems']} problems of {b['map']}, in batches of each size, against the same problems "
+        "one by one (batch size 1 is that run again). The default `sa` also starts chains from Theta* paths, "
+        "which are searched one problem at a time; the second configuration starts from A* paths only, which "
+        "are searched together (multi-source Dijkstra).",
         "",
-        "| batch size | wall (s) | problems/s | speed-up vs one by one |",
-        "|---|---|---|---|",
+        "| configuration | batch size | wall (s) | problems/s | speed-up vs one by one |",
+        "|---|---|---|---|---|",
     ]
-    for size, s in b["rows"].items():
+    for label, cfg in b["configs"].items():
         lines.append(
-            f"| {size} | {s['wall_s']:.2f} | {s['problems_per_s']:.2f} | {s['speedup_vs_one_by_one']:.2f}x |"
+            f"| {label} | one by one | {cfg['one_by_one_s']:.2f} | {b['problems'] / cfg['one_by_one_s']:.2f} | 1.00x |"
         )
+        for size, s in cfg["rows"].items():
+            lines.append(
+                f"| {label} | {size} | {s['wall_s']:.2f} | {s['problems_per_s']:.2f} | {s['speedup_vs_one_by_one']:.2f}x |"
+            )
     lines.append("")
     return "\n".join(lines)
 
@@ -332,12 +348,14 @@ def plot(report: dict[str, Any], planners: list[str], path: Path) -> None:
     ax.set_title("Table 1: length vs iterations")
     ax.legend(fontsize=8)
     ax = axes[2]
-    sizes = [int(s) for s in report["batching"]["rows"]]
-    ax.plot(sizes, [report["batching"]["rows"][str(s)]["speedup_vs_one_by_one"] for s in sizes], "o-")
+    for label, cfg in report["batching"]["configs"].items():
+        sizes = [int(k) for k in cfg["rows"]]
+        ax.plot(sizes, [cfg["rows"][str(k)]["speedup_vs_one_by_one"] for k in sizes], "o-", label=label)
     ax.set_xscale("log", base=2)
     ax.set_xlabel("batch size")
     ax.set_ylabel("speed-up vs one by one")
     ax.set_title("sa batching")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
