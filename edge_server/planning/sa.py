@@ -4,18 +4,23 @@ Energy (8)-(9): F = δ·F_l + (1 − δ)·F_z with F_l = Σ L_i² over the M pat
 the penalty network's output for point i and obstacle k (`penalty.ObstacleField`), for the map's convex
 obstacles (merged rectangles of the grid, the extra polygons and circles) inflated by the robot radius
 plus a small margin. F_l is scaled by 1/ℓ² (ℓ = the straight-line distance / (M − 1)), which makes δ
-independent of the problem's size; this is the method's δ chosen per problem.
+independent of the problem's size; this is the method's δ chosen per problem. F_z is evaluated at the
+path points and at `subsamples` points along each segment, so the energy also sees a chord that clips
+a corner between two free points.
 
-Search: B problems × C chains × M points in one tensor program. Each iteration proposes a neighbouring
-path for every chain: a gradient step preconditioned by the inverse of the path's second-difference
-matrix A (the Hessian of F_l; CHOMP's covariant step) plus smooth Gaussian noise with covariance ∝ A⁻¹
-(STOMP's perturbation), accepts it with the Metropolis rule min(1, exp(−ΔF / T)), cools the acceptance
-temperature T and the sigmoid temperature (start soft, end sharp: at low temperature a point inside an
-obstacle sees a flat penalty and sticks), and keeps, per chain, the shortest path whose points are all
-outside the obstacles. The initial path comes from a coarse graph search (8-connected A* on the inflated
-grid), resampled to M points. Every returned path is validated segment by segment against the exact
-geometry; a segment that clips an obstacle between two free points is refined by wrapping it round the
-obstacle's corners, and a path that still fails comes back with ok = False.
+Search: B problems × C chains × M points in one tensor program (problems grouped by path-size class).
+Each iteration proposes a neighbouring path for every chain, a preconditioned Langevin step: the
+gradient of F preconditioned by the inverse of the length term's Hessian 2δ'A (A the second-difference
+matrix; CHOMP's covariant step), inside a trust region of a few sigmoid temperatures, plus Gaussian noise
+with covariance ∝ T·A⁻¹ (smooth, as in STOMP). It accepts the proposal by the Metropolis rule
+min(1, exp(−ΔF / T)), adapts each chain's step to its acceptance, cools the acceptance temperature T
+and the sigmoid temperature (start soft, end sharp: at low temperature a point inside an obstacle sees
+a flat penalty and sticks), ends with a noise-free quench, and keeps, per chain, the shortest path with
+no penalty sample inside an obstacle. Chains start from the paths of graph searches on the inflated
+grid (A* and Theta*), resampled to M points. Every returned path is validated segment by segment
+against the exact geometry; a segment that clips an obstacle is refined by wrapping it round the
+obstacle's corners, the best initial path is kept where annealing found nothing shorter, and a path
+that still fails comes back with ok = False.
 """
 
 from __future__ import annotations
