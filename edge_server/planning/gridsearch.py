@@ -42,7 +42,6 @@ from edge_server.planning.base import (
     register,
 )
 from edge_server.planning.validate import (
-    GridValidator,
     segments_clear_of_obstacles,
     segments_clear_of_rects,
 )
@@ -227,7 +226,7 @@ def _centre_segment_test(world: PlanningWorld) -> SegmentTest:
     test is skipped): the radius-0 grid rule, or the clearance to the rectangles and extra obstacles."""
     radius = world.robot_radius_m
     if radius == 0 and not world.extra_obstacles:
-        v = GridValidator(world.blocked, world.resolution_m, world.origin)
+        v = world.grid_validator
         return functools.partial(v.segments_free, endpoints_free=True)
     if radius == 0:
         return world.segments_free

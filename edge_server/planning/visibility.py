@@ -53,7 +53,6 @@ from edge_server.planning.base import (
     finish,
     register,
 )
-from edge_server.planning.validate import GridValidator
 from edge_server.planning.world import PlanningWorld
 
 FloatArray = npt.NDArray[np.float64]
@@ -194,7 +193,7 @@ def _grid_graph(world: PlanningWorld) -> VisibilityGraph:
     sy = np.where(q01[m, k] | q11[m, k], 1.0, -1.0)
     nodes = world.origin + np.stack([k, m], axis=1) * world.resolution_m
     zeros = np.zeros_like(sx)
-    v = GridValidator(world.blocked, world.resolution_m, world.origin)
+    v = world.grid_validator
     test = functools.partial(v.segments_free, endpoints_free=True)  # corners and checked endpoints
     stages = tuple(s * world.resolution_m for s in _STAGES_CELLS)
     return VisibilityGraph(nodes, np.stack([sx, zeros], 1), np.stack([zeros, sy], 1), test, stages)

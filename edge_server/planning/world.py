@@ -64,6 +64,11 @@ class PlanningWorld:
         return np.stack([ox + r[:, 0] * res, oy + r[:, 1] * res, ox + r[:, 2] * res, oy + r[:, 3] * res], 1)
 
     @functools.cached_property
+    def grid_validator(self) -> validate.GridValidator:
+        """The radius-0 cell-exact validator of this world's grid, built once (planners share it)."""
+        return validate.GridValidator(self.blocked, self.resolution_m, self.origin)
+
+    @functools.cached_property
     def search_blocked(self) -> npt.NDArray[np.bool_]:
         """(H, W) cells a graph search must avoid: blocked, or (radius > 0) a centre nearer than the radius
         to a blocked cell, plus cells whose centre is not free of the extra obstacles.
@@ -136,7 +141,7 @@ class PlanningWorld:
         if not ok.any():
             return ok
         if self.robot_radius_m == 0:
-            ok[ok] = validate.grid_points_free(self.blocked, p[ok], self.resolution_m, self.origin)
+            ok[ok] = self.grid_validator.points_free(p[ok])
         else:
             ok[ok] = validate.points_clear_of_rects(self.rects_m, p[ok], self.robot_radius_m)
         if self.extra_obstacles and ok.any():
@@ -154,7 +159,7 @@ class PlanningWorld:
         if not ok.any():
             return ok
         if self.robot_radius_m == 0:
-            ok[ok] = validate.grid_segments_free(self.blocked, a[ok], b[ok], self.resolution_m, self.origin)
+            ok[ok] = self.grid_validator.segments_free(a[ok], b[ok])
         else:
             ok[ok] = validate.segments_clear_of_rects(self.rects_m, a[ok], b[ok], self.robot_radius_m)
         if self.extra_obstacles and ok.any():
