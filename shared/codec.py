@@ -245,6 +245,19 @@ def validate(msg: Message) -> None:
             _non_negative(progress_m=msg.progress_m)
             _text("goal_id", msg.goal_id, MAX_ID_CHARS)
             _text("error", msg.error, MAX_TEXT_CHARS)
+            _non_negative(
+                goals_reached=msg.goals_reached,
+                collisions_obstacle=msg.collisions_obstacle,
+                routes_rejected=msg.routes_rejected,
+            )
+            _finite(distance_m=msg.distance_m, max_lateral_dev_m=msg.max_lateral_dev_m)
+            _non_negative(distance_m=msg.distance_m, max_lateral_dev_m=msg.max_lateral_dev_m)
+            if msg.route_latency_ns < -1:
+                raise _fail(
+                    "out_of_range",
+                    f"route_latency_ns must be >= -1, got {msg.route_latency_ns}",
+                    "$.route_latency_ns",
+                )
         case Goal():
             _robot_id(msg.robot_id)
             _text("goal_id", msg.goal_id, MAX_ID_CHARS)
@@ -264,7 +277,7 @@ def validate(msg: Message) -> None:
                     "$.released",
                 )
             _finite(lease_s=msg.lease_s)
-            _non_negative(lease_s=msg.lease_s)
+            _non_negative(lease_s=msg.lease_s, cause_stamp_ns=msg.cause_stamp_ns)
             _text("goal_id", msg.goal_id, MAX_ID_CHARS)
         case MapUpdate():
             _validate_map_update(msg)

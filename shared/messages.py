@@ -66,6 +66,13 @@ class Status(_Message, tag="status", frozen=True):
     goal_id: str = ""
     error: str = ""
     version: int = SCHEMA_VERSION
+    # Ground-truth counters of the simulated robot (the demo's summary reads them); appended fields.
+    goals_reached: int = 0
+    distance_m: float = 0.0
+    collisions_obstacle: int = 0  # entries into contact with a map or hidden obstacle
+    max_lateral_dev_m: float = 0.0  # largest deviation from an accepted route while tracking it
+    route_latency_ns: int = -1  # last accepted route: its cause's stamp to its receipt here (-1: none)
+    routes_rejected: int = 0  # stale or out-of-order routes dropped
 
 
 class Goal(_Message, tag="goal", frozen=True):
@@ -96,6 +103,7 @@ class Route(_Message, tag="route", frozen=True):
     goal_id: str = ""
     term: int = 0
     version: int = SCHEMA_VERSION
+    cause_stamp_ns: int = 0  # stamp of the sighting, goal or pose that caused this plan (0: none)
 
 
 class MapUpdate(_Message, tag="map_update", frozen=True):
