@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("robot_agent.sim_cli", "simulate one robot tracking a path offline and report tracking metrics"),
     "plan": ("edge_server.plan_cli", "plan paths on a map with a chosen planner and print JSON"),
     "bench": ("benchmarks.cli", "run a benchmark (control, plan, ...)"),
+    "router": ("edgefleet.router", "run a Zenoh router (the embedded default config or --config FILE)"),
 }
 
 
