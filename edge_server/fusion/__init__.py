@@ -1,0 +1,8 @@
+"""Map fusion on the edge: every robot's sightings fused into one versioned occupancy map, with the
+obstacles it discovered (not on the base map) kept as rectangles, derived incrementally per tile."""
+
+from edge_server.fusion.occupancy import FusedMap, FusionConfig
+from edge_server.fusion.raycast import segment_cells
+from edge_server.fusion.tiles import TiledRectangles
+
+__all__ = ["FusedMap", "FusionConfig", "TiledRectangles", "segment_cells"]

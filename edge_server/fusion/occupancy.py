@@ -1,0 +1,369 @@
+"""The fused occupancy map: all robots' sightings as log-odds evidence on one grid over the base map.
+
+Evidence model. Each cell holds a log-odds value L (0: no evidence). A scan adds `hit_logodds` to the
+cells of its hit points and `miss_logodds` (negative) to the cells its beams cross before the hit (or up
+to the free end); within one scan a cell counts once, and a hit beats a miss. L is clamped to
+[`min_logodds`, `max_logodds`]. `update(now_ns)` first moves every L towards 0 by `decay_logodds_per_s`
+times the time elapsed (linear decay), so evidence that no robot confirms again fades: an obstacle
+seen to saturation and then never again stops counting after
+(max_logodds - occupied_logodds) / decay_logodds_per_s seconds, and one that robots see again is kept
+because fresh hits outweigh the decay.
+
+Discovered obstacles. A cell is a discovered obstacle when L >= `occupied_logodds` and the base map
+says free there. Base-map obstacles are the prior: they stay obstacles whatever robots report, and
+unknown base cells stay unknown (the planner treats them as blocked). The set of discovered cells is
+versioned: `version` starts at 1 and grows by one on every `update` that changes the set. The
+discovered cells are kept as rectangles per tile (`tiles.TiledRectangles`), recomputed only in the tiles
+a change touched, and handed to the planner as `PlanningWorld.extra_obstacles`.
+
+Resolution. By default the fused grid is the base grid's. With another `resolution_m` it covers the
+same area (origin shared, size rounded up), and a fused cell's base value is 100 if any base cell it
+overlaps is blocked, else -1 if any is unknown, else 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from edge_server.fusion.raycast import segment_cells
+from edge_server.fusion.tiles import Tile, TiledRectangles
+from edge_server.planning.world import PlanningWorld
+from shared.geometry import ConvexPolygon, rectangles_to_polygons
+from shared.maps.grid import OCCUPIED, UNKNOWN, OccupancyGrid
+from shared.messages import MapUpdate, Sightings
+
+log = logging.getLogger(__name__)
+
+_HIT_NUDGE_CELLS = 1e-3  # a hit point on a cell border belongs to the cell beyond it along the beam
+_NS_PER_S = 1e9
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Parameters of the evidence model (module docstring). Log-odds are natural-log odds."""
+
+    resolution_m: float | None = None
+    """Cell size of the fused grid; None: the base map's."""
+    hit_logodds: float = 0.85
+    miss_logodds: float = -0.4
+    min_logodds: float = -2.0
+    max_logodds: float = 3.5
+    occupied_logodds: float = 1.5
+    """L at or above which a cell counts as occupied (two hits with the defaults)."""
+    decay_logodds_per_s: float = 0.2
+    """Linear decay of |L| towards 0; 0 turns decay off."""
+    max_ray_length_m: float = 10.0
+    """Beams are cut to this length; a hit beyond it gives free evidence up to the cut only."""
+    tile_cells: int = 16
+    """Side of the tiles the discovered rectangles are kept in."""
+
+    def __post_init__(self) -> None:
+        if self.resolution_m is not None and not (math.isfinite(self.resolution_m) and self.resolution_m > 0):
+            raise ValueError(f"resolution_m must be a positive number or None, got {self.resolution_m}")
+        if not self.hit_logodds > 0:
+            raise ValueError(f"hit_logodds must be > 0, got {self.hit_logodds}")
+        if not self.miss_logodds < 0:
+            raise ValueError(f"miss_logodds must be < 0, got {self.miss_logodds}")
+        if not self.min_logodds < 0 < self.occupied_logodds <= self.max_logodds:
+            raise ValueError(
+                "need min_logodds < 0 < occupied_logodds <= max_logodds, got "
+                f"{self.min_logodds}, {self.occupied_logodds}, {self.max_logodds}"
+            )
+        if not (math.isfinite(self.decay_logodds_per_s) and self.decay_logodds_per_s >= 0):
+            raise ValueError(f"decay_logodds_per_s must be >= 0, got {self.decay_logodds_per_s}")
+        if not (math.isfinite(self.max_ray_length_m) and self.max_ray_length_m > 0):
+            raise ValueError(f"max_ray_length_m must be > 0, got {self.max_ray_length_m}")
+        if self.tile_cells < 1:
+            raise ValueError(f"tile_cells must be >= 1, got {self.tile_cells}")
+
+    def seconds_to_clear(self) -> float:
+        """Seconds of decay that take a saturated, unconfirmed cell below the occupied threshold."""
+        if self.decay_logodds_per_s == 0:
+            return math.inf
+        return (self.max_logodds - self.occupied_logodds) / self.decay_logodds_per_s
+
+
+def _resampled_base(base: OccupancyGrid, resolution_m: float) -> npt.NDArray[np.int8]:
+    """(H', W') int8 base values on a grid of `resolution_m` over the same area (module docstring)."""
+    if resolution_m == base.resolution_m:
+        return base.occupancy.copy()
+    width_m, height_m = base.size_m
+    w = max(1, math.ceil(width_m / resolution_m - 1e-9))
+    h = max(1, math.ceil(height_m / resolution_m - 1e-9))
+    ratio = resolution_m / base.resolution_m
+
+    # Base cell ranges [lo, hi) overlapped by each fused cell, per axis.
+    def ranges(n: int, n_base: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        k = np.arange(n)
+        lo = np.clip(np.floor(k * ratio + 1e-9).astype(np.int64), 0, n_base)
+        hi = np.clip(np.ceil((k + 1) * ratio - 1e-9).astype(np.int64), 0, n_base)
+        return lo, np.maximum(hi, np.minimum(lo + 1, n_base))
+
+    c_lo, c_hi = ranges(w, base.width)
+    r_lo, r_hi = ranges(h, base.height)
+
+    def any_in(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        sat = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.int64)  # summed-area table
+        sat[1:, 1:] = mask.cumsum(0).cumsum(1)
+        total = (
+            sat[r_hi[:, None], c_hi[None, :]]
+            - sat[r_lo[:, None], c_hi[None, :]]
+            - sat[r_hi[:, None], c_lo[None, :]]
+            + sat[r_lo[:, None], c_lo[None, :]]
+        )
+        return np.asarray(total > 0)
+
+    out = np.zeros((h, w), dtype=np.int8)
+    out[any_in(base.occupancy < 0)] = UNKNOWN
+    out[any_in(base.blocked(unknown_is_blocked=False))] = OCCUPIED
+    return out
+
+
+class FusedMap:
+    """The fleet's shared occupancy map over `base` (module docstring for the model).
+
+    Not thread-safe: one owner calls `integrate` for every sighting and `update` once per tick.
+    """
+
+    def __init__(self, base: OccupancyGrid, config: FusionConfig | None = None) -> None:
+        self.base = base
+        self.config = config or FusionConfig()
+        self.resolution_m = self.config.resolution_m or base.resolution_m
+        self.origin_x_m = base.origin_x_m
+        self.origin_y_m = base.origin_y_m
+        self._base_values = _resampled_base(base, self.resolution_m)
+        self.height, self.width = self._base_values.shape
+        self._base_free = (self._base_values >= 0) & (self._base_values < OCCUPIED // 2)
+        self._logodds = np.zeros((self.height, self.width), dtype=np.float32)
+        self._discovered = np.zeros((self.height, self.width), dtype=bool)
+        # Newest sighting stamp that touched each cell since the last update (-1: none).
+        self._pending_stamp = np.full((self.height, self.width), -1, dtype=np.int64)
+        # Version at which each cell's map value last changed (1: as on the base map).
+        self._cell_version = np.ones((self.height, self.width), dtype=np.int64)
+        self._tiles = TiledRectangles((self.height, self.width), tile_cells=self.config.tile_cells)
+        self._tile_polys: dict[Tile, tuple[ConvexPolygon, ...]] = {}
+        self._obstacles: tuple[ConvexPolygon, ...] = ()
+        self._worlds: dict[tuple[int, float], PlanningWorld] = {}
+        self._clock_ns: int | None = None  # time up to which decay has been applied
+        self.version = 1
+        """Grows by one on every `update` that changes the discovered cells."""
+        self.last_change_cause_ns = 0
+        """stamp_ns of the newest sighting whose evidence flipped a cell in the latest change; 0 when
+        that change came from decay alone (or there was none yet)."""
+        self.last_update_ns = 0
+        """now_ns of the latest `update` (the stamp of map updates)."""
+        self.last_received_ns = 0
+        """received_ns of the latest integrated sighting."""
+        self.scans_integrated = 0
+        self.scans_ignored = 0
+
+    # ---- evidence --------------------------------------------------------------------------------
+    def _in_map(self, cols: npt.NDArray[np.int64], rows: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+        return np.asarray((cols >= 0) & (cols < self.width) & (rows >= 0) & (rows < self.height), dtype=bool)
+
+    def _cells_of(self, pts: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        cols = np.floor((pts[:, 0] - self.origin_x_m) / self.resolution_m).astype(np.int64)
+        rows = np.floor((pts[:, 1] - self.origin_y_m) / self.resolution_m).astype(np.int64)
+        return cols, rows
+
+    def integrate(
+        self,
+        s: Sightings,
+        *,
+        received_ns: int,
+        ignore_hits_near: Sequence[tuple[float, float, float]] = (),
+    ) -> None:
+        """Add one scan's evidence. Beams whose end point lies outside the map are ignored, and so is
+        the whole scan when its origin does; the codec has already checked the values are finite.
+
+        ignore_hits_near: discs (x_m, y_m, radius_m), e.g. the other robots at their latest poses: hits
+        inside one give no hit evidence (robots are not map obstacles); their beams still free space.
+        """
+        if self._clock_ns is None:
+            self._clock_ns = received_ns
+        self.last_received_ns = received_ns
+        origin = np.array([s.origin_x_m, s.origin_y_m], dtype=np.float64)
+        oc, orow = self._cells_of(origin[None])
+        if not self._in_map(oc, orow)[0]:
+            self.scans_ignored += 1
+            log.debug("sightings %s/%d: origin outside the map, ignored", s.robot_id, s.seq)
+            return
+        hits = np.asarray(s.hits, dtype=np.float64).reshape(-1, 2)
+        free_ends = np.asarray(s.free_ends, dtype=np.float64).reshape(-1, 2)
+        ends = np.concatenate([hits, free_ends])
+        is_hit = np.concatenate([np.ones(len(hits), dtype=bool), np.zeros(len(free_ends), dtype=bool)])
+        ec, er = self._cells_of(ends)
+        keep = self._in_map(ec, er)
+        ends, is_hit = ends[keep], is_hit[keep]
+        if len(ends) == 0:
+            self.scans_integrated += 1
+            return
+        # Cut beams to the maximum length: a hit beyond it only frees the beam up to the cut.
+        delta = ends - origin
+        length = np.hypot(delta[:, 0], delta[:, 1])
+        too_long = length > self.config.max_ray_length_m
+        if too_long.any():
+            scale = self.config.max_ray_length_m / length[too_long]
+            ends[too_long] = origin + delta[too_long] * scale[:, None]
+            is_hit &= ~too_long
+        if len(ignore_hits_near) and is_hit.any():
+            discs = np.asarray(ignore_hits_near, dtype=np.float64).reshape(-1, 3)
+            d2 = ((ends[:, None, :] - discs[None, :, :2]) ** 2).sum(axis=2)  # (beams, discs)
+            is_hit &= ~(d2 <= discs[None, :, 2] ** 2).any(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            unit = np.where(length[:, None] > 0, delta / length[:, None], 0.0)
+        hit_pts = ends[is_hit] + unit[is_hit] * (_HIT_NUDGE_CELLS * self.resolution_m)
+        hc, hr = self._cells_of(hit_pts)
+        hit_ok = self._in_map(hc, hr)
+        hit_flat = np.unique(hr[hit_ok] * self.width + hc[hit_ok])
+
+        _seg, cols, rows = segment_cells(
+            np.broadcast_to(origin, ends.shape),
+            ends,
+            resolution_m=self.resolution_m,
+            origin_m=(self.origin_x_m, self.origin_y_m),
+        )
+        inside = self._in_map(cols, rows)
+        free_flat = np.unique(rows[inside] * self.width + cols[inside])
+        free_flat = np.setdiff1d(free_flat, hit_flat, assume_unique=True)  # a hit beats a miss
+
+        cfg = self.config
+        lo_flat = self._logodds.reshape(-1)
+        lo_flat[free_flat] += cfg.miss_logodds
+        lo_flat[hit_flat] += cfg.hit_logodds
+        touched = np.concatenate([free_flat, hit_flat])
+        lo_flat[touched] = np.clip(lo_flat[touched], cfg.min_logodds, cfg.max_logodds)
+        stamp_flat = self._pending_stamp.reshape(-1)
+        stamp_flat[touched] = np.maximum(stamp_flat[touched], s.stamp_ns)
+        self.scans_integrated += 1
+
+    # ---- versions --------------------------------------------------------------------------------
+    def update(self, now_ns: int) -> bool:
+        """Apply decay up to `now_ns`, recompute the discovered cells and, if they changed, bump
+        `version`, refresh the dirty tiles' rectangles and `last_change_cause_ns`. Returns whether
+        the discovered set changed. A `now_ns` earlier than the previous one applies no decay."""
+        if self._clock_ns is None:
+            self._clock_ns = now_ns
+        dt_s = max(0, now_ns - self._clock_ns) / _NS_PER_S
+        self._clock_ns = max(self._clock_ns, now_ns)
+        self.last_update_ns = now_ns
+        rate = self.config.decay_logodds_per_s
+        if dt_s > 0 and rate > 0:
+            step = np.float32(rate * dt_s)
+            lo = self._logodds
+            np.copyto(lo, np.sign(lo) * np.maximum(np.abs(lo) - step, 0.0).astype(np.float32))
+        discovered = (self._logodds >= self.config.occupied_logodds) & self._base_free
+        flipped = discovered != self._discovered
+        changed = bool(flipped.any())
+        if changed:
+            causes = self._pending_stamp[flipped]
+            self.last_change_cause_ns = int(causes.max()) if (causes >= 0).any() else 0
+            self._discovered = discovered
+            self.version += 1
+            self._cell_version[flipped] = self.version
+            for tile in self._tiles.update(discovered, flipped):
+                rects = self._tiles.tile_rects(tile)
+                if rects:
+                    self._tile_polys[tile] = tuple(
+                        rectangles_to_polygons(rects, self.resolution_m, self.origin_x_m, self.origin_y_m)
+                    )
+                else:
+                    self._tile_polys.pop(tile, None)
+            self._obstacles = tuple(p for t in sorted(self._tile_polys) for p in self._tile_polys[t])
+            self._worlds = {k: w for k, w in self._worlds.items() if k[0] == self.version}
+            log.debug(
+                "map version %d: %d cells flipped, %d discovered",
+                self.version,
+                int(flipped.sum()),
+                int(discovered.sum()),
+            )
+        self._pending_stamp.fill(-1)
+        return changed
+
+    # ---- views -----------------------------------------------------------------------------------
+    @property
+    def tiles(self) -> TiledRectangles:
+        """The per-tile rectangle cover of the discovered cells (read it, do not modify it)."""
+        return self._tiles
+
+    def discovered_mask(self) -> npt.NDArray[np.bool_]:
+        """(H, W) bool copy: the discovered obstacle cells of the current version."""
+        return self._discovered.copy()
+
+    def discovered_obstacles(self) -> tuple[ConvexPolygon, ...]:
+        """The discovered cells of the current version as disjoint axis-aligned rectangles (metres)."""
+        return self._obstacles
+
+    def planning_world(self, robot_radius_m: float) -> PlanningWorld:
+        """The base grid plus the discovered obstacles for a robot of `robot_radius_m`, built once per
+        (version, radius)."""
+        key = (self.version, float(robot_radius_m))
+        world = self._worlds.get(key)
+        if world is None:
+            world = PlanningWorld(self.base, robot_radius_m=robot_radius_m, extra_obstacles=self._obstacles)
+            self._worlds[key] = world
+        return world
+
+    def occupancy(self) -> npt.NDArray[np.int8]:
+        """(H, W) int8 map values: the base map's, with discovered cells 100."""
+        out = self._base_values.copy()
+        out[self._discovered] = OCCUPIED
+        return out
+
+    def probability_grid(self) -> npt.NDArray[np.float64]:
+        """(H, W) float64 occupancy probability of the evidence alone, 1 / (1 + e^-L); 0.5 unseen."""
+        return np.asarray(1.0 / (1.0 + np.exp(-self._logodds.astype(np.float64))))
+
+    def logodds(self) -> npt.NDArray[np.float32]:
+        """(H, W) float32 copy of the evidence log-odds."""
+        return self._logodds.copy()
+
+    def to_map_update(self, *, full: bool, base_version: int | None = None) -> MapUpdate:
+        """The current version as a `MapUpdate`, stamped with the latest `update` time.
+
+        full: every cell in `grid` (base_version 0). Otherwise a delta of the cells whose value changed
+        after `base_version` (None: the previous version, or 1), which must lie in [1, version].
+        """
+        values = self.occupancy()
+        if full:
+            return self._map_update(full=True, base_version=0, grid=values.tobytes())
+        base = max(1, self.version - 1) if base_version is None else base_version
+        if not 1 <= base <= self.version:
+            raise ValueError(f"base_version must be within [1, {self.version}], got {base}")
+        cells = np.flatnonzero(self._cell_version.reshape(-1) > base)
+        return self._map_update(
+            full=False,
+            base_version=base,
+            cells=cells.tolist(),
+            values=values.reshape(-1)[cells].astype(int).tolist(),
+        )
+
+    def _map_update(
+        self,
+        *,
+        full: bool,
+        base_version: int,
+        grid: bytes = b"",
+        cells: list[int] | None = None,
+        values: list[int] | None = None,
+    ) -> MapUpdate:
+        return MapUpdate(
+            map_version=self.version,
+            stamp_ns=self.last_update_ns,
+            origin_x_m=self.origin_x_m,
+            origin_y_m=self.origin_y_m,
+            resolution_m=self.resolution_m,
+            width=self.width,
+            height=self.height,
+            full=full,
+            base_version=base_version,
+            grid=grid,
+            cells=cells or [],
+            values=values or [],
+        )

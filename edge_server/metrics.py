@@ -1,0 +1,256 @@
+"""The edge's traffic and latency counters: what the robot/edge split costs, per robot and per key.
+
+Fed by the server: every received payload (`on_message`) and sent one (`on_sent`), every rejected one
+(`on_reject`), pose ages (`on_pose`, `on_pose_age`), planning ticks (`on_plan`), and sighting-to-route
+latencies from both ends (`on_sighting_to_route` / `on_status`, from `Status.route_latency_ns`: the
+robot's view, cause stamp to route receipt; `on_cause_to_publish`: the edge's view, cause stamp to
+publication). Rates are over a sliding window of `window_s` seconds kept in
+buckets of `bucket_s`; distributions keep the newest `max_samples` samples each, so memory is bounded
+whatever robots send. Times in are integer nanoseconds; `snapshot` reports seconds.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from shared.messages import Pose, Status
+
+log = logging.getLogger(__name__)
+
+_NS_PER_S = 1e9
+PERCENTILES = (50, 90, 99)
+
+
+class SampleWindow:
+    """The newest `max_samples` float samples, with percentiles over them."""
+
+    def __init__(self, max_samples: int = 2048) -> None:
+        self._samples: collections.deque[float] = collections.deque(maxlen=max_samples)
+        self.count = 0
+        """Samples ever added (also those the window has dropped)."""
+
+    def add(self, value: float) -> None:
+        self._samples.append(float(value))
+        self.count += 1
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def stats(self) -> dict[str, Any]:
+        """{"count", "window", "p50", "p90", "p99", "max", "mean"}: count ever added, samples in the
+        window, and statistics over the window (None when it is empty)."""
+        out: dict[str, Any] = {"count": self.count, "window": len(self._samples)}
+        if not self._samples:
+            out.update({f"p{p}": None for p in PERCENTILES} | {"max": None, "mean": None})
+            return out
+        arr = np.fromiter(self._samples, dtype=np.float64, count=len(self._samples))
+        for p, v in zip(PERCENTILES, np.percentile(arr, PERCENTILES), strict=True):
+            out[f"p{p}"] = float(v)
+        out["max"] = float(arr.max())
+        out["mean"] = float(arr.mean())
+        return out
+
+
+@dataclass
+class _Traffic:
+    """Totals and windowed buckets [bucket index, messages, bytes] of one (robot, key kind)."""
+
+    first_ns: int
+    messages: int = 0
+    bytes: int = 0
+    buckets: collections.deque[list[int]] = field(default_factory=collections.deque)
+
+
+class EdgeMetrics:
+    """Counters and distributions of the edge (module docstring)."""
+
+    def __init__(self, *, window_s: float = 5.0, bucket_s: float = 0.25, max_samples: int = 2048) -> None:
+        if not (math.isfinite(window_s) and window_s > 0 and 0 < bucket_s <= window_s):
+            raise ValueError(f"need 0 < bucket_s <= window_s, got {bucket_s}, {window_s}")
+        self.window_s = float(window_s)
+        self.bucket_ns = int(bucket_s * _NS_PER_S)
+        self._n_buckets = math.ceil(window_s / bucket_s)
+        self.max_samples = max_samples
+        self._traffic: dict[tuple[str, str], _Traffic] = {}
+        self._pose_age: dict[str, SampleWindow] = {}
+        self._pose_age_all = SampleWindow(max_samples)
+        self._plan_time = SampleWindow(max_samples)
+        self._plan_batch = SampleWindow(max_samples)
+        self._latency_robot = SampleWindow(max_samples)
+        self._latency_edge = SampleWindow(max_samples)
+        self._last_reported_route: dict[str, int] = {}
+        self._rejected: dict[tuple[str, str], int] = {}
+        self.latest_ns = 0
+        """The newest time any feed reported (`log_summary`'s default clock)."""
+
+    # ---- feeding ---------------------------------------------------------------------------------
+    def on_message(self, robot_id: str, key_kind: str, payload_bytes: int, received_ns: int) -> None:
+        """One payload of `payload_bytes` received on a key of `key_kind` (e.g. "pose") for a robot."""
+        t = self._traffic.get((robot_id, key_kind))
+        if t is None:
+            t = self._traffic[(robot_id, key_kind)] = _Traffic(first_ns=received_ns)
+        self.latest_ns = max(self.latest_ns, received_ns)
+        t.messages += 1
+        t.bytes += payload_bytes
+        bucket = received_ns // self.bucket_ns
+        if t.buckets and t.buckets[-1][0] >= bucket:  # same bucket (or a clock step back)
+            t.buckets[-1][1] += 1
+            t.buckets[-1][2] += payload_bytes
+        else:
+            t.buckets.append([bucket, 1, payload_bytes])
+        self._trim(t, bucket)
+
+    def on_sent(self, robot_id: str, key_kind: str, payload_bytes: int, sent_ns: int) -> None:
+        """One payload the edge sent to a robot (e.g. "route"). Counted in the same tables as received
+        ones: the key kinds of the two directions differ."""
+        self.on_message(robot_id, key_kind, payload_bytes, sent_ns)
+
+    def _trim(self, t: _Traffic, now_bucket: int) -> None:
+        while t.buckets and t.buckets[0][0] <= now_bucket - self._n_buckets:
+            t.buckets.popleft()
+
+    def on_pose_age(self, robot_id: str, age_ns: int) -> None:
+        """A pose's age at the edge, received_ns - pose.stamp_ns (negative under clock skew)."""
+        window = self._pose_age.get(robot_id)
+        if window is None:
+            window = self._pose_age[robot_id] = SampleWindow(self.max_samples)
+        window.add(age_ns / _NS_PER_S)
+        self._pose_age_all.add(age_ns / _NS_PER_S)
+
+    def on_pose(self, pose: Pose, received_ns: int) -> None:
+        """The age of an accepted pose at the edge."""
+        self.latest_ns = max(self.latest_ns, received_ns)
+        self.on_pose_age(pose.robot_id, received_ns - pose.stamp_ns)
+
+    def on_status(self, status: Status) -> None:
+        """The sighting-to-route latency an accepted status reports (see `on_sighting_to_route`)."""
+        self.on_sighting_to_route(status.robot_id, status.route_latency_ns, route_seq=status.route_seq)
+
+    def on_plan(self, n_requests: int, duration_s: float) -> None:
+        """One planning tick that solved `n_requests` routes in `duration_s` seconds."""
+        self._plan_time.add(duration_s)
+        self._plan_batch.add(n_requests)
+
+    def on_sighting_to_route(self, robot_id: str, latency_ns: int, *, route_seq: int | None = None) -> None:
+        """A sighting-to-route latency a robot reported (`Status.route_latency_ns`: cause stamp to route
+        receipt). Statuses repeat the last route's value: with `route_seq`, each route counts once per
+        robot. Negative values (-1: no route yet) are ignored."""
+        if latency_ns < 0:
+            return
+        if route_seq is not None:
+            if self._last_reported_route.get(robot_id) == route_seq:
+                return
+            self._last_reported_route[robot_id] = route_seq
+        self._latency_robot.add(latency_ns / _NS_PER_S)
+
+    def on_cause_to_publish(self, robot_id: str, latency_ns: int) -> None:
+        """The edge's side of the latency: a route published `latency_ns` after its cause's stamp."""
+        self._latency_edge.add(latency_ns / _NS_PER_S)
+
+    def on_reject(self, key_kind: str, reason: str, *, detail: str = "") -> None:
+        """A payload dropped for `reason` on a key of `key_kind`; logs once per new (kind, reason)."""
+        cause = (key_kind, reason)
+        n = self._rejected.get(cause, 0)
+        if n == 0:
+            log.warning("rejected a %s message: %s%s", key_kind, reason, f" ({detail})" if detail else "")
+        self._rejected[cause] = n + 1
+
+    # ---- reading ---------------------------------------------------------------------------------
+    def _rates(self, t: _Traffic, now_ns: int) -> tuple[float, float]:
+        now_bucket = now_ns // self.bucket_ns
+        self._trim(t, now_bucket)
+        msgs = sum(b[1] for b in t.buckets)
+        nbytes = sum(b[2] for b in t.buckets)
+        # Until a whole window has passed since the first message, divide by the time seen so far.
+        seen_s = (now_ns - t.first_ns) / _NS_PER_S
+        span_s = min(self.window_s, max(seen_s, self.bucket_ns / _NS_PER_S))
+        return msgs / span_s, nbytes / span_s
+
+    @staticmethod
+    def _sum_traffic(rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
+        total: dict[str, Any] = {"messages": 0, "bytes": 0, "messages_per_s": 0.0, "bytes_per_s": 0.0}
+        for row in rows:
+            for k in total:
+                total[k] += row[k]
+        return total
+
+    def rejected_total(self) -> int:
+        return sum(self._rejected.values())
+
+    def snapshot(self, now_ns: int) -> dict[str, Any]:
+        """All metrics as plain types (str keys, int, float, None), JSON- and msgpack-able. Layout::
+
+            {
+              "stamp_ns": int, "window_s": float,
+              "robots": {robot_id: {
+                  "traffic": {key_kind: {"messages": int, "bytes": int,          # totals
+                                         "messages_per_s": float, "bytes_per_s": float}},  # windowed
+                  "pose_age_s": STATS}},
+              "keys": {key_kind: {same four fields, summed over robots}},
+              "total": {same four fields, summed over everything},
+              "pose_age_s": STATS,                     # all robots together
+              "plan_time_s": STATS, "plan_batch": STATS,   # per planning tick
+              "sighting_to_route_s": {"robot": STATS,  # cause stamp -> route received (robot clock)
+                                      "edge": STATS},  # cause stamp -> route published (edge clock)
+              "rejected": {key_kind: {reason: int}}, "rejected_total": int,
+            }
+
+        STATS is {"count", "window", "p50", "p90", "p99", "max", "mean"} (`SampleWindow.stats`).
+        """
+        robots: dict[str, dict[str, Any]] = {}
+        keys: dict[str, list[dict[str, Any]]] = {}
+        for (robot_id, kind), t in sorted(self._traffic.items()):
+            mps, bps = self._rates(t, now_ns)
+            row = {"messages": t.messages, "bytes": t.bytes, "messages_per_s": mps, "bytes_per_s": bps}
+            robots.setdefault(robot_id, {"traffic": {}})["traffic"][kind] = row
+            keys.setdefault(kind, []).append(row)
+        for robot_id, window in self._pose_age.items():
+            robots.setdefault(robot_id, {"traffic": {}})["pose_age_s"] = window.stats()
+        empty = SampleWindow(1).stats()
+        for entry in robots.values():
+            entry.setdefault("pose_age_s", empty)
+        rejected: dict[str, dict[str, int]] = {}
+        for (kind, reason), n in sorted(self._rejected.items()):
+            rejected.setdefault(kind, {})[reason] = n
+        return {
+            "stamp_ns": int(now_ns),
+            "window_s": self.window_s,
+            "robots": dict(sorted(robots.items())),
+            "keys": {k: self._sum_traffic(rows) for k, rows in keys.items()},
+            "total": self._sum_traffic(row for rows in keys.values() for row in rows),
+            "pose_age_s": self._pose_age_all.stats(),
+            "plan_time_s": self._plan_time.stats(),
+            "plan_batch": self._plan_batch.stats(),
+            "sighting_to_route_s": {"robot": self._latency_robot.stats(), "edge": self._latency_edge.stats()},
+            "rejected": rejected,
+            "rejected_total": self.rejected_total(),
+        }
+
+    def log_summary(self, now_ns: int | None = None) -> str:
+        """Log (INFO) and return one line: robots, traffic rates, pose age, plan time, latency, rejects.
+        Rates are at `now_ns`, by default the newest time fed in (`latest_ns`)."""
+        snap = self.snapshot(self.latest_ns if now_ns is None else now_ns)
+
+        def ms(stats: dict[str, Any], p: str) -> str:
+            v = stats[p]
+            return "-" if v is None else f"{v * 1e3:.1f}"
+
+        total = snap["total"]
+        latency = snap["sighting_to_route_s"]
+        line = (
+            f"robots={len(snap['robots'])} in={total['messages_per_s']:.1f} msg/s "
+            f"{total['bytes_per_s'] / 1024:.1f} KiB/s "
+            f"pose_age_ms p50={ms(snap['pose_age_s'], 'p50')} p99={ms(snap['pose_age_s'], 'p99')} "
+            f"plan_ms p50={ms(snap['plan_time_s'], 'p50')} p99={ms(snap['plan_time_s'], 'p99')} "
+            f"sighting_to_route_ms p50={ms(latency['robot'], 'p50')} p99={ms(latency['robot'], 'p99')} "
+            f"edge_p99={ms(latency['edge'], 'p99')} rejected={snap['rejected_total']}"
+        )
+        log.info("metrics: %s", line)
+        return line

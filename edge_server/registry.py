@@ -1,0 +1,154 @@
+"""The edge's fleet registry: which robots are present, their latest pose and status, and the
+appeared / disappeared events the server reacts to (planning for a new robot, releasing a lost one's
+stations and routes).
+
+Presence comes from liveliness tokens only (design.md: keep presence from the liveliness subscriber's
+samples). A robot is alive from its token's appearance to its disappearance.
+
+Poses and statuses before the token ("alive-pending"): a pose or status from a robot whose token the
+edge has not seen (yet) is kept but does not make the robot alive: the record has `alive=False` and
+`pending=True`, the robot is not in `alive_ids()`, and no event fires. When its token appears, the robot
+becomes alive with the pose it already sent, so the planner need not wait for the next pose. The token
+decides because a pose alone may be a late sample of a robot that has just gone, and a robot without a
+token is not being watched for loss. The number of records is bounded (`max_records`): data from an
+unknown robot beyond it is rejected, so a flood of ids cannot grow the registry without limit.
+
+Ordering: poses (and, separately, statuses) of one robot are accepted only with a `seq` greater than the
+last accepted one; an older or repeated seq is rejected (`on_pose` returns False). A robot process that
+restarts counts its seq from 0 again, so the baseline is reset at every presence transition (appearance
+and disappearance of the token); data held from before the token's appearance stays in the record. The
+price is that one pose delayed across a transition may be accepted out of order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+from shared.messages import Pose, Status
+
+log = logging.getLogger(__name__)
+
+PresenceKind = Literal["appeared", "disappeared"]
+
+
+@dataclass(frozen=True)
+class PresenceEvent:
+    """A robot's token appeared or disappeared at `stamp_ns` (the edge's clock)."""
+
+    kind: PresenceKind
+    robot_id: str
+    stamp_ns: int
+
+
+@dataclass
+class RobotRecord:
+    """What the edge knows about one robot. `record()` hands out copies."""
+
+    robot_id: str
+    alive: bool = False
+    pending: bool = False
+    """Data arrived but its token has not (see the module docstring)."""
+    appeared_ns: int | None = None
+    """When its token last appeared (None: never)."""
+    disappeared_ns: int | None = None
+    """When its token last disappeared (None: never)."""
+    pose: Pose | None = None
+    pose_received_ns: int | None = None
+    status: Status | None = None
+    status_received_ns: int | None = None
+    poses_rejected: int = 0
+    statuses_rejected: int = 0
+    _pose_seq: int = dataclasses.field(default=-1, repr=False)
+    _status_seq: int = dataclasses.field(default=-1, repr=False)
+
+
+class FleetRegistry:
+    """Presence, poses and statuses of the fleet's robots (module docstring for the rules)."""
+
+    def __init__(self, *, max_records: int = 4096) -> None:
+        if max_records < 1:
+            raise ValueError(f"max_records must be >= 1, got {max_records}")
+        self.max_records = max_records
+        self._robots: dict[str, RobotRecord] = {}
+        self._events: list[PresenceEvent] = []
+
+    def _get_or_create(self, robot_id: str) -> RobotRecord | None:
+        rec = self._robots.get(robot_id)
+        if rec is None:
+            if len(self._robots) >= self.max_records:
+                return None
+            rec = RobotRecord(robot_id)
+            self._robots[robot_id] = rec
+        return rec
+
+    def on_presence(self, robot_id: str, alive: bool, now_ns: int) -> None:
+        """A liveliness sample: the robot's token appeared (`alive`) or disappeared. Repeated samples
+        of the current state change nothing; a token always gets a record, even past `max_records`."""
+        rec = self._robots.get(robot_id)
+        if rec is None:
+            if not alive:
+                return
+            rec = RobotRecord(robot_id)
+            self._robots[robot_id] = rec
+        if alive == rec.alive:
+            return
+        rec.alive = alive
+        rec.pending = False
+        if alive:
+            rec.appeared_ns = now_ns
+        else:
+            rec.disappeared_ns = now_ns
+        # A restarted robot counts from seq 0 again: the next pose and status set the baseline.
+        rec._pose_seq = -1
+        rec._status_seq = -1
+        kind: PresenceKind = "appeared" if alive else "disappeared"
+        self._events.append(PresenceEvent(kind, robot_id, now_ns))
+        log.info("robot %s %s", robot_id, kind)
+
+    def on_pose(self, pose: Pose, received_ns: int) -> bool:
+        """Keep `pose` as the robot's latest; False (and counted) if its seq is not newer."""
+        rec = self._get_or_create(pose.robot_id)
+        if rec is None:
+            return False
+        if pose.seq <= rec._pose_seq:
+            rec.poses_rejected += 1
+            return False
+        rec._pose_seq = pose.seq
+        rec.pose = pose
+        rec.pose_received_ns = received_ns
+        rec.pending = not rec.alive
+        return True
+
+    def on_status(self, status: Status, received_ns: int) -> bool:
+        """Keep `status` as the robot's latest; False (and counted) if its seq is not newer."""
+        rec = self._get_or_create(status.robot_id)
+        if rec is None:
+            return False
+        if status.seq <= rec._status_seq:
+            rec.statuses_rejected += 1
+            return False
+        rec._status_seq = status.seq
+        rec.status = status
+        rec.status_received_ns = received_ns
+        rec.pending = not rec.alive
+        return True
+
+    def alive_ids(self) -> list[str]:
+        """The ids of the robots whose token is present, sorted."""
+        return sorted(r for r, rec in self._robots.items() if rec.alive)
+
+    def known_ids(self) -> list[str]:
+        """The ids of every robot with a record (alive, pending or gone), sorted."""
+        return sorted(self._robots)
+
+    def record(self, robot_id: str) -> RobotRecord:
+        """A copy of the robot's record; KeyError if the edge never heard of it."""
+        return dataclasses.replace(self._robots[robot_id])
+
+    def drain_events(self) -> list[PresenceEvent]:
+        """The presence events since the last call, oldest first."""
+        events, self._events = self._events, []
+        return events

@@ -1,0 +1,128 @@
+"""Goals for the demo fleet: pick-up / drop-off cycles over a scenario's stations.
+
+Stations whose name starts with `dropoff_prefix` ("dock" by default) are drop-offs, the others pick-ups;
+when one kind is missing, every station serves as that kind. Each robot alternates a pick-up and a
+drop-off, starting with a pick-up (after the scenario's own goal, if it has one). The choice:
+
+- never the station the robot was last sent to (unless the scenario has a single station);
+- avoids stations another robot is heading for now, when a free one of the kind exists;
+- otherwise uniformly random, from a per-robot generator seeded with (seed, robot id), so one robot's
+  sequence does not depend on how the calls of different robots interleave (only through the
+  avoidance of busy stations).
+
+Goal ids are "<robot>-g<n>", n counting from 1 per robot.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+from collections.abc import Sequence
+from typing import Literal
+
+from shared.maps.scenario import ScenarioRobot, Station
+from shared.messages import Goal
+
+log = logging.getLogger(__name__)
+
+TaskKind = Literal["pickup", "dropoff"]
+
+
+class TaskGenerator:
+    """Hands every robot its next goal (module docstring for the rules)."""
+
+    def __init__(
+        self,
+        stations: Sequence[Station],
+        *,
+        seed: int = 0,
+        dropoff_prefix: str = "dock",
+        robots: Sequence[ScenarioRobot] = (),
+    ) -> None:
+        self.stations = tuple(stations)
+        self.robots = {r.robot_id: r for r in robots}
+        self.seed = seed
+        dropoffs = tuple(s for s in self.stations if s.name.startswith(dropoff_prefix))
+        pickups = tuple(s for s in self.stations if not s.name.startswith(dropoff_prefix))
+        self.pools: dict[TaskKind, tuple[Station, ...]] = {
+            "pickup": pickups or self.stations,
+            "dropoff": dropoffs or self.stations,
+        }
+        self._rngs: dict[str, random.Random] = {}
+        self._goal_count: dict[str, int] = {}
+        self._next_kind: dict[str, TaskKind] = {}
+        self._target: dict[str, Station | None] = {}  # where each robot is heading now
+        self._last: dict[str, str] = {}  # the name of the station each robot was last sent to
+        self._current_goal: dict[str, tuple[str, Station | None]] = {}  # robot: (goal id, station)
+
+    def _rng(self, robot_id: str) -> random.Random:
+        rng = self._rngs.get(robot_id)
+        if rng is None:
+            rng = self._rngs[robot_id] = random.Random(f"{self.seed}:{robot_id}")
+        return rng
+
+    def _goal_id(self, robot_id: str) -> str:
+        n = self._goal_count.get(robot_id, 0) + 1
+        self._goal_count[robot_id] = n
+        return f"{robot_id}-g{n}"
+
+    def first_goal(self, robot: ScenarioRobot | str, now_ns: int = 0) -> Goal:
+        """The scenario robot's own `goal` if it has one, else its first pick-up. A robot given by id
+        is looked up in the `robots` the generator was built with (none there: no own goal)."""
+        if isinstance(robot, str):
+            robot = self.robots.get(robot) or ScenarioRobot(robot, (0.0, 0.0, 0.0))
+        if robot.goal is None:
+            return self.next_goal(robot.robot_id, now_ns)
+        self._target[robot.robot_id] = None
+        goal_id = self._goal_id(robot.robot_id)
+        self._current_goal[robot.robot_id] = (goal_id, None)
+        x, y = robot.goal
+        return Goal(robot_id=robot.robot_id, goal_id=goal_id, stamp_ns=now_ns, x_m=x, y_m=y)
+
+    def _choose(self, robot_id: str, kind: TaskKind) -> Station:
+        pool = self.pools[kind]
+        last = self._last.get(robot_id)
+        busy = {s.name for r, s in self._target.items() if r != robot_id and s is not None}
+        # When this kind has only the station just left, any other station beats going nowhere.
+        fresh = (
+            [s for s in pool if s.name != last] or [s for s in self.stations if s.name != last] or list(pool)
+        )
+        free = [s for s in fresh if s.name not in busy]
+        return self._rng(robot_id).choice(free or fresh)
+
+    def next_goal(self, robot_id: str, now_ns: int) -> Goal:
+        """The robot's next goal: the next kind in its cycle, at a station chosen by the rules above.
+        Raises ValueError when the generator has no stations."""
+        if not self.stations:
+            raise ValueError("the task generator has no stations")
+        kind = self._next_kind.get(robot_id, "pickup")
+        station = self._choose(robot_id, kind)
+        self._next_kind[robot_id] = "dropoff" if kind == "pickup" else "pickup"
+        self._target[robot_id] = station
+        self._last[robot_id] = station.name
+        goal_id = self._goal_id(robot_id)
+        self._current_goal[robot_id] = (goal_id, station)
+        log.debug("goal %s: %s at %s", goal_id, kind, station.name)
+        x, y = station.position
+        return Goal(robot_id=robot_id, goal_id=goal_id, stamp_ns=now_ns, x_m=x, y_m=y)
+
+    def release(self, robot_id: str) -> None:
+        """The robot no longer heads for its station (it is gone): others may be sent there."""
+        self._target.pop(robot_id, None)
+
+    def target(self, robot_id: str) -> Station | None:
+        """The station the robot is heading for now (None: none, or a scenario goal)."""
+        return self._target.get(robot_id)
+
+    def current_goal_id(self, robot_id: str) -> str | None:
+        """The id of the latest goal issued to the robot (None: none yet)."""
+        current = self._current_goal.get(robot_id)
+        return None if current is None else current[0]
+
+    def station_of(self, goal_id: str) -> Station | None:
+        """The station of a robot's latest goal, by its id (None for scenario goals, older goals and
+        unknown ids)."""
+        for gid, station in self._current_goal.values():
+            if gid == goal_id:
+                return station
+        return None
