@@ -19,6 +19,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("robot_agent.sim_cli", "simulate one robot tracking a path offline and report tracking metrics"),
     "plan": ("edge_server.plan_cli", "plan paths on a map with a chosen planner and print JSON"),
     "bench": ("benchmarks.cli", "run a benchmark (control, plan, ...)"),
+    "robot": ("robot_agent.agent_cli", "run robot agents (one Zenoh session each) in their simulated world"),
+    "edge": ("edge_server.edge_cli", "run the edge server: map fusion, batched planning, routes, metrics"),
+    "demo": ("edgefleet.demo", "run the local multi-robot demo: router, edge and robots as processes"),
     "router": ("edgefleet.router", "run a Zenoh router (the embedded default config or --config FILE)"),
 }
 

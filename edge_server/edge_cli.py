@@ -1,0 +1,111 @@
+"""`edgefleet edge`: run the edge server for one fleet until SIGINT/SIGTERM (or `--duration-s`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING
+
+from shared.transport import add_connection_flags
+
+if TYPE_CHECKING:
+    from edge_server.rerun_view import RerunView
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (map, robots, stations)"
+    )
+    p.add_argument("--fleet", default="demo", help="fleet name (the key namespace)")
+    p.add_argument("--edge-id", default="edge-1")
+    p.add_argument("--planner", default="sa", help="planner name (default sa)")
+    p.add_argument("--plan-period-s", type=float, default=0.5)
+    p.add_argument("--plan-iterations", type=int, default=100)
+    p.add_argument("--lease-s", type=float, default=3.0)
+    p.add_argument("--no-tasks", action="store_true", help="do not generate goals; only serve client goals")
+    p.add_argument("--no-separation", action="store_true", help="plan without other robots' routes")
+    p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: until signalled)")
+    p.add_argument(
+        "--rerun", nargs="+", metavar=("MODE", "FILE"), help="live view: spawn | serve | save FILE"
+    )
+    p.add_argument("--metrics-json", type=Path, help="write the final metrics snapshot here on exit")
+    p.add_argument("--seed", type=int, default=0)
+    add_connection_flags(p)
+
+
+def _view(spec: list[str] | None) -> RerunView | None:
+    if not spec:
+        return None
+    from edge_server.rerun_view import RerunView
+
+    mode = spec[0]
+    if mode == "save":
+        if len(spec) != 2:
+            raise SystemExit("--rerun save needs a FILE")
+        return RerunView("save", path=Path(spec[1]))
+    if mode in ("spawn", "serve") and len(spec) == 1:
+        return RerunView(mode)  # type: ignore[arg-type]
+    raise SystemExit(f"--rerun must be spawn, serve or save FILE, got {' '.join(spec)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from edge_server.routes import RouteConfig
+    from edge_server.server import EdgeConfig, EdgeServer
+    from shared.maps import MapFormatError
+    from shared.maps.scenario import load_scenario
+    from shared.transport import connection_from_args, init_logging, open_transport
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except (OSError, MapFormatError) as err:
+        log.error("cannot load scenario: %s", err)
+        return 2
+    cfg = EdgeConfig(
+        fleet=args.fleet,
+        edge_id=args.edge_id,
+        planner=args.planner,
+        plan_period_s=args.plan_period_s,
+        plan_iterations=args.plan_iterations,
+        tasks=not args.no_tasks,
+        separation=not args.no_separation,
+        seed=args.seed,
+        routes=replace(RouteConfig(), lease_s=args.lease_s),
+    )
+    init_logging()
+    try:
+        transport = open_transport(connection_from_args(args, lease_s=2.0))
+    except ValueError as err:
+        log.error("%s", err)
+        return 2
+    view = _view(args.rerun)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    server = EdgeServer(transport, scenario, cfg, view=view)
+    try:
+        server.start()
+        stop.wait(args.duration_s if args.duration_s > 0 else None)
+    finally:
+        server.stop()
+        if args.metrics_json:
+            args.metrics_json.write_text(json.dumps(server.metrics.snapshot(server.clock_ns()), indent=2))
+        if view is not None:
+            view.close()
+        transport.close()
+    log.info("edge stopped")
+    return 0

@@ -1,0 +1,208 @@
+"""What the edge keeps per robot between planning ticks, and the decisions made from it: whether a robot
+needs a new route (a new goal, a map change across its route, off route, blocked), which part of a route
+is released under the lease, and the route messages themselves.
+
+Pure logic: no transport, no planner. Positions are metres in the map frame; waypoints are (P, 2) arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from shared.messages import Goal, Pose, Route, Status
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class ReplanReason(StrEnum):
+    """Why a robot's route is (re)planned; the order is the priority when several apply."""
+
+    GOAL = "goal"  # a new goal (task generator or a client's goal key)
+    MAP = "map"  # a map change blocks the rest of its route
+    OFF_ROUTE = "off_route"
+    BLOCKED = "blocked"  # no progress for a while (avoiding or holding)
+    RETRY = "retry"  # the last plan failed
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    """How routes are released and when robots are replanned."""
+
+    lease_s: float = 3.0  # a robot drives a route's released part for at most this long without news
+    refresh_s: float = 1.0  # the edge re-sends every route this often, releasing further along it
+    release_horizon_m: float = 6.0  # the released part reaches this far ahead of the robot
+    off_route_m: float = 1.0  # a robot farther than this from its route gets a new one
+    blocked_s: float = 6.0  # a robot that made less than `blocked_progress_m` in this time is blocked
+    blocked_progress_m: float = 0.3
+    retry_s: float = 1.0  # first wait after a failed plan, doubled per failure up to `max_retry_s`
+    max_retry_s: float = 8.0
+    goal_dwell_s: float = 1.0  # wait at a reached goal before the next task
+
+
+def polyline_project(waypoints: FloatArray, xy: tuple[float, float]) -> tuple[float, float, int]:
+    """(distance to the polyline, arc length of the nearest point, index of its segment). waypoints (P, 2)."""
+    w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    p = np.asarray(xy, dtype=float)
+    if len(w) == 1:
+        return float(np.hypot(*(p - w[0]))), 0.0, 0
+    a, b = w[:-1], w[1:]
+    d = b - a
+    seg_len2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0, 1.0)
+    nearest = a + t[:, None] * d
+    dist = np.hypot(*(nearest - p).T)
+    i = int(np.argmin(dist))
+    cum = np.concatenate([[0.0], np.cumsum(np.sqrt(seg_len2))])
+    return float(dist[i]), float(cum[i] + t[i] * math.sqrt(seg_len2[i])), i
+
+
+def remaining_route(waypoints: FloatArray, xy: tuple[float, float]) -> FloatArray:
+    """The route from the point nearest `xy` onwards: (P', 2), starting at that point."""
+    w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    if len(w) < 2:
+        return w.copy()
+    _, s, i = polyline_project(w, xy)
+    seg = w[i + 1] - w[i]
+    seg_len = float(np.hypot(*seg))
+    cum_i = float(np.sum(np.hypot(*np.diff(w[: i + 1], axis=0).T))) if i > 0 else 0.0
+    t = 0.0 if seg_len == 0 else min(max((s - cum_i) / seg_len, 0.0), 1.0)
+    start = w[i] + t * seg
+    rest = w[i + 1 :]
+    if len(rest) and np.hypot(*(rest[0] - start)) < 1e-6:
+        return rest.copy()
+    return np.vstack([start, rest])
+
+
+def released_count(waypoints: FloatArray, horizon_m: float) -> int:
+    """How many leading waypoints the lease releases: up to the first one at or beyond `horizon_m` of arc
+    length from the first waypoint, so the released part always reaches the horizon (or the goal)."""
+    w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    if len(w) <= 2:
+        return len(w)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(w, axis=0).T))])
+    return min(len(w), max(2, int(np.searchsorted(cum, horizon_m, side="left")) + 1))
+
+
+@dataclass
+class RobotPlan:
+    """The edge's view of one robot's task and route."""
+
+    robot_id: str
+    radius_m: float
+    goal: Goal | None = None
+    waypoints: FloatArray | None = None  # the current route, from where it was planned
+    route_goal_id: str = ""
+    route_map_version: int = 0
+    seq: int = 0  # of the last route sent
+    sent_ns: int = 0
+    pending: ReplanReason | None = None
+    pending_cause_ns: int = 0
+    failures: int = 0
+    retry_after_ns: int = 0
+    goal_reached_ns: int = 0  # when the current goal was reached (0: not reached)
+    goals_reached: int = 0
+    progress_mark: tuple[int, float, float] | None = None  # (ns, x, y) for the blocked test
+    sighting_seqs: set[int] = field(default_factory=set)  # routes caused by a sighting, awaiting receipt
+
+    def request(self, reason: ReplanReason, cause_ns: int = 0) -> None:
+        """Ask for a plan; a higher-priority reason (earlier in ReplanReason) wins over a pending one."""
+        order = list(ReplanReason)
+        if self.pending is None or order.index(reason) < order.index(self.pending):
+            self.pending, self.pending_cause_ns = reason, cause_ns
+        elif reason == self.pending and cause_ns:
+            self.pending_cause_ns = min(self.pending_cause_ns or cause_ns, cause_ns)
+
+    def set_goal(self, goal: Goal) -> None:
+        self.goal = goal
+        self.goal_reached_ns = 0
+        self.failures = 0
+        self.retry_after_ns = 0
+        self.request(ReplanReason.GOAL, goal.stamp_ns)
+
+    def check_progress(self, pose: Pose, now_ns: int, cfg: RouteConfig) -> None:
+        """Mark the robot blocked when it has a route and an unreached goal but has not moved."""
+        if self.goal is None or self.goal_reached_ns or self.waypoints is None:
+            self.progress_mark = None
+            return
+        if self.progress_mark is None:
+            self.progress_mark = (now_ns, pose.x_m, pose.y_m)
+            return
+        t0, x0, y0 = self.progress_mark
+        if math.hypot(pose.x_m - x0, pose.y_m - y0) >= cfg.blocked_progress_m:
+            self.progress_mark = (now_ns, pose.x_m, pose.y_m)
+        elif now_ns - t0 >= cfg.blocked_s * 1e9:
+            self.request(ReplanReason.BLOCKED, pose.stamp_ns)
+            self.progress_mark = (now_ns, pose.x_m, pose.y_m)
+
+    def check_off_route(self, pose: Pose, cfg: RouteConfig) -> None:
+        if self.waypoints is None or self.goal is None or self.goal_reached_ns:
+            return
+        dist, _, _ = polyline_project(self.waypoints, (pose.x_m, pose.y_m))
+        if dist > cfg.off_route_m:
+            self.request(ReplanReason.OFF_ROUTE, pose.stamp_ns)
+
+    def on_status(self, status: Status, now_ns: int) -> bool:
+        """Take in a status; True when it reports the current goal reached (the first time)."""
+        if (
+            self.goal is not None
+            and not self.goal_reached_ns
+            and status.mode == "arrived"
+            and status.goal_id == self.goal.goal_id
+        ):
+            self.goal_reached_ns = now_ns
+            self.goals_reached += 1
+            self.pending = None
+            return True
+        return False
+
+    def failed(self, now_ns: int, cfg: RouteConfig) -> None:
+        self.failures += 1
+        wait_s = min(cfg.retry_s * 2 ** (self.failures - 1), cfg.max_retry_s)
+        self.retry_after_ns = now_ns + int(wait_s * 1e9)
+        self.request(ReplanReason.RETRY)
+
+    def ready(self, now_ns: int) -> bool:
+        """Has a pending request that may be planned now (a goal, and no back-off running)."""
+        return self.pending is not None and self.goal is not None and now_ns >= self.retry_after_ns
+
+    def route_message(
+        self,
+        waypoints: FloatArray,
+        *,
+        now_ns: int,
+        term: int,
+        map_version: int,
+        cfg: RouteConfig,
+        cause_ns: int,
+    ) -> Route:
+        """The next Route for `waypoints` (which start at the robot): a new seq, the lease's released part."""
+        self.seq += 1
+        self.sent_ns = now_ns
+        goal_id = self.goal.goal_id if self.goal is not None else ""
+        return Route(
+            robot_id=self.robot_id,
+            seq=self.seq,
+            stamp_ns=now_ns,
+            map_version=map_version,
+            waypoints=[(round(float(x), 3), round(float(y), 3)) for x, y in waypoints],
+            released=released_count(waypoints, cfg.release_horizon_m),
+            lease_s=cfg.lease_s,
+            goal_id=goal_id,
+            term=term,
+            cause_stamp_ns=max(0, cause_ns),
+        )
+
+
+__all__ = [
+    "ReplanReason",
+    "RobotPlan",
+    "RouteConfig",
+    "polyline_project",
+    "released_count",
+    "remaining_route",
+]

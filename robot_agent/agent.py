@@ -1,0 +1,355 @@
+"""One robot agent: the on-board stack in its simulated world, talking to the fleet through a `Transport`.
+
+Every `tick` is one control step that never waits on the network: it integrates the last command,
+drains its inboxes without blocking (its route, every robot's pose), senses, decides (`Pilot` on the
+leased route part, `RouteBook` for the lease) and publishes pose, sightings and status fire-and-forget
+at their own rates. Other robots are physical obstacles: their latest poses become moving discs in the
+simulated world, so the range sensor sees them and the behaviours avoid them.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from robot_agent.evidence import EvidenceConfig, EvidenceFilter
+from robot_agent.kinematics import DiffDriveParams, DiffDriveRobot, Perturbation
+from robot_agent.pilot import Pilot, PilotCommand, PilotConfig
+from robot_agent.route import RouteBook
+from robot_agent.sensor import RangeSensor
+from robot_agent.world import SimWorld
+from shared.codec import DecodeError, decode_for_key, encode
+from shared.geometry import Circle
+from shared.keys import Keys, RobotTopic
+from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
+from shared.messages import Pose, RobotMode, Route, Status
+from shared.transport import Handle, Inbox, Publisher, Received, Transport
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+_MAX_DT_S = 0.25
+_MIN_STATUS_GAP_NS = (
+    100_000_000  # a stalled loop does not make the simulated robot jump further than this per tick
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentConfig:
+    """Rates in Hz, speeds in m/s, times in seconds."""
+
+    rate_hz: float = 20.0  # control rate (the loop that calls `tick` keeps it)
+    pose_rate_hz: float = 20.0  # 10-50; at most one pose per tick
+    status_rate_hz: float = 4.0
+    cruise_speed_mps: float = 0.5
+    pose_max_age_s: float = 1.0  # other robots' poses older than this are dropped
+    blocked_after_s: float = 5.0  # avoiding this long without a break: status error "blocked"
+    route_inbox_len: int = 64
+    pose_inbox_len: int = 10_000
+    sensor_beams: int = 64
+    sensor_range_m: float = 5.0
+    sensor_noise_m: float = 0.01
+    evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
+    pilot: PilotConfig = field(default_factory=PilotConfig)
+    perturbation: Perturbation = field(
+        default_factory=lambda: Perturbation(noise_v_mps=0.01, noise_w_radps=0.03, slip_radps=0.05)
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "pose_rate_hz", "status_rate_hz", "cruise_speed_mps", "pose_max_age_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+
+
+class _Every:
+    """A fixed-rate trigger on the tick clock (ns): due at most once per period, keeping its phase."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_ns = int(1e9 / rate_hz)
+        self.next_ns: int | None = None
+
+    def due(self, now_ns: int) -> bool:
+        # a quarter period early still counts: tick jitter must not skip a sample
+        if self.next_ns is not None and now_ns < self.next_ns - self.period_ns // 4:
+            return False
+        if self.next_ns is None or now_ns - self.next_ns >= self.period_ns:
+            self.next_ns = now_ns  # first time, or a period or more behind: restart the phase here
+        self.next_ns += self.period_ns
+        return True
+
+
+class RobotAgent:
+    """One robot: its ground truth, its on-board stack and its fleet I/O on `transport`.
+
+    The start pose is the scenario's for a scenario robot; other ids need `start` (x_m, y_m, heading_rad).
+    """
+
+    def __init__(
+        self,
+        robot_id: str,
+        scenario: Scenario,
+        transport: Transport,
+        *,
+        fleet: str = "demo",
+        config: AgentConfig | None = None,
+        seed: int = 0,
+        start: tuple[float, float, float] | None = None,
+    ) -> None:
+        self.robot_id = robot_id
+        self.config = cfg = config or AgentConfig()
+        self.keys = Keys(fleet)
+        self._radius_by_id = {r.robot_id: r.radius_m for r in scenario.robots}
+        if start is None:
+            start = scenario.robot(robot_id).start  # KeyError for an unknown id without a start
+        params = DiffDriveParams(radius_m=self._radius_by_id.get(robot_id, DEFAULT_ROBOT_RADIUS_M))
+        pert = dataclasses.replace(cfg.perturbation, seed=seed)
+        self.robot = DiffDriveRobot(*start, params=params, perturbation=pert)
+        self.world = SimWorld(scenario.grid, scenario.hidden_obstacles)
+        self._ground = SimWorld(scenario.grid, scenario.hidden_obstacles)  # never holds robots
+        self.sensor = RangeSensor(
+            beams=cfg.sensor_beams, max_range_m=cfg.sensor_range_m, noise_m=cfg.sensor_noise_m, seed=seed + 1
+        )
+        self.pilot = Pilot(params=params, cruise_speed_mps=cfg.cruise_speed_mps, config=cfg.pilot)
+        self.routes = RouteBook()
+        self.evidence = EvidenceFilter(robot_id, scenario.grid, cfg.evidence)
+
+        self.mode: RobotMode = "idle"
+        self.bad_payloads: collections.Counter[str] = collections.Counter()
+        self.distance_m = 0.0
+        self.collisions_obstacle = 0
+        self.max_lateral_dev_m = 0.0
+        self.others: dict[str, tuple[Pose, int]] = {}  # robot id -> (latest pose, tick time seen, ns)
+        self.last_command: PilotCommand | None = None
+        self._in_contact = self._ground.collides(self.robot.x, self.robot.y, params.radius_m)
+        self._last_tick_ns: int | None = None
+        self._pose_seq = 0
+        self._status_seq = 0
+        self._logged_causes: set[tuple[str, str]] = set()
+        self._pose_every = _Every(cfg.pose_rate_hz)
+        self._status_every = _Every(cfg.status_rate_hz)
+        self._last_status_mode: RobotMode | None = None
+        self._last_status_ns = -_MIN_STATUS_GAP_NS
+        self._avoiding_since_ns: int | None = None
+
+        self._route_inbox: Inbox[Received] = Inbox(cfg.route_inbox_len)
+        self._pose_inbox: Inbox[Received] = Inbox(cfg.pose_inbox_len)
+        self._own_pose_key = self.keys.pose(robot_id)
+        self._handles: list[Handle] = []
+        self._publishers: list[Publisher] = []
+        self._closed = False
+        # Every publisher drops under congestion: a robot's control loop never waits on the network, and
+        # pose, status and sightings are all periodic (a lost one is replaced within a period).
+        self._pose_pub = self._publisher(transport, self._own_pose_key)
+        self._status_pub = self._publisher(transport, self.keys.status(robot_id))
+        self._sightings_pub = self._publisher(transport, self.keys.sightings(robot_id))
+        self._handles.append(transport.subscribe(self.keys.route(robot_id), self._route_inbox))
+        self._handles.append(transport.subscribe(self.keys.all_robots(RobotTopic.POSE), self._pose_inbox))
+        self._handles.append(transport.declare_token(self.keys.alive_robot(robot_id)))
+
+    def _publisher(self, transport: Transport, key: str) -> Publisher:
+        pub = transport.publisher(key, droppable=True)
+        self._publishers.append(pub)
+        return pub
+
+    # --- the control step -------------------------------------------------------------------------------
+
+    def tick(self, now_ns: int) -> None:
+        """One control step at `now_ns` (wall-clock ns, the stamp of what it publishes); never blocks."""
+        if self._closed:
+            return
+        cfg = self.config
+        dt_s = 0.0 if self._last_tick_ns is None else (now_ns - self._last_tick_ns) / 1e9
+        self._last_tick_ns = now_ns
+        if self.last_command is not None and dt_s > 0.0:
+            self._drive(self.last_command, min(dt_s, _MAX_DT_S))
+
+        self._take_routes(now_ns)
+        self._take_poses(now_ns)
+        others = self.other_robots(now_ns)
+        self.world.set_dynamic([Circle(x, y, r) for x, y, r in others])
+
+        pose = self.robot.pose
+        angles, ranges = self.sensor.scan(self.world, *pose)
+        cmd = self._decide(now_ns, pose, angles, ranges)
+        self.last_command = cmd
+        self.mode = cmd.mode
+        if self.mode != "avoiding":
+            self._avoiding_since_ns = None
+        elif self._avoiding_since_ns is None:
+            self._avoiding_since_ns = now_ns
+        if cmd.lateral_dev_m is not None:
+            self.max_lateral_dev_m = max(self.max_lateral_dev_m, abs(cmd.lateral_dev_m))
+
+        if self._pose_every.due(now_ns):
+            self._publish_pose(now_ns)
+        sightings = self.evidence.update(
+            now_ns, pose, angles, ranges, max_range_m=cfg.sensor_range_m, robots=others
+        )
+        if sightings is not None:
+            self._sightings_pub.put(encode(sightings))
+        # a mode change goes out at once, but no more often than every _MIN_STATUS_GAP_NS
+        changed = self.mode != self._last_status_mode and now_ns - self._last_status_ns >= _MIN_STATUS_GAP_NS
+        if self._status_every.due(now_ns) or changed:
+            self._status_pub.put(encode(self.status(now_ns)))
+            self._last_status_mode = self.mode
+            self._last_status_ns = now_ns
+
+    def _drive(self, cmd: PilotCommand, dt_s: float) -> None:
+        x0, y0 = self.robot.x, self.robot.y
+        if cmd.v_mps == 0.0 and cmd.w_radps == 0.0:
+            # a stop is held with the brakes on: the velocity noise model does not make it creep
+            self.robot.v_mps = self.robot.w_radps = 0.0
+            return
+        self.robot.step(cmd.v_mps, cmd.w_radps, dt_s)
+        self.distance_m += math.hypot(self.robot.x - x0, self.robot.y - y0)
+        contact = self._ground.collides(self.robot.x, self.robot.y, self.robot.params.radius_m)
+        if contact and not self._in_contact:  # count entries into contact, not ticks
+            self.collisions_obstacle += 1
+            log.warning(
+                "%s: collision with an obstacle at (%.2f, %.2f)", self.robot_id, self.robot.x, self.robot.y
+            )
+        self._in_contact = contact
+
+    def _decide(
+        self, now_ns: int, pose: tuple[float, float, float], angles: FloatArray, ranges: FloatArray
+    ) -> PilotCommand:
+        lease = self.routes.lease
+        if lease is None:
+            return PilotCommand(0.0, 0.0, "idle", True)
+        if self.mode in ("holding", "arrived") and not self.pilot.active:
+            last = self.last_command  # stays where the released part ended
+            return PilotCommand(0.0, 0.0, self.mode, True, *((last.s_m, last.segment) if last else (0.0, 0)))
+        if lease.expired(now_ns) and not self.pilot.behaviours_only:
+            log.info(
+                "%s: lease of route %d ran out: finishing its released part", self.robot_id, lease.route.seq
+            )
+            self.pilot.finish_with_behaviours()
+        cmd = self.pilot.step(
+            pose, angles, ranges, max_range_m=self.config.sensor_range_m, time_s=now_ns / 1e9
+        )
+        if not cmd.done:
+            return cmd
+        self.pilot.clear()
+        if lease.releases_goal:
+            if self.routes.mark_arrived():
+                log.info("%s: arrived at goal %r", self.robot_id, lease.route.goal_id)
+            return PilotCommand(0.0, 0.0, "arrived", True, cmd.s_m, cmd.segment)
+        log.info("%s: end of the released part of route %d: holding", self.robot_id, lease.route.seq)
+        return PilotCommand(0.0, 0.0, "holding", True, cmd.s_m, cmd.segment)
+
+    # --- inputs -----------------------------------------------------------------------------------------
+
+    def _bad(self, key: str, err: DecodeError) -> None:
+        self.bad_payloads[err.reason] += 1
+        topic = key.rsplit("/", 1)[-1]
+        if (topic, err.reason) not in self._logged_causes:  # once per cause
+            self._logged_causes.add((topic, err.reason))
+            log.warning("%s: dropped a bad payload on %s (%s): %s", self.robot_id, key, err.reason, err)
+
+    def _take_routes(self, now_ns: int) -> None:
+        for sample in self._route_inbox.drain():
+            try:
+                msg = decode_for_key(sample.key, sample.payload)
+            except DecodeError as err:
+                self._bad(sample.key, err)
+                continue
+            assert isinstance(msg, Route)
+            if self.routes.offer(msg, now_ns=now_ns, received_wall_ns=sample.received_ns):
+                self.pilot.set_path(self.routes.lease.released_points if self.routes.lease else [])
+                self.mode = "tracking"
+                log.debug("%s: accepted route %d (term %d)", self.robot_id, msg.seq, msg.term)
+
+    def _take_poses(self, now_ns: int) -> None:
+        """Keep the newest pose of every other robot; only the newest sample per key is decoded."""
+        seen: set[str] = set()
+        for sample in reversed(self._pose_inbox.drain()):
+            if sample.key in seen or sample.key == self._own_pose_key:
+                continue
+            try:
+                msg = decode_for_key(sample.key, sample.payload)
+            except DecodeError as err:
+                self._bad(sample.key, err)
+                continue
+            seen.add(sample.key)
+            assert isinstance(msg, Pose)
+            self.others[msg.robot_id] = (msg, now_ns)
+
+    def other_robots(self, now_ns: int) -> list[tuple[float, float, float]]:
+        """(x_m, y_m, radius_m) of every other robot whose pose is fresh; stale ones are forgotten."""
+        max_age_ns = self.config.pose_max_age_s * 1e9
+        for robot_id in [r for r, (_, seen_ns) in self.others.items() if now_ns - seen_ns > max_age_ns]:
+            del self.others[robot_id]
+        return [
+            (p.x_m, p.y_m, self._radius_by_id.get(robot_id, DEFAULT_ROBOT_RADIUS_M))
+            for robot_id, (p, _) in self.others.items()
+        ]
+
+    # --- outputs ----------------------------------------------------------------------------------------
+
+    def _publish_pose(self, now_ns: int) -> None:
+        self._pose_seq += 1
+        x, y, theta = self.robot.pose
+        v, w = self.robot.twist
+        msg = Pose(self.robot_id, self._pose_seq, now_ns, x, y, theta, speed_mps=v, yaw_rate_radps=w)
+        self._pose_pub.put(encode(msg))
+
+    def status(self, now_ns: int) -> Status:
+        """The status message of this robot now (what it publishes)."""
+        self._status_seq += 1
+        lease = self.routes.lease
+        cmd = self.last_command
+        waypoint_index = 0
+        if lease is not None and cmd is not None:
+            waypoint_index = min(cmd.segment + 1, max(len(lease.route.waypoints) - 1, 0))
+            if self.mode == "arrived":
+                waypoint_index = max(len(lease.route.waypoints) - 1, 0)
+        return Status(
+            robot_id=self.robot_id,
+            seq=self._status_seq,
+            stamp_ns=now_ns,
+            mode=self.mode,
+            route_seq=-1 if lease is None else lease.route.seq,
+            waypoint_index=waypoint_index,
+            progress_m=max(0.0, cmd.s_m) if cmd is not None and lease is not None else 0.0,
+            goal_id="" if lease is None else lease.route.goal_id,
+            error="blocked" if self.blocked(now_ns) else "",
+            goals_reached=self.routes.goals_reached,
+            distance_m=self.distance_m,
+            collisions_obstacle=self.collisions_obstacle,
+            max_lateral_dev_m=self.max_lateral_dev_m,
+            route_latency_ns=self.routes.route_latency_ns,
+            routes_rejected=self.routes.routes_rejected,
+        )
+
+    def blocked(self, now_ns: int) -> bool:
+        """Whether the behaviours have been going round something for `blocked_after_s` without a break
+        (the edge reads it from the status's `error` as a reason to replan)."""
+        since = self._avoiding_since_ns
+        return since is not None and now_ns - since >= self.config.blocked_after_s * 1e9
+
+    @property
+    def goals_reached(self) -> int:
+        return self.routes.goals_reached
+
+    def close(self) -> None:
+        """Undeclare the token, the subscribers and the publishers (the transport stays open)."""
+        if self._closed:
+            return
+        self._closed = True
+        for handle in reversed(self._handles):
+            handle.close()
+        for pub in self._publishers:
+            pub.close()
+        self._handles.clear()
+        self._publishers.clear()
+
+
+__all__ = ["AgentConfig", "RobotAgent"]

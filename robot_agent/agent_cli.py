@@ -1,0 +1,184 @@
+"""`edgefleet robot`: one or more robot agents (one Zenoh session each) ticked by one fixed-rate loop.
+
+Runs until SIGINT/SIGTERM (or `--duration-s`), then closes every agent and session and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import threading
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from shared.transport import add_connection_flags
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SCENARIO = Path("scenarios/warehouse-small.toml")
+LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after this long (design.md)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", action="append", dest="ids", metavar="ID", help="robot id (repeatable)")
+    who.add_argument(
+        "--count",
+        type=int,
+        metavar="N",
+        help="run N robots: the scenario's first, then r5, r6, ... at free start cells",
+    )
+    p.add_argument(
+        "--scenario", type=Path, default=DEFAULT_SCENARIO, help=f"scenario TOML (default {DEFAULT_SCENARIO})"
+    )
+    p.add_argument("--fleet", default="demo", help="fleet name, the key namespace (default demo)")
+    p.add_argument("--rate-hz", type=float, default=20.0, help="control rate, Hz (default 20)")
+    p.add_argument(
+        "--pose-rate-hz", type=float, default=20.0, help="pose publication rate, 10-50 Hz (default 20)"
+    )
+    p.add_argument(
+        "--duration-s", type=float, default=0.0, help="stop after this long (0: until SIGINT/SIGTERM)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the first robot's noise (the next get +1, ...)"
+    )
+    p.add_argument(
+        "--link-lease-s",
+        type=float,
+        default=LINK_LEASE_S,
+        help=f"Zenoh link lease: how soon peers notice a frozen robot, s (default {LINK_LEASE_S})",
+    )
+    add_connection_flags(p, default_mode="client")
+
+
+def _check(args: argparse.Namespace) -> str | None:
+    if not (math.isfinite(args.rate_hz) and 0 < args.rate_hz <= 200):
+        return f"--rate-hz must be in (0, 200], got {args.rate_hz}"
+    if not (math.isfinite(args.pose_rate_hz) and 10 <= args.pose_rate_hz <= 50):
+        return f"--pose-rate-hz must be in [10, 50], got {args.pose_rate_hz}"
+    if not (math.isfinite(args.duration_s) and args.duration_s >= 0):
+        return f"--duration-s must be >= 0, got {args.duration_s}"
+    if not (math.isfinite(args.link_lease_s) and args.link_lease_s > 0):
+        return f"--link-lease-s must be > 0, got {args.link_lease_s}"
+    if args.count is not None and args.count < 1:
+        return f"--count must be at least 1, got {args.count}"
+    if args.ids is not None and len(set(args.ids)) != len(args.ids):
+        return f"--id values must differ, got {args.ids}"
+    return None
+
+
+def robot_ids(scenario: Any, *, ids: list[str] | None, count: int | None) -> list[str]:
+    """The ids to run: `ids` as given, or `count` ids (the scenario's robots first, then r5, r6, ...)."""
+    if ids is not None:
+        return list(ids)
+    assert count is not None
+    out = [r.robot_id for r in scenario.robots][:count]
+    k = len(scenario.robots) + 1
+    while len(out) < count:
+        if f"r{k}" not in out:
+            out.append(f"r{k}")
+        k += 1
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    # heavy imports here, so `edgefleet --help` stays fast
+    from robot_agent.agent import AgentConfig, RobotAgent
+    from robot_agent.fleet import run_loop, spawn_starts
+    from shared.keys import validate_fleet, validate_robot_id
+    from shared.maps import MapFormatError
+    from shared.maps.scenario import load_scenario
+    from shared.transport import ZenohTransport, connection_from_args, init_logging, open_transport
+
+    problem = _check(args)
+    if problem:
+        log.error("%s", problem)
+        return 2
+    try:
+        validate_fleet(args.fleet)
+        scenario = load_scenario(args.scenario)
+        ids = [validate_robot_id(i) for i in robot_ids(scenario, ids=args.ids, count=args.count)]
+        known = {r.robot_id: r.start for r in scenario.robots}
+        extra = [i for i in ids if i not in known]
+        taken = [start[:2] for start in known.values()]
+        starts = dict(known) | dict(zip(extra, spawn_starts(scenario, len(extra), taken=taken), strict=True))
+        conn = connection_from_args(args, lease_s=args.link_lease_s)
+    except (MapFormatError, ValueError) as err:
+        log.error("%s", err)
+        return 2
+    rate_hz = max(args.rate_hz, args.pose_rate_hz)
+    if rate_hz > args.rate_hz:
+        log.info("control rate raised to the pose rate, %.0f Hz (at most one pose per control tick)", rate_hz)
+    config = AgentConfig(rate_hz=rate_hz, pose_rate_hz=args.pose_rate_hz)
+
+    init_logging()
+    stop = threading.Event()
+    previous = _install_signal_handlers(stop)
+    transports: list[ZenohTransport] = []
+    agents: list[RobotAgent] = []
+    try:
+        for k, robot_id in enumerate(ids):
+            try:
+                transport = open_transport(conn)
+            except Exception as err:  # zenoh raises its own ZError (no route to the router, bad config)
+                log.error(
+                    "%s: cannot open a Zenoh session (%s): %s", robot_id, conn.connect or conn.mode, err
+                )
+                return 1
+            transports.append(transport)
+            agent = RobotAgent(
+                robot_id,
+                scenario,
+                transport,
+                fleet=args.fleet,
+                config=config,
+                seed=args.seed + k,
+                start=starts[robot_id],
+            )
+            agents.append(agent)
+            x, y, theta = agent.robot.pose
+            log.info(
+                "%s: started at (%.2f, %.2f) heading %.0f deg on %s, fleet %s",
+                robot_id,
+                x,
+                y,
+                math.degrees(theta),
+                scenario.name,
+                args.fleet,
+            )
+        ticks = run_loop(agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s)
+        log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
+        return 0
+    finally:
+        for agent in agents:
+            agent.close()
+        for transport in transports:
+            transport.close()
+        _restore_signal_handlers(previous)
+
+
+_Handler = Any  # what signal.getsignal returns: a callable, SIG_DFL, SIG_IGN or None
+
+
+def _install_signal_handlers(stop: threading.Event) -> dict[int, _Handler]:
+    """SIGINT and SIGTERM set `stop` (only the main thread can install handlers; elsewhere, none)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        log.info("received %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    previous: dict[int, _Handler] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.getsignal(sig)
+        signal.signal(sig, on_signal)
+    return previous
+
+
+def _restore_signal_handlers(previous: dict[int, _Handler]) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)

@@ -1,0 +1,114 @@
+"""The robot's side of the route lease: which routes it accepts, how long the released part is its own,
+and which goals it has already counted as reached.
+
+A route from the edge is a lease on its first `released` waypoints for `lease_s` seconds from receipt
+(design.md). Routes are ordered by (term, seq): the edge raises `term` when it restarts, so a restarted
+edge's routes win over the old edge's late ones. Pure logic on the robot's own clock; no transport here.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+from dataclasses import dataclass
+
+from shared.messages import Route
+
+log = logging.getLogger(__name__)
+
+_REMEMBERED_GOALS = 256  # goal ids kept to count each goal once; older ones are forgotten
+
+
+@dataclass(frozen=True)
+class Lease:
+    """An accepted route and when this robot received it (its own clock, ns)."""
+
+    route: Route
+    received_ns: int
+
+    @property
+    def expires_ns(self) -> int:
+        """When the lease runs out: `lease_s` after receipt."""
+        return self.received_ns + int(self.route.lease_s * 1e9)
+
+    def expired(self, now_ns: int) -> bool:
+        return now_ns >= self.expires_ns
+
+    @property
+    def released_points(self) -> list[tuple[float, float]]:
+        """The waypoints the robot may drive: the first `released` ones, in the map frame (m)."""
+        return list(self.route.waypoints[: self.route.released])
+
+    @property
+    def releases_goal(self) -> bool:
+        """Whether the released part ends at the route's last waypoint (so reaching it is arriving)."""
+        return 0 < self.route.released == len(self.route.waypoints)
+
+    @property
+    def order(self) -> tuple[int, int]:
+        return self.route.term, self.route.seq
+
+
+class RouteBook:
+    """Accepts routes newer than the last accepted one, keeps the current lease and the counters.
+
+    `routes_rejected` counts stale or out-of-order routes (not newer in (term, seq) than the last
+    accepted); `route_latency_ns` is the last accepted route's cause stamp to its receipt (-1: none).
+    """
+
+    def __init__(self) -> None:
+        self.lease: Lease | None = None
+        self.routes_accepted = 0
+        self.routes_rejected = 0
+        self.route_latency_ns = -1
+        self.goals_reached = 0
+        self._reached: collections.OrderedDict[str, None] = collections.OrderedDict()
+
+    @property
+    def last_order(self) -> tuple[int, int] | None:
+        """(term, seq) of the last accepted route, None before the first."""
+        return None if self.lease is None else self.lease.order
+
+    def offer(self, route: Route, *, now_ns: int, received_wall_ns: int) -> bool:
+        """Accept `route` if it is newer than the last accepted one; returns whether it was accepted.
+
+        now_ns: this robot's clock at receipt (the lease runs from it). received_wall_ns: the wall clock
+        at receipt, against which the edge's `cause_stamp_ns` gives the route latency.
+        """
+        last = self.last_order
+        if last is not None and (route.term, route.seq) <= last:
+            self.routes_rejected += 1
+            log.debug(
+                "%s: rejected route (term %d, seq %d): not newer than (term %d, seq %d)",
+                route.robot_id,
+                route.term,
+                route.seq,
+                *last,
+            )
+            return False
+        self.lease = Lease(route, now_ns)
+        self.routes_accepted += 1
+        if route.cause_stamp_ns > 0:
+            self.route_latency_ns = max(0, received_wall_ns - route.cause_stamp_ns)
+        return True
+
+    def goal_key(self) -> str | None:
+        """The key a reached goal is counted under: its goal id, or the route's (term, seq) without one."""
+        if self.lease is None:
+            return None
+        route = self.lease.route
+        return route.goal_id or f"route:{route.term}:{route.seq}"
+
+    def mark_arrived(self) -> bool:
+        """Count the current route's goal as reached, once per goal; returns whether it was new."""
+        key = self.goal_key()
+        if key is None or key in self._reached:
+            return False
+        self._reached[key] = None
+        if len(self._reached) > _REMEMBERED_GOALS:
+            self._reached.popitem(last=False)
+        self.goals_reached += 1
+        return True
+
+
+__all__ = ["Lease", "RouteBook"]
