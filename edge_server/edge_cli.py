@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         server.stop()
         if args.metrics_json:
-            args.metrics_json.write_text(json.dumps(server.metrics.snapshot(server.clock_ns()), indent=2))
+            args.metrics_json.write_text(json.dumps(server.snapshot(server.clock_ns()), indent=2))
         if view is not None:
             view.close()
         transport.close()

@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -147,7 +147,7 @@ class EdgeServer:
         if self._due("map", now, self.cfg.map_period_s):
             self._map_pub.put(encode(self.fusion.to_map_update(full=True, base_version=None)))
         if self._due("metrics", now, self.cfg.metrics_period_s):
-            self._metrics_blob = msgspec.msgpack.encode(self.metrics.snapshot(now))
+            self._metrics_blob = msgspec.msgpack.encode(self.snapshot(now))
             self._log_view(now)
         if self._due("log", now, self.cfg.log_period_s):
             self.metrics.log_summary()
@@ -381,6 +381,27 @@ class EdgeServer:
             self._send(plan, rest, now, 0)
 
     # ---- output -----------------------------------------------------------------------------------
+    def snapshot(self, now: int) -> dict[str, Any]:
+        """The metrics snapshot (`EdgeMetrics.snapshot`) plus the fleet and plan state, plain types only."""
+        snap = self.metrics.snapshot(now)
+        snap["edge"] = {"edge_id": self.cfg.edge_id, "term": self.term, "map_version": self.fusion.version}
+        snap["fleet"] = {
+            "alive": sorted(self.registry.alive_ids()),
+            "known": sorted(self.registry.known_ids()),
+            "discovered_obstacles": len(self.fusion.discovered_obstacles()),
+        }
+        snap["plans"] = {
+            rid: {
+                "goal_id": p.goal.goal_id if p.goal else "",
+                "goals_reached": p.goals_reached,
+                "route_seq": p.seq,
+                "route_map_version": p.route_map_version,
+                "failures": p.failures,
+            }
+            for rid, p in sorted(self.plans.items())
+        }
+        return snap
+
     def _serve_metrics(self, key: str, payload: bytes) -> bytes:
         return self._metrics_blob
 

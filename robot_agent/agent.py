@@ -327,6 +327,7 @@ class RobotAgent:
             max_lateral_dev_m=self.max_lateral_dev_m,
             route_latency_ns=self.routes.route_latency_ns,
             routes_rejected=self.routes.routes_rejected,
+            payloads_rejected=sum(self.bad_payloads.values()),
         )
 
     def blocked(self, now_ns: int) -> bool:

@@ -249,6 +249,7 @@ def validate(msg: Message) -> None:
                 goals_reached=msg.goals_reached,
                 collisions_obstacle=msg.collisions_obstacle,
                 routes_rejected=msg.routes_rejected,
+                payloads_rejected=msg.payloads_rejected,
             )
             _finite(distance_m=msg.distance_m, max_lateral_dev_m=msg.max_lateral_dev_m)
             _non_negative(distance_m=msg.distance_m, max_lateral_dev_m=msg.max_lateral_dev_m)

@@ -73,6 +73,7 @@ class Status(_Message, tag="status", frozen=True):
     max_lateral_dev_m: float = 0.0  # largest deviation from an accepted route while tracking it
     route_latency_ns: int = -1  # last accepted route: its cause's stamp to its receipt here (-1: none)
     routes_rejected: int = 0  # stale or out-of-order routes dropped
+    payloads_rejected: int = 0  # received payloads that failed strict decoding, all keys together
 
 
 class Goal(_Message, tag="goal", frozen=True):
