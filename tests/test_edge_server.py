@@ -1,0 +1,135 @@
+"""The edge server and robot agents together on the in-memory bus (no network): the logic of fusion,
+replanning, leases and goals, on a simulated clock. The same programs over real Zenoh processes are
+tested in the e2e tests."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from edge_server.planning import PlanningWorld
+from edge_server.routes import released_count, remaining_route
+from edge_server.server import EdgeConfig, EdgeServer
+from robot_agent.agent import RobotAgent
+from shared.codec import decode, encode
+from shared.keys import Keys
+from shared.maps.scenario import Scenario, load_scenario
+from shared.membus import MemoryBus
+from shared.messages import Goal, Route, Sightings
+from shared.transport import Inbox, Received
+
+DATA = Path(__file__).parent / "data"
+TICK_NS = 50_000_000
+
+
+class Fleet:
+    """An edge and one agent per scenario robot on one MemoryBus, stepped together on a fake clock."""
+
+    def __init__(self, scenario: Scenario, **edge_options: object) -> None:
+        self.bus = MemoryBus()
+        self.now = 10**12
+        cfg = EdgeConfig(plan_iterations=60, **edge_options)  # type: ignore[arg-type]
+        self.edge = EdgeServer(self.bus.transport(), scenario, cfg, clock_ns=lambda: self.now)
+        self.agents = {
+            r.robot_id: RobotAgent(r.robot_id, scenario, self.bus.transport(), seed=i)
+            for i, r in enumerate(scenario.robots)
+        }
+        self.routes: Inbox[Received] = Inbox()
+        self.probe = self.bus.transport()
+        self.probe.subscribe(Keys("demo").all_robots("route"), self.routes)  # type: ignore[arg-type]
+
+    def step(self, seconds: float) -> None:
+        for _ in range(int(seconds * 1e9 / TICK_NS)):
+            self.now += TICK_NS
+            for a in self.agents.values():
+                a.tick(self.now)
+            self.edge.step()
+            if self.edge._inflight is not None:
+                self.edge._inflight.result()  # a planning tick finishes within one tick here
+
+    def close(self) -> None:
+        self.edge.stop()
+        for a in self.agents.values():
+            a.close()
+        self.probe.close()
+
+
+@pytest.fixture
+def crossing() -> Iterator[Fleet]:
+    fleet = Fleet(load_scenario(DATA / "crossing.toml"), tasks=False)
+    yield fleet
+    fleet.close()
+
+
+def _routes_of(fleet: Fleet, robot_id: str) -> list[Route]:
+    out = []
+    for r in fleet.routes.drain():
+        msg = decode(r.payload, expected=Route)
+        if msg.robot_id == robot_id:
+            out.append(msg)
+    return out
+
+
+def test_a_sighting_of_one_robot_reroutes_another(crossing: Fleet) -> None:
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    x0, _, x1, y1 = crate.bounds()
+    grid = crossing.edge.scenario.grid
+    world_with_crate = PlanningWorld(grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    sightings: Inbox[Received] = Inbox()
+    crossing.probe.subscribe(Keys("demo").sightings("b"), sightings)
+    crossing.step(1.0)
+    first = _routes_of(crossing, "b")
+    assert first, "b got no route"
+    assert not world_with_crate.path_valid(first[0].waypoints)  # planned before anyone saw the crate
+    b = crossing.agents["b"]
+    rerouted: list[Route] = []
+    while b.robot.x < x0 - 5.5:  # b's sensor reaches 5 m: it has not seen the crate yet
+        crossing.step(0.5)
+        rerouted += [r for r in _routes_of(crossing, "b") if r.map_version > first[0].map_version]
+    assert rerouted, "b was never rerouted"
+    assert rerouted[0].cause_stamp_ns > 0  # the replan is stamped with the sighting that caused it
+    assert world_with_crate.path_valid(rerouted[-1].waypoints)  # its route now goes round the crate
+    for s in sightings.drain():
+        hits = np.asarray(decode(s.payload, expected=Sightings).hits).reshape(-1, 2)
+        inside = (hits[:, 0] >= x0 - 0.1) & (hits[:, 0] <= x1 + 0.1) & (hits[:, 1] <= y1 + 0.1)
+        assert not inside.any(), "b saw the crate itself"
+    crossing.step(1.0)
+    snap = crossing.edge.snapshot(crossing.now)
+    assert snap["fleet"]["discovered_obstacles"] >= 1
+    assert snap["sighting_to_route_s"]["robot"]["count"] >= 1  # b reported the rerouted route's latency
+
+
+def test_robot_drives_a_client_goal_and_arrives(crossing: Fleet) -> None:
+    goal = Goal("a", "client-1", crossing.now, 12.0, 8.5)
+    crossing.probe.put(Keys("demo").goal("a"), encode(goal))
+    crossing.step(20.0)
+    assert crossing.agents["a"].goals_reached == 1
+    assert crossing.edge.plans["a"].goals_reached == 1
+    assert crossing.agents["a"].collisions_obstacle == 0
+
+
+def test_malformed_payloads_are_counted_and_dropped(crossing: Fleet) -> None:
+    keys = Keys("demo")
+    crossing.step(0.5)
+    for key in (keys.pose("a"), keys.sightings("a"), keys.status("a"), keys.goal("a")):
+        crossing.probe.put(key, b"\xc1 not msgpack")
+    crossing.probe.put(keys.pose("a"), msgspec.msgpack.encode({"type": "pose", "robot_id": "b"}))
+    crossing.probe.put(keys.goal("a"), encode(Goal("b", "x", 1, 1.0, 1.0)))  # id mismatch
+    crossing.step(0.5)
+    snap = crossing.edge.snapshot(crossing.now)
+    assert snap["rejected_total"] >= 6
+    assert set(snap["rejected"]) >= {"pose", "sightings", "status", "goal"}
+    crossing.step(1.0)
+    assert crossing.edge.registry.record("a").pose is not None  # still serving
+
+
+def test_lease_release_and_remaining_route_helpers() -> None:
+    w = np.array([[0.0, 0.0], [0.3, 0.0], [8.0, 0.0], [9.0, 0.0]])
+    assert released_count(w, 6.0) == 3  # the released part reaches past the horizon
+    assert released_count(w, 100.0) == 4
+    rest = remaining_route(w, (4.0, 0.5))
+    assert rest[0].tolist() == [4.0, 0.0] and rest[-1].tolist() == [9.0, 0.0]
