@@ -17,7 +17,7 @@ $(VENV)/.dev: $(VENV)/.base
 	touch $@
 
 demo: $(VENV)/.base
-	$(VENV)/bin/edgefleet sim $(ARGS)
+	$(VENV)/bin/edgefleet demo $(ARGS)
 
 test: $(VENV)/.dev
 	$(PY) -m pytest $(ARGS)
