@@ -115,3 +115,20 @@ def test_padded_edges_do_not_change_the_output() -> None:
         a, _ = alone.penalty(pts, t)
         b, _ = mixed.penalty(pts, t)
         assert torch.allclose(a, b, atol=1e-12)
+
+
+def test_per_point_gather_matches_the_bucket_table() -> None:
+    # a field whose per-bucket table would be too large gathers the rows per point through the obstacle
+    # ids: the same values (up to summation order), the same hard test
+    grid = [(float(i), float(j)) for i in range(-4, 4, 2) for j in range(-4, 4, 3)]
+    polys = [ConvexPolygon.rectangle(x, y, x + 0.6, y + 0.4) for x, y in grid]
+    hexagon = [[0.3, 3.0], [1.0, 3.0], [1.5, 3.5], [1.0, 4.0], [0.3, 4.0], [0.1, 3.5]]
+    polys.append(ConvexPolygon(np.array(hexagon)))
+    f = field(polys)
+    pts = torch.tensor(np.random.default_rng(2).uniform(-5, 5, size=(300, 2)), dtype=torch.float64)
+    z, g, inside = f.evaluate(pts, 0.1, slack_m=0.01)
+    f._bucket_rows = None
+    z2, g2, inside2 = f.evaluate(pts, 0.1, slack_m=0.01)
+    assert g is not None and g2 is not None
+    assert torch.allclose(z, z2, atol=1e-12) and torch.allclose(g, g2, atol=1e-9)
+    assert torch.equal(inside, inside2) and torch.equal(f.inside_any(pts, slack_m=0.01), inside)

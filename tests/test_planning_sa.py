@@ -38,7 +38,11 @@ def test_goes_round_a_box_nearly_optimally() -> None:
     )
     assert exact.length_m <= result.length_m <= 1.02 * exact.length_m
     assert result.waypoints[0].tolist() == [1.5, 3.5] and result.waypoints[-1].tolist() == [8.5, 3.5]
-    assert result.length_m < result.info["initial_length_m"]  # annealing shortened the graph-search path
+    # from an A* start alone (8-connected, so never optimal here) annealing shortens the path
+    from_astar = make_planner("sa", initial=("astar",)).plan(world, [problem], seed=1)[0]
+    assert from_astar.ok and world.path_valid(from_astar.waypoints)
+    assert from_astar.length_m < from_astar.info["initial_length_m"]
+    assert from_astar.length_m <= 1.02 * exact.length_m
 
 
 def test_radius_keeps_clearance_from_a_circle_obstacle() -> None:

@@ -1,7 +1,8 @@
 """Global planning on the edge: one planner interface, planners chosen by name.
 
 `make_planner(name)` loads the built-in planners on first use: `sa` (the method), the baselines
-`astar`, `thetastar`, `apf`, `rrtstar` (OMPL, an optional extra), and the exact reference `visibility`.
+`astar`, `thetastar`, `anyangle`, `apf`, `rrtstar` (OMPL, an optional extra), and the exact reference
+`visibility`.
 """
 
 from edge_server.planning.base import (

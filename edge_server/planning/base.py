@@ -13,12 +13,15 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from edge_server.planning.world import PlanningWorld
+
+if TYPE_CHECKING:  # separation imports torch; choosing `astar` must not
+    from edge_server.planning.separation import TimedPath
 
 
 class PlanFailure(StrEnum):
@@ -36,10 +39,17 @@ class PlanFailure(StrEnum):
 
 @dataclass(frozen=True)
 class PlanProblem:
-    """One query, in map-frame metres."""
+    """One query, in map-frame metres.
+
+    avoid: other robots' planned routes to keep away from in time as well as space (planners that support
+    it, `sa`, add a soft time-aware separation penalty; the others ignore it); speed_mps: this robot's
+    nominal speed, which dates each point of its path (its arrival time = arc length / speed).
+    """
 
     start: tuple[float, float]
     goal: tuple[float, float]
+    avoid: tuple[TimedPath, ...] = ()
+    speed_mps: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -175,6 +185,7 @@ BUILTIN_PLANNERS: dict[str, str] = {
     "sa": "edge_server.planning.sa",
     "astar": "edge_server.planning.gridsearch",
     "thetastar": "edge_server.planning.gridsearch",
+    "anyangle": "edge_server.planning.anyangle",
     "apf": "edge_server.planning.apf",
     "rrtstar": "edge_server.planning.rrtstar",
     "visibility": "edge_server.planning.visibility",

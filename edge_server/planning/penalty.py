@@ -8,7 +8,10 @@ boundary reaches and is annealed from soft to sharp; the output neuron has its o
 
 Culling: the obstacles are binned into square buckets; a point sees only the obstacles whose bounding
 box lies within `reach_m` of its bucket, padded to the most any bucket holds (Kp). The cost per point is
-O(Kp·E), independent of how many obstacles the map holds elsewhere.
+O(Kp·E), independent of how many obstacles the map holds elsewhere. The half-plane rows of each bucket's
+obstacles are gathered once, at construction, into a per-bucket table laid out (3, Kp, E), so a point costs
+one contiguous row gather (where that table would be large, the rows are gathered per point through the
+obstacle ids instead, to the same values); the hot path is a handful of fused element-wise ops.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from shared.geometry import ConvexPolygon
 # σ(−0.5/T_o), 4.5e-5 here; lower would sharpen the boundary beyond what the hidden temperature sets.
 OUTPUT_TEMPERATURE = 0.05
 _BIG = 1e4  # metres: a half-plane row this far off is exactly satisfied (or violated) by every point
+_BUCKET_TABLE_MAX_BYTES = 64 << 20  # beyond this, gather the rows per point through the obstacle ids
 
 
 class ObstacleField:
@@ -84,12 +88,36 @@ class ObstacleField:
         for b, ids in enumerate(lists):
             table[b, : len(ids)] = ids
         self.table = torch.as_tensor(table)
+        # Rows laid out coefficient-, edge- and obstacle-major with the point last, (3, E, Kp, N) once
+        # gathered: every op of the hot path then runs on contiguous length-N vectors, and the sums over
+        # edges and obstacles add whole slices instead of reducing short inner rows.
+        self._rows = self.halfplanes.permute(2, 1, 0).reshape(3 * e_max, k + 1).contiguous()  # (3E, K+1)
+        size = len(lists) * 3 * self.per_point * e_max * self._rows.element_size()
+        self._bucket_rows: torch.Tensor | None = None
+        if size <= _BUCKET_TABLE_MAX_BYTES:
+            # (3E·Kp, buckets): the rows of every bucket's obstacles, gathered once
+            gathered = self._rows[:, self.table.t()]  # (3E, Kp, buckets)
+            self._bucket_rows = gathered.reshape(3 * e_max * self.per_point, -1).contiguous()
+
+    def bucket(self, points: torch.Tensor) -> torch.Tensor:
+        """(...,) int64 bucket of each point of `points` (..., 2), clamped to the table."""
+        c = ((points[..., 0] - self.x0) / self.bucket_m).floor().long().clamp_(0, self.nx - 1)
+        r = ((points[..., 1] - self.y0) / self.bucket_m).floor().long().clamp_(0, self.ny - 1)
+        return r.mul_(self.nx).add_(c)
 
     def nearby(self, points: torch.Tensor) -> torch.Tensor:
         """(..., Kp) ids of the obstacles near each point of `points` (..., 2); `count` (the dummy) pads."""
-        c = torch.clamp(((points[..., 0] - self.x0) / self.bucket_m).floor().long(), 0, self.nx - 1)
-        r = torch.clamp(((points[..., 1] - self.y0) / self.bucket_m).floor().long(), 0, self.ny - 1)
-        return self.table[r * self.nx + c]
+        return self.table[self.bucket(points)]
+
+    def _rows_near(self, flat: torch.Tensor) -> torch.Tensor:
+        """(3, E, Kp, N) half-plane coefficients a, b, c of the obstacles near each point of `flat` (N, 2)."""
+        n = flat.shape[0]
+        bucket = self.bucket(flat)
+        if self._bucket_rows is not None:
+            return self._bucket_rows.index_select(1, bucket).view(3, self.edges, self.per_point, n)
+        ids = self.table.index_select(0, bucket)  # (N, Kp)
+        rows = self._rows.index_select(1, ids.flatten()).view(3, self.edges, n, self.per_point)
+        return rows.transpose(2, 3)
 
     def penalty(
         self, points: torch.Tensor, temperature_m: float, *, with_grad: bool = True
@@ -107,28 +135,28 @@ class ObstacleField:
         self, points: torch.Tensor, temperature_m: float, *, with_grad: bool = True, slack_m: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """`penalty`, plus the hard test of `inside_any` from the same half-plane values (one gather)."""
-        hp = self.halfplanes[self.nearby(points)]  # (..., Kp, E, 3)
-        x = points[..., 0, None, None]
-        y = points[..., 1, None, None]
-        u = hp[..., 0] * x + hp[..., 1] * y + hp[..., 2]  # (..., Kp, E), < 0 inside edge e
-        inside = (u < -slack_m).all(-1).any(-1)
-        h = torch.sigmoid(-u / temperature_m)  # hidden layer
+        shape = points.shape[:-1]
+        flat = points.reshape(-1, 2)
+        rows = self._rows_near(flat)  # (3, E, Kp, N)
+        x, y = flat[:, 0], flat[:, 1]
+        u = torch.addcmul(rows[2], rows[0], x).addcmul_(rows[1], y)  # (E, Kp, N), < 0 inside edge e
+        # inside obstacle k: the largest of its edges' u is below −slack
+        inside = u.amax(0).amin(0) < -slack_m
+        h = torch.sigmoid(u.mul_(-1.0 / temperature_m))  # hidden layer
         # output (AND) neuron, threshold −(E_k − 0.5); unused rows add exactly 1 each, so use E_max
-        s = (h.sum(-1) - (self.edges - 0.5)) / OUTPUT_TEMPERATURE
-        z = torch.sigmoid(s)
-        total = z.sum(-1)
+        z = torch.sigmoid(h.sum(0).sub_(self.edges - 0.5).mul_(1.0 / OUTPUT_TEMPERATURE))  # (Kp, N)
+        total = z.sum(0)
         if not with_grad:
-            return total, None, inside
-        dh = h * (1 - h) / temperature_m  # d h / d(−u)
-        dz = (z * (1 - z) / OUTPUT_TEMPERATURE)[..., None]  # (..., Kp, 1)
-        w = dz * dh
-        gx = -(w * hp[..., 0]).sum((-1, -2))
-        gy = -(w * hp[..., 1]).sum((-1, -2))
-        return total, torch.stack([gx, gy], -1), inside
+            return total.view(shape), None, inside.view(shape)
+        # dZ/dp = Σ_k Z_k(1 − Z_k)/T_o · Σ_e h_e(1 − h_e)·(−n_e)/T
+        w = (h - h * h).mul_(z - z * z)  # (E, Kp, N)
+        grad = (rows[:2] * w).sum((1, 2)).mul_(-1.0 / (OUTPUT_TEMPERATURE * temperature_m))  # (2, N)
+        return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
 
     def inside_any(self, points: torch.Tensor, *, slack_m: float = 0.0) -> torch.Tensor:
         """(...,) bool: the point lies more than `slack_m` deep inside a nearby obstacle (the hard test
         behind the soft one)."""
-        hp = self.halfplanes[self.nearby(points)]
-        u = hp[..., 0] * points[..., 0, None, None] + hp[..., 1] * points[..., 1, None, None] + hp[..., 2]
-        return (u < -slack_m).all(-1).any(-1)
+        flat = points.reshape(-1, 2)
+        rows = self._rows_near(flat)
+        u = torch.addcmul(rows[2], rows[0], flat[:, 0]).addcmul_(rows[1], flat[:, 1])
+        return (u.amax(0).amin(0) < -slack_m).view(points.shape[:-1])

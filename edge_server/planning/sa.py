@@ -21,6 +21,11 @@ grid (A* and Theta*), resampled to M points. Every returned path is validated se
 against the exact geometry; a segment that clips an obstacle is refined by wrapping it round the
 obstacle's corners, the best initial path is kept where annealing found nothing shorter, and a path
 that still fails comes back with ok = False.
+
+A problem with `avoid` routes (other robots' plans, `separation.TimedPath`) adds their time-aware
+separation penalty to F_z's share of the energy, for its own chains only; its best path is the one with
+the fewest samples too close to another robot, then the shortest. Separation is soft: exact validation
+stays obstacle-only.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from edge_server.planning.anyangle import anyangle_paths
 from edge_server.planning.base import (
     PlanBudget,
     PlanFailure,
@@ -50,10 +56,12 @@ from edge_server.planning.base import (
 from edge_server.planning.gridsearch import grid_paths
 from edge_server.planning.penalty import ObstacleField
 from edge_server.planning.refine import refine_path
+from edge_server.planning.separation import AvoidTable, arrival_times_s, conflicts
 from edge_server.planning.world import PlanningWorld
 
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
+_CONFLICT_M = 1e6  # a sample too close to another robot weighs more than any path length
 
 
 @dataclass(frozen=True)
@@ -61,7 +69,9 @@ class SAConfig:
     """Tuning of the annealer. Lengths in cells are multiplied by the map resolution."""
 
     chains: int = 4
-    initial: tuple[str, ...] = ("astar", "thetastar")  # graph searches giving the chains' initial paths
+    # graph searches giving the chains' initial paths: `anyangle` (corner lattice, tautened) tracks the
+    # any-angle optimum and its homotopy class; A* adds a second, different start
+    initial: tuple[str, ...] = ("anyangle", "astar")
     iterations: int = 300  # when the budget sets none
     points: int = 0  # M; 0 = per problem from its initial path's length and `spacing_cells`
     spacing_cells: float = 2.0  # target distance between path points
@@ -147,13 +157,20 @@ class SimulatedAnnealingPlanner:
             groups.setdefault(self._points_for(world, item[1]), []).append(item)
         for m, group in sorted(groups.items()):
             best, iterations, stop = self._anneal(
-                world, [paths for _, paths in group], budget, seed, points=m
+                world,
+                [paths for _, paths in group],
+                budget,
+                seed,
+                points=m,
+                problems=[problems[i] for i, _ in group],
             )
             for j, (i, paths) in enumerate(group):
                 if stop is PlanFailure.CANCELLED:
                     results[i] = PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
                 else:
-                    results[i] = self._finish(world, best[j], paths, t0=t0, iterations=iterations)
+                    results[i] = self._finish(
+                        world, best[j], paths, t0=t0, iterations=iterations, problem=problems[i]
+                    )
         batch_s = time.perf_counter() - t0
         out = []
         for r in results:
@@ -170,6 +187,8 @@ class SimulatedAnnealingPlanner:
         for name in self.config.initial:
             if name == "astar":
                 per_search.append(list(grid_paths(world, problems)))
+            elif name == "anyangle":
+                per_search.append(anyangle_paths(world, problems))
             else:
                 found = make_planner(name).plan(world, problems)
                 per_search.append([r.waypoints if r.ok else None for r in found])
@@ -195,6 +214,7 @@ class SimulatedAnnealingPlanner:
             size *= 2
         return min(size, cfg.max_points)
 
+    @torch.inference_mode()  # no autograd bookkeeping: the gradients are analytic
     def _anneal(
         self,
         world: PlanningWorld,
@@ -203,9 +223,12 @@ class SimulatedAnnealingPlanner:
         seed: int,
         *,
         points: int | None = None,
+        problems: Sequence[PlanProblem] | None = None,
     ) -> tuple[list[FloatArray | None], int, PlanFailure]:
         """Anneal B problems, chain j of a problem starting from its initial path j mod (its number of
-        initial paths); returns per problem the best feasible path (M, 2) or None."""
+        initial paths); returns per problem the best feasible path (M, 2) or None. Where `problems` (B)
+        carry `avoid` routes, the energy adds the time-aware separation penalty and the best path is the
+        one with the fewest samples too close to another robot, then the shortest."""
         cfg = self.config
         res = world.resolution_m
         dtype = getattr(torch, cfg.dtype)
@@ -216,7 +239,6 @@ class SimulatedAnnealingPlanner:
         b, c = len(initial), cfg.chains
         starts = [[_resample(paths[j % len(paths)], m) for j in range(c)] for paths in initial]
         x = torch.as_tensor(np.array(starts), dtype=dtype)  # (B, C, M, 2)
-        ends = x[:, :, [0, -1]].clone()
         straight = torch.linalg.norm(x[:, 0, -1] - x[:, 0, 0], dim=-1).clamp(min=res)  # (B,)
         seg_ref = straight / (m - 1)
         delta_l = (cfg.delta / seg_ref**2)[:, None]  # (B, 1): δ scaled by 1/ℓ²
@@ -240,26 +262,54 @@ class SimulatedAnnealingPlanner:
         # (weights w of the segment's two ends), so the energy also sees a chord clipping a corner
         q = cfg.subsamples
         tq = torch.arange(q + 1, dtype=dtype)[: q + 1] / (q + 1)  # 0 (the point itself), 1/(q+1), ...
+        # a sample at a + t·(b − a) passes (1 − t) of its gradient to a and t to b: (q+1, 2) weights
+        spread = torch.stack([1 - tq, tq], -1)
 
         def samples(xs: torch.Tensor) -> torch.Tensor:
             """(B, C, M−1, q+1, 2): each segment's start and its q interior sample points."""
             a, d = xs[:, :, :-1, None], (xs[:, :, 1:] - xs[:, :, :-1])[:, :, :, None]
             return a + tq[:, None] * d
 
+        # other robots' routes (separation.py), only where a problem of the batch has some: zero cost else
+        avoid = None
+        if problems is not None and any(p.avoid for p in problems):
+            avoid = AvoidTable([p.avoid for p in problems], dtype=dtype)
+            speed = torch.tensor([p.speed_mps for p in problems], dtype=dtype)[:, None]  # (B, 1)
+        close = [torch.zeros(b, c, dtype=torch.int64)]  # (B, C) samples too close to another robot
+
+        def separation(
+            xs: torch.Tensor, pts: torch.Tensor, t_sig: float
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+            """The separation penalty of the samples `pts` (B, C, M−1, q+1, 2) of the paths `xs`: (B, C)
+            and its gradient with respect to the samples; a sample's time is the arrival time at its
+            segment's start plus its share of the segment's (held constant for the gradient)."""
+            assert avoid is not None
+            t = arrival_times_s(xs, speed)  # (B, C, M)
+            ts = t[:, :, :-1, None] + tq * (t[:, :, 1:] - t[:, :, :-1])[..., None]  # (B, C, M−1, q+1)
+            pen, grad, near = avoid.penalty(pts.reshape(b, -1, 2), ts.reshape(b, -1), t_sig)
+            pen, near = pen.view(ts.shape), near.view(ts.shape)
+            pen[:, :, 0, 0] = 0.0  # the start is fixed
+            close[0] = near.flatten(2).sum(-1)
+            return pen.sum((-1, -2)), grad.view(pts.shape)
+
         def energy(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             """F: (B, C) and dF/dx of the interior points, (B, C, n, 2), split into the length term's and
             the penalty's parts."""
             seg = xs[:, :, 1:] - xs[:, :, :-1]
             f_l = (seg**2).sum((-1, -2))
-            z, gz, inside = field.evaluate(samples(xs), t_sig, slack_m=slack)  # (B, C, M−1, q+1), (..., 2)
+            pts = samples(xs)
+            z, gz, inside = field.evaluate(pts, t_sig, slack_m=slack)  # (B, C, M−1, q+1), (..., 2)
             assert gz is not None
             infeasible[0] = inside.flatten(2).any(-1)
             z[:, :, 0, 0] = 0.0  # the start is fixed
             f = delta_l * f_l + (1 - cfg.delta) * z.sum((-1, -2))
-            # a sample at a + t·(b − a) passes (1 − t) of its gradient to a and t to b
-            g_start = ((1 - tq)[:, None] * gz).sum(-2)  # (B, C, M−1, 2) onto each segment's start
-            g_end = (tq[:, None] * gz).sum(-2)  # onto each segment's end
-            gzp = g_start[:, :, 1:] + g_end[:, :, :-1]  # interior points
+            if avoid is not None:  # separation, weighted as F_z: the robots' discs are obstacles in time
+                f_s, g_s = separation(xs, pts, t_sig)
+                f = f + (1 - cfg.delta) * f_s
+                gz = gz + g_s
+            # onto each segment's start and end: (B, C, M−1, 2 (x, y), 2 (start, end))
+            g_ends = gz.transpose(-1, -2) @ spread
+            gzp = g_ends[:, :, 1:, :, 0] + g_ends[:, :, :-1, :, 1]  # interior points
             g_l = 2 * (seg[:, :, :-1] - seg[:, :, 1:])  # d Σ L² / d x_i = 2(2x_i − x_{i−1} − x_{i+1})
             return f, delta_l[..., None, None] * g_l, (1 - cfg.delta) * gzp
 
@@ -270,13 +320,25 @@ class SimulatedAnnealingPlanner:
             length = torch.linalg.norm(xs[:, :, 1:] - xs[:, :, :-1], dim=-1).sum(-1).double()
             return torch.where(bad, torch.full_like(length, math.inf), length)
 
+        def score_of(xs: torch.Tensor, bad: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
+            """(B, C) what the best path minimises: the feasible length, and with `avoid` first the
+            number of samples too close to another robot (each counts more than any length)."""
+            length = feasible_length(xs, bad)
+            return length if avoid is None else length + _CONFLICT_M * near.double()
+
+        def energy_grad(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor]:
+            """F and the whole dF/dx of the interior points."""
+            f, g_len, g_pen = energy(xs, t_sig)
+            return f, g_len + g_pen
+
         self._last_energy = energy  # for tests: the energy and gradient of the last run
         t_sig = t_s0
-        f, g_len, g_pen = energy(x, t_sig)
-        bad = infeasible[0]
-        best = feasible_length(x, bad)
+        f, g = energy_grad(x, t_sig)
+        bad, near = infeasible[0], close[0]
+        best = score_of(x, bad, near)
         best_x = x.clone()
         eta = torch.full((b, c, 1, 1), cfg.step, dtype=dtype)  # per-chain step, adapted to acceptance
+        scale = 1.0 / (2 * delta_l[..., None, None])  # the inverse of the Hessian's scale 2δ'
         done = 0
         stop = PlanFailure.NONE
         for k in range(iterations):
@@ -296,12 +358,11 @@ class SimulatedAnnealingPlanner:
                 t_acc = 0.0  # the penalty balances the pull of the path, just outside the boundary
             if t_sig_new != t_sig:  # the landscape changed: re-evaluate the current paths on it
                 t_sig = t_sig_new
-                f, g_len, g_pen = energy(x, t_sig)
-                bad = infeasible[0]
+                f, g = energy_grad(x, t_sig)
+                bad, near = infeasible[0], close[0]
             # preconditioned Langevin proposal: step along −A⁻¹∇F (scaled by the Hessian 2δ'A of F_l) plus
             # noise with covariance 2·η·T·(2δ'A)⁻¹, so proposals are as wide as the temperature allows
-            scale = 1.0 / (2 * delta_l[..., None, None])
-            step = -eta * scale * torch.einsum("ij,bcjd->bcid", p_inv, g_len + g_pen)
+            step = -eta * scale * torch.einsum("ij,bcjd->bcid", p_inv, g)
             # trust region: no point moves more than a few soft-boundary widths (else a sharp penalty's
             # steep gradient overshoots and the proposal is always rejected); the whole step is scaled,
             # which keeps it a descent direction
@@ -312,11 +373,10 @@ class SimulatedAnnealingPlanner:
             noise = (
                 cfg.noise_gain * torch.sqrt(2 * eta * t_acc * scale) * torch.einsum("ij,bcjd->bcid", chol, z)
             )
-            proposal = x.clone()
+            proposal = x.clone()  # the end points stay where x has them
             proposal[:, :, 1:-1] += step + noise
-            proposal[:, :, [0, -1]] = ends
-            f_new, g_len_new, g_pen_new = energy(proposal, t_sig)
-            bad_new = infeasible[0]
+            f_new, g_new = energy_grad(proposal, t_sig)
+            bad_new, near_new = infeasible[0], close[0]
             # Metropolis: accept a worse path with probability exp(−ΔF / T)
             if t_acc > 0:
                 accept = torch.rand(b, c, generator=gen, dtype=dtype) < torch.exp(-(f_new - f) / t_acc)
@@ -340,11 +400,13 @@ class SimulatedAnnealingPlanner:
             )
             x = torch.where(accept[..., None, None], proposal, x)
             bad = torch.where(accept, bad_new, bad)
+            if avoid is not None:
+                near = torch.where(accept, near_new, near)
             f = torch.where(accept, f_new, f)
-            g_len = torch.where(accept[..., None, None], g_len_new, g_len)
-            g_pen = torch.where(accept[..., None, None], g_pen_new, g_pen)
-            # keep the shortest path with every point outside the obstacles
-            score = feasible_length(x, bad)
+            g = torch.where(accept[..., None, None], g_new, g)
+            # keep the shortest path with every point outside the obstacles (and, with `avoid`, the
+            # fewest samples too close to another robot)
+            score = score_of(x, bad, near)
             better = score < best
             best = torch.where(better, score, best)
             best_x = torch.where(better[..., None, None], x, best_x)
@@ -368,9 +430,12 @@ class SimulatedAnnealingPlanner:
         *,
         t0: float,
         iterations: int,
+        problem: PlanProblem | None = None,
     ) -> PlanResult:
         """Refine and validate the annealed path; keep the best initial path instead where annealing made
-        nothing shorter (the initial paths are valid: they come from searches on the inflated grid)."""
+        nothing shorter (the initial paths are valid: they come from searches on the inflated grid).
+        With `avoid` routes, the candidate that comes too close to another robot in the fewest time steps
+        wins first (`conflicts`), the shortest among those."""
         info: dict[str, Any] = {"initial_length_m": min(path_length(p) for p in initial)}
         candidates = []
         if annealed is not None:
@@ -380,7 +445,12 @@ class SimulatedAnnealingPlanner:
         candidates += [("initial", p) for p in initial if world.path_valid(p)]
         if not candidates:
             return finish(world, annealed, t0=t0, iterations=iterations, **info)
-        source, path = min(candidates, key=lambda kv: path_length(kv[1]))
+        if problem is not None and problem.avoid:
+            near = {id(p): conflicts(p, problem.avoid, speed_mps=problem.speed_mps) for _, p in candidates}
+            source, path = min(candidates, key=lambda kv: (near[id(kv[1])], path_length(kv[1])))
+            info["separation_conflicts"] = near[id(path)]
+        else:
+            source, path = min(candidates, key=lambda kv: path_length(kv[1]))
         info["source"] = source
         return finish(world, path, t0=t0, iterations=iterations, **info)
 
