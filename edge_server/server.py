@@ -24,6 +24,7 @@ import numpy as np
 from edge_server.fusion import FusedMap, FusionConfig
 from edge_server.metrics import EdgeMetrics
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
+from edge_server.planning.separation import TimedPath
 from edge_server.registry import FleetRegistry, RobotRecord
 from edge_server.routes import ReplanReason, RobotPlan, RouteConfig, remaining_route
 from edge_server.tasks import TaskGenerator
@@ -59,6 +60,7 @@ class EdgeConfig:
     tasks: bool = True  # hand out pick-up/drop-off goals when robots reach theirs
     separation: bool = True  # other robots' routes enter the energy (time-aware)
     speed_mps: float = 0.5  # robots' nominal speed, for route timing
+    separation_margin_m: float = 0.3  # kept between two robots' discs, on top of their radii
     robot_radius_m: float | None = None  # None: the largest radius among the scenario's robots
     routes: RouteConfig = field(default_factory=RouteConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -299,7 +301,23 @@ class EdgeServer:
     def _problem(
         self, rid: str, start: tuple[float, float], goal: tuple[float, float], now: int
     ) -> PlanProblem:
-        return PlanProblem(start=start, goal=goal)
+        """The planning problem of robot `rid`; with separation on, every other live robot enters it as a
+        TimedPath (the rest of its current route from where it is, or the spot where it stands)."""
+        avoid: list[TimedPath] = []
+        if self.cfg.separation:
+            for other in self.registry.alive_ids():
+                rec = self._record(other)
+                if other == rid or rec is None or rec.pose is None:
+                    continue
+                here = np.array([rec.pose.x_m, rec.pose.y_m])
+                plan = self.plans.get(other)
+                waypoints = here[None, :]
+                if plan is not None and plan.waypoints is not None and not plan.goal_reached_ns:
+                    rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
+                    waypoints = np.vstack([here, rest]) if len(rest) else waypoints
+                radius = self._radius(rid) + self._radius(other) + self.cfg.separation_margin_m
+                avoid.append(TimedPath(waypoints, speed_mps=self.cfg.speed_mps, radius_m=radius))
+        return PlanProblem(start=start, goal=goal, avoid=tuple(avoid), speed_mps=self.cfg.speed_mps)
 
     def _collect_plans(self, now: int) -> None:
         fut = self._inflight

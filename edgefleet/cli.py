@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "edge": ("edge_server.edge_cli", "run the edge server: map fusion, batched planning, routes, metrics"),
     "demo": ("edgefleet.demo", "run the local multi-robot demo: router, edge and robots as processes"),
     "router": ("edgefleet.router", "run a Zenoh router (the embedded default config or --config FILE)"),
+    "link": ("edgefleet.link_cli", "run a link emulator (delay, jitter, bandwidth, cuts) before a router"),
 }
 
 
