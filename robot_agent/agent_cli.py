@@ -19,6 +19,7 @@ from shared.transport import add_connection_flags
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path("scenarios/warehouse-small.toml")
+SENSOR_BEAMS = 64  # AgentConfig.sensor_beams
 LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after this long (design.md)
 
 
@@ -43,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration-s", type=float, default=0.0, help="stop after this long (0: until SIGINT/SIGTERM)"
     )
     p.add_argument(
+        "--sensor-beams",
+        type=int,
+        default=SENSOR_BEAMS,
+        help=f"range-sensor beams over the full circle (default {SENSOR_BEAMS})",
+    )
+    p.add_argument(
         "--seed", type=int, default=0, help="seed of the first robot's noise (the next get +1, ...)"
     )
     p.add_argument(
@@ -63,6 +70,8 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--duration-s must be >= 0, got {args.duration_s}"
     if not (math.isfinite(args.link_lease_s) and args.link_lease_s > 0):
         return f"--link-lease-s must be > 0, got {args.link_lease_s}"
+    if not 1 <= args.sensor_beams <= 4096:
+        return f"--sensor-beams must be in [1, 4096], got {args.sensor_beams}"
     if args.count is not None and args.count < 1:
         return f"--count must be at least 1, got {args.count}"
     if args.ids is not None and len(set(args.ids)) != len(args.ids):
@@ -112,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     rate_hz = max(args.rate_hz, args.pose_rate_hz)
     if rate_hz > args.rate_hz:
         log.info("control rate raised to the pose rate, %.0f Hz (at most one pose per control tick)", rate_hz)
-    config = AgentConfig(rate_hz=rate_hz, pose_rate_hz=args.pose_rate_hz)
+    config = AgentConfig(rate_hz=rate_hz, pose_rate_hz=args.pose_rate_hz, sensor_beams=args.sensor_beams)
 
     init_logging()
     stop = threading.Event()
