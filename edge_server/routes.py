@@ -27,6 +27,7 @@ class ReplanReason(StrEnum):
     OFF_ROUTE = "off_route"
     BLOCKED = "blocked"  # no progress for a while (avoiding or holding)
     RETRY = "retry"  # the last plan failed
+    REFINE = "refine"  # a quick repair is driving: plan it properly
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ import numpy as np
 from edge_server.fusion import FusedMap, FusionConfig
 from edge_server.metrics import EdgeMetrics
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
+from edge_server.planning.anyangle import tauten
 from edge_server.planning.separation import TimedPath
 from edge_server.registry import FleetRegistry, RobotRecord
 from edge_server.routes import ReplanReason, RobotPlan, RouteConfig, remaining_route
@@ -52,7 +53,8 @@ class EdgeConfig:
     plan_period_s: float = 0.5  # requests arriving within one period are planned in one batch
     plan_iterations: int = 100
     plan_time_budget_s: float = 1.5
-    fusion_period_s: float = 0.2
+    fusion_period_s: float = 0.05
+    fast_repair: bool = True  # a blocked route gets an A* detour at once, refined by the planner later
     map_period_s: float = 2.0  # full map update on the map key
     metrics_period_s: float = 1.0
     log_period_s: float = 10.0
@@ -93,6 +95,7 @@ class EdgeServer:
         self.plans: dict[str, RobotPlan] = {}
         self.view = view
         self.planner = make_planner(self.cfg.planner)
+        self.repair_planner = make_planner("astar")
         self._inbox: Inbox[Received] = Inbox(maxlen=50_000)
         self._presence: Inbox[PresenceEvent] = Inbox(maxlen=10_000)
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="planner")
@@ -100,6 +103,7 @@ class EdgeServer:
         self._inflight_ids: list[str] = []
         self._inflight_starts: list[tuple[float, float]] = []
         self._inflight_causes: list[tuple[ReplanReason | None, int]] = []
+        self._inflight_goals: list[str] = []
         self._inflight_meta: tuple[int, int] = (0, 0)  # (map version, started ns)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -249,6 +253,7 @@ class EdgeServer:
         version = self.fusion.version
         world = self.fusion.planning_world(self.radius_m)
         cause = self.fusion.last_change_cause_ns
+        blocked: list[str] = []
         for rid, plan in self.plans.items():
             rec = self._record(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
@@ -257,6 +262,40 @@ class EdgeServer:
             if len(rest) >= 2 and world.first_invalid_segment(rest) is not None:
                 log.info("map v%d blocks the route of %s: replanning", version, rid)
                 plan.request(ReplanReason.MAP, cause)
+                blocked.append(rid)
+        if blocked and self.cfg.fast_repair:
+            self._repair(blocked, world, now)
+
+    def _repair(self, robot_ids: list[str], world: PlanningWorld, now: int) -> None:
+        """Send the robots whose routes a map change blocked a valid detour at once: A* on the inflated
+        grid, tautened (milliseconds, in this thread); the planning tick then refines it with `sa`."""
+        todo = []
+        for rid in robot_ids:
+            plan, rec = self.plans[rid], self._record(rid)
+            if plan.goal is None or rec is None or rec.pose is None:
+                continue
+            start = _free_start(world, (rec.pose.x_m, rec.pose.y_m))
+            todo.append(
+                (rid, plan, (rec.pose.x_m, rec.pose.y_m), PlanProblem(start, (plan.goal.x_m, plan.goal.y_m)))
+            )
+        if not todo:
+            return
+        t0 = time.perf_counter()
+        results = self.repair_planner.plan(world, [p for *_, p in todo])
+        for (_rid, plan, here, _), res in zip(todo, results, strict=True):
+            if not res.ok:
+                continue  # the planning tick will try with `sa`
+            path = tauten(world, res.waypoints)
+            waypoints = path if np.allclose(path[0], here) else np.vstack([here, path])
+            cause = plan.pending_cause_ns
+            plan.waypoints = waypoints
+            plan.route_goal_id = plan.goal.goal_id if plan.goal else ""
+            plan.route_map_version = self.fusion.version
+            plan.progress_mark = None
+            self._send(plan, waypoints, now, cause, sighting=True)
+            plan.sighting_seqs.add(plan.seq)
+            plan.pending, plan.pending_cause_ns = ReplanReason.REFINE, 0
+        log.debug("repaired %d route(s) in %.1f ms", len(todo), 1e3 * (time.perf_counter() - t0))
 
     # ---- planning ---------------------------------------------------------------------------------
     def _check_robots(self, now: int) -> None:
@@ -288,6 +327,7 @@ class EdgeServer:
         self._inflight_ids = [rid for rid, _, _ in ready]
         self._inflight_starts = [(pose.x_m, pose.y_m) for _, _, pose in ready]
         self._inflight_causes = [(plan.pending, plan.pending_cause_ns) for _, plan, _ in ready]
+        self._inflight_goals = [plan.goal.goal_id if plan.goal else "" for _, plan, _ in ready]
         for _, plan, _ in ready:
             plan.pending = None
         self._inflight_meta = (self.fusion.version, now)
@@ -343,8 +383,17 @@ class EdgeServer:
                 )
                 plan.failed(now, self.cfg.routes)
                 continue
-            plan.failures = 0
+            goal_id = self._inflight_goals[i]
+            if plan.goal is None or plan.goal.goal_id != goal_id:
+                continue  # the goal changed while this was planned: the new one is pending
             start = np.asarray([self._inflight_starts[i]])
+            if version != self.fusion.version:
+                # planned on an older map: send it only if it is still valid, else plan again
+                current = self.fusion.planning_world(self.radius_m)
+                if current.first_invalid_segment(res.waypoints) is not None:
+                    plan.request(reason or ReplanReason.MAP, cause)
+                    continue
+            plan.failures = 0
             waypoints = (
                 res.waypoints
                 if np.allclose(res.waypoints[0], start[0])

@@ -92,6 +92,8 @@ def test_a_sighting_of_one_robot_reroutes_another(crossing: Fleet) -> None:
         rerouted += [r for r in _routes_of(crossing, "b") if r.map_version > first[0].map_version]
     assert rerouted, "b was never rerouted"
     assert rerouted[0].cause_stamp_ns > 0  # the replan is stamped with the sighting that caused it
+    # the quick repair goes out in the fusion pass that saw the change, not at the next planning tick
+    assert rerouted[0].stamp_ns - rerouted[0].cause_stamp_ns <= 0.05e9 + 2 * TICK_NS
     assert world_with_crate.path_valid(rerouted[-1].waypoints)  # its route now goes round the crate
     for s in sightings.drain():
         hits = np.asarray(decode(s.payload, expected=Sightings).hits).reshape(-1, 2)

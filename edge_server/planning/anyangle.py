@@ -54,7 +54,7 @@ _SOURCES_PER_CALL = 32  # problems sharing one graph with their endpoints added
 _SOURCES_PER_DIJKSTRA = 4  # sources per csgraph call, of similar length: each call settles up to a bound
 _SEGMENTS_PER_CALL = 1 << 18  # segment tests per validator call: bounds its temporaries
 
-__all__ = ["AnyAngleLatticePlanner", "CornerLattice", "anyangle_paths", "corner_lattice"]
+__all__ = ["AnyAngleLatticePlanner", "CornerLattice", "anyangle_paths", "corner_lattice", "tauten"]
 
 
 def _offsets(reach: int) -> IntArray:
@@ -153,7 +153,7 @@ def _candidates(world: PlanningWorld, lat: CornerLattice, xy: tuple[float, float
     return np.asarray((ms * (w + 1) + ks)[lat.free[ms, ks]], dtype=np.int64)
 
 
-def _tauten(world: PlanningWorld, path: FloatArray) -> FloatArray:
+def tauten(world: PlanningWorld, path: FloatArray) -> FloatArray:
     """The shortest chain (Q, 2) of the vertices of `path` (P, 2), first and last kept, whose consecutive
     points see each other (a DP over the visible pairs; the path's own segments are free)."""
     if len(path) > 2:  # a straight run's inner vertices add nothing: keep the turning points
@@ -246,7 +246,7 @@ def _solve(
                     chain = [n + b + i]
                     while chain[-1] != n + i:
                         chain.append(int(pred[row, chain[-1]]))
-                    out[int(idx[i])] = _tauten(world, pts[np.array(chain[::-1])])
+                    out[int(idx[i])] = tauten(world, pts[np.array(chain[::-1])])
                 if not math.isfinite(limit):
                     break
                 todo = todo[~reached]

@@ -17,10 +17,10 @@ min(1, exp(−ΔF / T)), adapts each chain's step to its acceptance, cools the a
 and the sigmoid temperature (start soft, end sharp: at low temperature a point inside an obstacle sees
 a flat penalty and sticks), ends with a noise-free quench, and keeps, per chain, the shortest path with
 no penalty sample inside an obstacle. Chains start from the paths of graph searches on the inflated
-grid (`anyangle`: any-angle shortest paths on the grid's corner lattice, and A*), resampled to M points. Every returned path is validated segment by segment
-against the exact geometry; a segment that clips an obstacle is refined by wrapping it round the
-obstacle's corners, the best initial path is kept where annealing found nothing shorter, and a path
-that still fails comes back with ok = False.
+grid (`anyangle`: any-angle shortest paths on the grid's corner lattice; and A*), resampled to M
+points. Every returned path is validated segment by segment against the exact geometry; a segment
+that clips an obstacle is refined by wrapping it round the obstacle's corners, the best initial path is
+kept where annealing found nothing shorter, and a path that still fails comes back with ok = False.
 
 A problem with `avoid` routes (other robots' plans, `separation.TimedPath`) adds their time-aware
 separation penalty to F_z's share of the energy, for its own chains only; its best path is the one with
