@@ -293,9 +293,9 @@ def render_markdown(report: dict[str, Any], planners: list[str], args: argparse.
         "## Batching",
         "",
         f"`sa` on {b['problems']} problems of {b['map']}, in batches of each size, against the same problems "
-        "one by one (batch size 1 is that run again). The default `sa` also starts chains from Theta* paths, "
-        "which are searched one problem at a time; the second configuration starts from A* paths only, which "
-        "are searched together (multi-source Dijkstra).",
+        "one by one (batch size 1 is that run again). The default `sa` starts chains from `anyangle` and A* "
+        "paths (both searched for a whole batch in one multi-source Dijkstra call); the second configuration "
+        "starts from A* paths only. The machine is shared: compare rows of one run only.",
         "",
         "| configuration | batch size | wall (s) | problems/s | speed-up vs one by one |",
         "|---|---|---|---|---|",
