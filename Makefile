@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 PYTHON ?= python3
 ARGS ?=
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test lint format bench measure clean
 
 $(VENV)/.base: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,9 @@ bench: $(VENV)/.dev
 	$(VENV)/bin/edgefleet bench control --json docs/benchmarks/control.json
 	$(VENV)/bin/edgefleet sim --path straight --seeds 10 --json docs/benchmarks/tracking-straight.json --plot docs/benchmarks/tracking-straight.png
 	$(VENV)/bin/edgefleet sim --path s-curve --speed 0.5 --rate 20 --noise-v 0.05 --noise-w 0.1 --slip 0.3 --slip-tau 1.0 --seeds 10 --json docs/benchmarks/tracking-s-curve.json --plot docs/benchmarks/tracking-s-curve.png
+
+measure: $(VENV)/.base
+	$(VENV)/bin/edgefleet measure --robots 4 --duration 20 --modes edge,central --delays-ms 0,50,200 --out docs/measurements $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -79,14 +79,22 @@ def remaining_route(waypoints: FloatArray, xy: tuple[float, float]) -> FloatArra
     return np.vstack([start, rest])
 
 
-def released_count(waypoints: FloatArray, horizon_m: float) -> int:
-    """How many leading waypoints the lease releases: up to the first one at or beyond `horizon_m` of arc
-    length from the first waypoint, so the released part always reaches the horizon (or the goal)."""
+def split_at(waypoints: FloatArray, horizon_m: float) -> tuple[FloatArray, int]:
+    """The waypoints with a point inserted at `horizon_m` of arc length (unless one is within 1 cm of it
+    or the route is shorter), and how many leading waypoints reach exactly that far: the lease's
+    released part ends at the horizon, or at the goal when it is nearer."""
     w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
-    if len(w) <= 2:
-        return len(w)
+    if len(w) < 2:
+        return w.copy(), len(w)
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(w, axis=0).T))])
-    return min(len(w), max(2, int(np.searchsorted(cum, horizon_m, side="left")) + 1))
+    if horizon_m >= cum[-1] - 0.01:
+        return w.copy(), len(w)
+    i = int(np.searchsorted(cum, horizon_m, side="right"))  # cum[i-1] <= horizon < cum[i]
+    if horizon_m - cum[i - 1] < 0.01:
+        return w.copy(), i
+    t = (horizon_m - cum[i - 1]) / (cum[i] - cum[i - 1])
+    point = w[i - 1] + t * (w[i] - w[i - 1])
+    return np.vstack([w[:i], point, w[i:]]), i + 1
 
 
 @dataclass
@@ -185,13 +193,14 @@ class RobotPlan:
         self.seq += 1
         self.sent_ns = now_ns
         goal_id = self.goal.goal_id if self.goal is not None else ""
+        points, released = split_at(waypoints, cfg.release_horizon_m)
         return Route(
             robot_id=self.robot_id,
             seq=self.seq,
             stamp_ns=now_ns,
             map_version=map_version,
-            waypoints=[(round(float(x), 3), round(float(y), 3)) for x, y in waypoints],
-            released=released_count(waypoints, cfg.release_horizon_m),
+            waypoints=[(round(float(x), 3), round(float(y), 3)) for x, y in points],
+            released=released,
             lease_s=cfg.lease_s,
             goal_id=goal_id,
             term=term,
@@ -204,6 +213,6 @@ __all__ = [
     "RobotPlan",
     "RouteConfig",
     "polyline_project",
-    "released_count",
     "remaining_route",
+    "split_at",
 ]

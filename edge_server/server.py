@@ -29,6 +29,7 @@ from edge_server.planning.separation import TimedPath
 from edge_server.registry import FleetRegistry, RobotRecord
 from edge_server.routes import ReplanReason, RobotPlan, RouteConfig, remaining_route
 from edge_server.tasks import TaskGenerator
+from shared.clock import encode_clock_reply
 from shared.codec import DecodeError, decode_for_key, encode
 from shared.keys import Keys, RobotTopic, parse_key
 from shared.maps.scenario import Scenario
@@ -109,11 +110,15 @@ class EdgeServer:
         self._thread: threading.Thread | None = None
         self._metrics_blob = msgspec.msgpack.encode({})
         self._next: dict[str, int] = {}
+        # robot id -> (edge clock − robot clock, ping round trip) as the robot last reported (ns)
+        self.clock_offsets: dict[str, tuple[int, int]] = {}
         self._handles = [transport.subscribe(self.keys.all_robots(t), self._inbox) for t in _SUBSCRIBED]
         self._handles.append(transport.watch_presence(self.keys.alive_robots(), self._presence))
         self._handles.append(transport.serve(self.keys.metrics(), self._serve_metrics))
+        self._handles.append(transport.serve(self.keys.clock(), self._serve_clock))
         self._handles.append(transport.declare_token(self.keys.alive_edge(self.cfg.edge_id)))
-        self._map_pub = transport.publisher(self.keys.map())
+        self._viewed_map_version = -1
+        self._map_pub = transport.publisher(self.keys.map(), droppable=True)  # never stall the loop
         log.info("edge %s serving fleet %r (term %d)", self.cfg.edge_id, self.cfg.fleet, self.term)
 
     # ---- lifecycle --------------------------------------------------------------------------------
@@ -193,7 +198,9 @@ class EdgeServer:
         match msg:
             case Pose():
                 if self.registry.on_pose(msg, sample.received_ns):
-                    self.metrics.on_pose_age(rid, sample.received_ns - msg.stamp_ns)
+                    # the pose's stamp on the edge's clock: the robot's estimate of the offset corrects it
+                    offset_ns = self.clock_offsets.get(rid, (0, -1))[0]
+                    self.metrics.on_pose_age(rid, sample.received_ns - (msg.stamp_ns + offset_ns))
                     plan = self._plan_for(rid)
                     plan.check_off_route(msg, self.cfg.routes)
                     plan.check_progress(msg, now, self.cfg.routes)
@@ -210,6 +217,8 @@ class EdgeServer:
                     )
             case Status():
                 if self.registry.on_status(msg, sample.received_ns):
+                    if msg.clock_rtt_ns >= 0:
+                        self.clock_offsets[rid] = (msg.clock_offset_ns, msg.clock_rtt_ns)
                     self._on_status(self._plan_for(rid), msg, now)
             case Goal():
                 log.info("goal %s for %s from a client: (%.2f, %.2f)", msg.goal_id, rid, msg.x_m, msg.y_m)
@@ -240,7 +249,7 @@ class EdgeServer:
         if plan is None:
             plan = self.plans[robot_id] = RobotPlan(robot_id, self._radius(robot_id))
             robot = next((r for r in self.scenario.robots if r.robot_id == robot_id), None)
-            if self.cfg.tasks:
+            if self.cfg.tasks and (self.scenario.stations or (robot is not None and robot.goal is not None)):
                 plan.set_goal(self.tasks.first_goal(robot or robot_id, self.clock_ns()))
             elif robot is not None and robot.goal is not None:
                 plan.set_goal(Goal(robot_id, f"{robot_id}-g0", self.clock_ns(), *robot.goal))
@@ -303,6 +312,7 @@ class EdgeServer:
         for rid, plan in self.plans.items():
             if (
                 self.cfg.tasks
+                and self.scenario.stations
                 and rid in alive
                 and plan.goal_reached_ns
                 and now - plan.goal_reached_ns >= self.cfg.routes.goal_dwell_s * 1e9
@@ -449,7 +459,8 @@ class EdgeServer:
 
     # ---- output -----------------------------------------------------------------------------------
     def snapshot(self, now: int) -> dict[str, Any]:
-        """The metrics snapshot (`EdgeMetrics.snapshot`) plus the fleet and plan state, plain types only."""
+        """The metrics snapshot (`EdgeMetrics.snapshot`) plus the fleet and plan state, plain types only;
+        "clock" holds each robot's reported {"offset_ns", "rtt_ns"} (edge clock − robot clock)."""
         snap = self.metrics.snapshot(now)
         snap["edge"] = {"edge_id": self.cfg.edge_id, "term": self.term, "map_version": self.fusion.version}
         snap["fleet"] = {
@@ -467,7 +478,16 @@ class EdgeServer:
             }
             for rid, p in sorted(self.plans.items())
         }
+        snap["clock"] = {
+            rid: {"offset_ns": offset, "rtt_ns": rtt}
+            for rid, (offset, rtt) in sorted(self.clock_offsets.items())
+        }
         return snap
+
+    def _serve_clock(self, key: str, payload: bytes) -> bytes:
+        """A clock ping (shared.clock): when it arrived and when it is answered, on the edge's clock."""
+        t1_ns = self.clock_ns()
+        return encode_clock_reply(t1_ns, self.clock_ns())
 
     def _serve_metrics(self, key: str, payload: bytes) -> bytes:
         return self._metrics_blob
@@ -486,10 +506,30 @@ class EdgeServer:
                     rec.pose.heading_rad,
                     self.plans[rid].radius_m if rid in self.plans else self.radius_m,
                 )
+        if self.fusion.version != self._viewed_map_version:
+            self._viewed_map_version = self.fusion.version
+            grid = self.scenario.grid
+            v.log_map(
+                self.fusion.occupancy(),
+                origin_xy=(grid.origin_x_m, grid.origin_y_m),
+                resolution_m=self.fusion.resolution_m,
+                version=self.fusion.version,
+                stamp_ns=now,
+            )
+            v.log_obstacles(self.fusion.discovered_obstacles(), stamp_ns=now)
         v.log_poses(poses, stamp_ns=now)
         v.log_routes(
             {rid: p.waypoints for rid, p in self.plans.items() if p.waypoints is not None}, stamp_ns=now
         )
+        snap = self.metrics.snapshot(now)
+        figures = {
+            "pose_age_p99_s": snap["pose_age_s"]["p99"],
+            "plan_time_p50_s": snap["plan_time_s"]["p50"],
+            "sighting_to_route_p99_s": snap["sighting_to_route_s"]["robot"]["p99"],
+            "uplink_bytes_per_s": snap["total"]["bytes_per_s"],
+            "rejected_total": snap["rejected_total"],
+        }
+        v.log_metrics({k: float(x) for k, x in figures.items() if x is not None}, stamp_ns=now)
 
 
 def _free_start(world: PlanningWorld, xy: tuple[float, float]) -> tuple[float, float]:

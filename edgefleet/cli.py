@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("edgefleet.demo", "run the local multi-robot demo: router, edge and robots as processes"),
     "router": ("edgefleet.router", "run a Zenoh router (the embedded default config or --config FILE)"),
     "link": ("edgefleet.link_cli", "run a link emulator (delay, jitter, bandwidth, cuts) before a router"),
+    "central": ("edgefleet.central", "run the central controller: the robots' tracking decided at the edge"),
+    "measure": ("edgefleet.measure", "measure traffic, latency, tracking: edge vs central over link delays"),
 }
 
 

@@ -5,6 +5,11 @@ drains its inboxes without blocking (its route, every robot's pose), senses, dec
 leased route part, `RouteBook` for the lease) and publishes pose, sightings and status fire-and-forget
 at their own rates. Other robots are physical obstacles: their latest poses become moving discs in the
 simulated world, so the range sensor sees them and the behaviours avoid them.
+
+In central control mode (`AgentConfig.control`) the decision (`Brain`) runs on the edge instead
+(edgefleet.central): every tick the robot publishes its pose and its raw scan and drives the newest wheel
+command it received, stopping when none is newer than `command_timeout_s`; it still measures its own
+ground truth (distance, collisions, tracking deviation against its current route) for its status.
 """
 
 from __future__ import annotations
@@ -14,10 +19,12 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from robot_agent.brain import Brain, CommandFollower, TrackingMeter, scan_message
 from robot_agent.evidence import EvidenceConfig, EvidenceFilter
 from robot_agent.kinematics import DiffDriveParams, DiffDriveRobot, Perturbation
 from robot_agent.pilot import Pilot, PilotCommand, PilotConfig
@@ -28,7 +35,7 @@ from shared.codec import DecodeError, decode_for_key, encode
 from shared.geometry import Circle
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
-from shared.messages import Pose, RobotMode, Route, Status
+from shared.messages import Pose, RobotMode, Route, Status, WheelCommand
 from shared.transport import Handle, Inbox, Publisher, Received, Transport
 
 log = logging.getLogger(__name__)
@@ -36,6 +43,7 @@ log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
 _MAX_DT_S = 0.25
+_SCANS_REMEMBERED = 256  # central: scan stamps kept to time the commands that answer them
 _MIN_STATUS_GAP_NS = (
     100_000_000  # a stalled loop does not make the simulated robot jump further than this per tick
 )
@@ -53,7 +61,7 @@ class AgentConfig:
     blocked_after_s: float = 5.0  # avoiding this long without a break: status error "blocked"
     route_inbox_len: int = 64
     pose_inbox_len: int = 10_000
-    sensor_beams: int = 64
+    sensor_beams: int = 180  # 2° apart: sparser scans leave gaps in the fused map (see docs)
     sensor_range_m: float = 5.0
     sensor_noise_m: float = 0.01
     evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
@@ -61,12 +69,39 @@ class AgentConfig:
     perturbation: Perturbation = field(
         default_factory=lambda: Perturbation(noise_v_mps=0.01, noise_w_radps=0.03, slip_radps=0.05)
     )
+    # "onboard": the robot decides; "central": the edge decides (pose and scan out every tick, commands in)
+    control: Literal["onboard", "central"] = "onboard"
+    command_timeout_s: float = 0.5  # central: no command newer than this, and the robot stops
+    cmd_inbox_len: int = 64
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "pose_rate_hz", "status_rate_hz", "cruise_speed_mps", "pose_max_age_s"):
+        for name in (
+            "rate_hz",
+            "pose_rate_hz",
+            "status_rate_hz",
+            "cruise_speed_mps",
+            "pose_max_age_s",
+            "command_timeout_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value}")
+        if self.control not in ("onboard", "central"):
+            raise ValueError(f"control must be 'onboard' or 'central', got {self.control!r}")
+
+
+def build_brain(robot_id: str, scenario: Scenario, config: AgentConfig) -> Brain:
+    """The decision step of robot `robot_id` in `scenario` as `config` tunes it: the one the agent runs on
+    board, and the one the central controller host runs for it."""
+    radius_m = next((r.radius_m for r in scenario.robots if r.robot_id == robot_id), DEFAULT_ROBOT_RADIUS_M)
+    return Brain(
+        robot_id,
+        scenario.grid,
+        params=DiffDriveParams(radius_m=radius_m),
+        cruise_speed_mps=config.cruise_speed_mps,
+        pilot_config=config.pilot,
+        evidence_config=config.evidence,
+    )
 
 
 class _Every:
@@ -117,11 +152,18 @@ class RobotAgent:
         self.sensor = RangeSensor(
             beams=cfg.sensor_beams, max_range_m=cfg.sensor_range_m, noise_m=cfg.sensor_noise_m, seed=seed + 1
         )
-        self.pilot = Pilot(params=params, cruise_speed_mps=cfg.cruise_speed_mps, config=cfg.pilot)
-        self.routes = RouteBook()
-        self.evidence = EvidenceFilter(robot_id, scenario.grid, cfg.evidence)
-
-        self.mode: RobotMode = "idle"
+        self.central = cfg.control == "central"
+        # On board the decision runs here. In central mode it runs on the edge: the robot keeps its own
+        # RouteBook only for its status (goal, route seq, arrivals) and measures its own tracking.
+        self.brain: Brain | None = None if self.central else build_brain(robot_id, scenario, cfg)
+        self.routes = self.brain.routes if self.brain is not None else RouteBook()
+        self.meter = TrackingMeter(cfg.pilot)
+        self.follower = CommandFollower(cfg.command_timeout_s)
+        self.command_latency_ns = -1  # central: the last command's scan stamp to its receipt (tick clock)
+        self._central_mode: RobotMode = "idle"
+        self._scan_seq = 0
+        self._scan_sent: collections.OrderedDict[int, int] = collections.OrderedDict()  # seq -> stamp
+        self._commands_lapsed = False
         self.bad_payloads: collections.Counter[str] = collections.Counter()
         self.distance_m = 0.0
         self.collisions_obstacle = 0
@@ -138,9 +180,13 @@ class RobotAgent:
         self._last_status_mode: RobotMode | None = None
         self._last_status_ns = -_MIN_STATUS_GAP_NS
         self._avoiding_since_ns: int | None = None
+        # (edge clock − robot clock, ping round trip) in ns from the process's clock thread; -1: none yet
+        self.clock: tuple[int, int] = (0, -1)
+        self.route_age_ns = -1  # last accepted route: its stamp to its receipt, on the edge's clock
 
         self._route_inbox: Inbox[Received] = Inbox(cfg.route_inbox_len)
         self._pose_inbox: Inbox[Received] = Inbox(cfg.pose_inbox_len)
+        self._cmd_inbox: Inbox[Received] = Inbox(cfg.cmd_inbox_len)
         self._own_pose_key = self.keys.pose(robot_id)
         self._handles: list[Handle] = []
         self._publishers: list[Publisher] = []
@@ -149,9 +195,15 @@ class RobotAgent:
         # pose, status and sightings are all periodic (a lost one is replaced within a period).
         self._pose_pub = self._publisher(transport, self._own_pose_key)
         self._status_pub = self._publisher(transport, self.keys.status(robot_id))
-        self._sightings_pub = self._publisher(transport, self.keys.sightings(robot_id))
+        # central mode: no sightings from the robot (the edge derives them from the scans)
+        self._sightings_pub = (
+            None if self.central else self._publisher(transport, self.keys.sightings(robot_id))
+        )
+        self._scan_pub = self._publisher(transport, self.keys.scan(robot_id)) if self.central else None
         self._handles.append(transport.subscribe(self.keys.route(robot_id), self._route_inbox))
         self._handles.append(transport.subscribe(self.keys.all_robots(RobotTopic.POSE), self._pose_inbox))
+        if self.central:
+            self._handles.append(transport.subscribe(self.keys.cmd(robot_id), self._cmd_inbox))
         self._handles.append(transport.declare_token(self.keys.alive_robot(robot_id)))
 
     def _publisher(self, transport: Transport, key: str) -> Publisher:
@@ -159,17 +211,40 @@ class RobotAgent:
         self._publishers.append(pub)
         return pub
 
+    @property
+    def mode(self) -> RobotMode:
+        """The robot mode: of the last on-board decision, or, in central mode, of the command in effect."""
+        return self.brain.mode if self.brain is not None else self._central_mode
+
+    @property
+    def pilot(self) -> Pilot:
+        """The on-board pilot (on-board control only)."""
+        if self.brain is None:
+            raise AttributeError(f"{self.robot_id} is centrally controlled: it has no on-board pilot")
+        return self.brain.pilot
+
+    @property
+    def evidence(self) -> EvidenceFilter:
+        """The on-board evidence filter (on-board control only)."""
+        if self.brain is None:
+            raise AttributeError(f"{self.robot_id} is centrally controlled: the edge filters its evidence")
+        return self.brain.evidence
+
     # --- the control step -------------------------------------------------------------------------------
 
     def tick(self, now_ns: int) -> None:
         """One control step at `now_ns` (wall-clock ns, the stamp of what it publishes); never blocks."""
         if self._closed:
             return
+        if self.brain is None:
+            self._tick_central(now_ns)
+            return
+        brain = self.brain
         cfg = self.config
         dt_s = 0.0 if self._last_tick_ns is None else (now_ns - self._last_tick_ns) / 1e9
         self._last_tick_ns = now_ns
         if self.last_command is not None and dt_s > 0.0:
-            self._drive(self.last_command, min(dt_s, _MAX_DT_S))
+            self._drive(self.last_command.v_mps, self.last_command.w_radps, min(dt_s, _MAX_DT_S))
 
         self._take_routes(now_ns)
         self._take_poses(now_ns)
@@ -178,9 +253,21 @@ class RobotAgent:
 
         pose = self.robot.pose
         angles, ranges = self.sensor.scan(self.world, *pose)
-        cmd = self._decide(now_ns, pose, angles, ranges)
+        cmd = brain.decide(now_ns, pose, angles, ranges, max_range_m=cfg.sensor_range_m)
         self.last_command = cmd
-        self.mode = cmd.mode
+        self._account(now_ns, cmd)
+
+        if self._pose_every.due(now_ns):
+            self._publish_pose(now_ns)
+        sightings = brain.sightings(
+            now_ns, pose, angles, ranges, max_range_m=cfg.sensor_range_m, robots=others
+        )
+        if sightings is not None and self._sightings_pub is not None:
+            self._sightings_pub.put(encode(sightings))
+        self._maybe_publish_status(now_ns)
+
+    def _account(self, now_ns: int, cmd: PilotCommand) -> None:
+        """Ground truth and the blocked timer for this tick's command."""
         if self.mode != "avoiding":
             self._avoiding_since_ns = None
         elif self._avoiding_since_ns is None:
@@ -188,13 +275,7 @@ class RobotAgent:
         if cmd.lateral_dev_m is not None:
             self.max_lateral_dev_m = max(self.max_lateral_dev_m, abs(cmd.lateral_dev_m))
 
-        if self._pose_every.due(now_ns):
-            self._publish_pose(now_ns)
-        sightings = self.evidence.update(
-            now_ns, pose, angles, ranges, max_range_m=cfg.sensor_range_m, robots=others
-        )
-        if sightings is not None:
-            self._sightings_pub.put(encode(sightings))
+    def _maybe_publish_status(self, now_ns: int) -> None:
         # a mode change goes out at once, but no more often than every _MIN_STATUS_GAP_NS
         changed = self.mode != self._last_status_mode and now_ns - self._last_status_ns >= _MIN_STATUS_GAP_NS
         if self._status_every.due(now_ns) or changed:
@@ -202,13 +283,67 @@ class RobotAgent:
             self._last_status_mode = self.mode
             self._last_status_ns = now_ns
 
-    def _drive(self, cmd: PilotCommand, dt_s: float) -> None:
+    def _tick_central(self, now_ns: int) -> None:
+        """The central-mode control step: drive the commands in effect since the last tick, publish the
+        pose and the raw scan, and account for the command in effect now."""
+        start_ns = now_ns if self._last_tick_ns is None else self._last_tick_ns
+        self._last_tick_ns = now_ns
+        self._take_commands(start_ns, now_ns)
+        if now_ns > start_ns:
+            for dt_s, v_mps, w_radps in self.follower.twists(
+                max(start_ns, now_ns - int(_MAX_DT_S * 1e9)), now_ns
+            ):
+                self._drive(v_mps, w_radps, dt_s)
+        self._take_routes(now_ns)
+        self._take_poses(now_ns)
+        self.world.set_dynamic([Circle(x, y, r) for x, y, r in self.other_robots(now_ns)])
+
+        pose = self.robot.pose
+        _, ranges = self.sensor.scan(self.world, *pose)
+        self._publish_scan(now_ns, pose, ranges)
+        self._publish_pose(now_ns)  # every tick: the edge's controller needs it
+
+        v_mps, w_radps, mode = self._command_in_effect(now_ns)
+        s_m, segment, lateral_dev_m = self.meter.measure(pose[0], pose[1], mode)
+        self.last_command = PilotCommand(v_mps, w_radps, mode, False, s_m, segment, lateral_dev_m)
+        self._account(now_ns, self.last_command)
+        self._maybe_publish_status(now_ns)
+
+    def _command_in_effect(self, now_ns: int) -> tuple[float, float, RobotMode]:
+        """(v_mps, w_radps, mode) of the command in effect now; sets the robot mode it implies."""
+        cmd = self.follower.command
+        if cmd is None or not self.follower.fresh(now_ns):
+            if cmd is not None and not self._commands_lapsed:
+                log.warning(
+                    "%s: no wheel command for %.2f s: stopped",
+                    self.robot_id,
+                    (now_ns - self.follower.received_ns) / 1e9,
+                )
+            self._commands_lapsed = cmd is not None
+            if self._central_mode not in ("idle", "arrived"):
+                self._central_mode = "holding"
+            return 0.0, 0.0, self._central_mode
+        if self._commands_lapsed:
+            log.info("%s: wheel commands are back", self.robot_id)
+            self._commands_lapsed = False
+        lease = self.routes.lease
+        cmd_route = (cmd.route_term, cmd.route_seq)
+        mode = cmd.mode
+        if lease is not None and cmd_route < lease.order and mode in ("idle", "holding", "arrived"):
+            mode = "tracking"  # the edge has not decided on this robot's newest route yet
+        arrived = mode == "arrived" and lease is not None and cmd_route == lease.order
+        if arrived and lease is not None and lease.releases_goal and self.routes.mark_arrived():
+            log.info("%s: arrived at goal %r", self.robot_id, lease.route.goal_id)
+        self._central_mode = mode
+        return cmd.v_mps, cmd.w_radps, mode
+
+    def _drive(self, v_mps: float, w_radps: float, dt_s: float) -> None:
         x0, y0 = self.robot.x, self.robot.y
-        if cmd.v_mps == 0.0 and cmd.w_radps == 0.0:
+        if v_mps == 0.0 and w_radps == 0.0:
             # a stop is held with the brakes on: the velocity noise model does not make it creep
             self.robot.v_mps = self.robot.w_radps = 0.0
             return
-        self.robot.step(cmd.v_mps, cmd.w_radps, dt_s)
+        self.robot.step(v_mps, w_radps, dt_s)
         self.distance_m += math.hypot(self.robot.x - x0, self.robot.y - y0)
         contact = self._ground.collides(self.robot.x, self.robot.y, self.robot.params.radius_m)
         if contact and not self._in_contact:  # count entries into contact, not ticks
@@ -217,33 +352,6 @@ class RobotAgent:
                 "%s: collision with an obstacle at (%.2f, %.2f)", self.robot_id, self.robot.x, self.robot.y
             )
         self._in_contact = contact
-
-    def _decide(
-        self, now_ns: int, pose: tuple[float, float, float], angles: FloatArray, ranges: FloatArray
-    ) -> PilotCommand:
-        lease = self.routes.lease
-        if lease is None:
-            return PilotCommand(0.0, 0.0, "idle", True)
-        if self.mode in ("holding", "arrived") and not self.pilot.active:
-            last = self.last_command  # stays where the released part ended
-            return PilotCommand(0.0, 0.0, self.mode, True, *((last.s_m, last.segment) if last else (0.0, 0)))
-        if lease.expired(now_ns) and not self.pilot.behaviours_only:
-            log.info(
-                "%s: lease of route %d ran out: finishing its released part", self.robot_id, lease.route.seq
-            )
-            self.pilot.finish_with_behaviours()
-        cmd = self.pilot.step(
-            pose, angles, ranges, max_range_m=self.config.sensor_range_m, time_s=now_ns / 1e9
-        )
-        if not cmd.done:
-            return cmd
-        self.pilot.clear()
-        if lease.releases_goal:
-            if self.routes.mark_arrived():
-                log.info("%s: arrived at goal %r", self.robot_id, lease.route.goal_id)
-            return PilotCommand(0.0, 0.0, "arrived", True, cmd.s_m, cmd.segment)
-        log.info("%s: end of the released part of route %d: holding", self.robot_id, lease.route.seq)
-        return PilotCommand(0.0, 0.0, "holding", True, cmd.s_m, cmd.segment)
 
     # --- inputs -----------------------------------------------------------------------------------------
 
@@ -262,9 +370,15 @@ class RobotAgent:
                 self._bad(sample.key, err)
                 continue
             assert isinstance(msg, Route)
-            if self.routes.offer(msg, now_ns=now_ns, received_wall_ns=sample.received_ns):
-                self.pilot.set_path(self.routes.lease.released_points if self.routes.lease else [])
-                self.mode = "tracking"
+            if self.brain is not None:
+                accepted = self.brain.offer_route(msg, now_ns=now_ns, received_wall_ns=sample.received_ns)
+            else:
+                accepted = self.routes.offer(msg, now_ns=now_ns, received_wall_ns=sample.received_ns)
+                if accepted:
+                    self.meter.set_path(self.routes.lease.released_points if self.routes.lease else [])
+                    self._central_mode = "tracking"
+            if accepted:
+                self.route_age_ns = max(0, sample.received_ns + self.clock[0] - msg.stamp_ns)
                 log.debug("%s: accepted route %d (term %d)", self.robot_id, msg.seq, msg.term)
 
     def _take_poses(self, now_ns: int) -> None:
@@ -281,6 +395,23 @@ class RobotAgent:
             seen.add(sample.key)
             assert isinstance(msg, Pose)
             self.others[msg.robot_id] = (msg, now_ns)
+
+    def _take_commands(self, start_ns: int, now_ns: int) -> None:
+        """Take the wheel commands received since the last tick (central mode); every one is decoded, so
+        a bad one is counted even when a good one follows."""
+        for sample in self._cmd_inbox.drain():
+            try:
+                msg = decode_for_key(sample.key, sample.payload)
+            except DecodeError as err:
+                self._bad(sample.key, err)
+                continue
+            assert isinstance(msg, WheelCommand)
+            # its receipt on the tick clock: within the interval it arrived in
+            received_ns = min(max(sample.received_ns, start_ns), now_ns)
+            if self.follower.offer(msg, received_ns=received_ns, newest_scan_seq=self._scan_seq):
+                sent_ns = self._scan_sent.get(msg.for_seq)
+                if sent_ns is not None:
+                    self.command_latency_ns = max(0, received_ns - sent_ns)
 
     def other_robots(self, now_ns: int) -> list[tuple[float, float, float]]:
         """(x_m, y_m, radius_m) of every other robot whose pose is fresh; stale ones are forgotten."""
@@ -300,6 +431,15 @@ class RobotAgent:
         v, w = self.robot.twist
         msg = Pose(self.robot_id, self._pose_seq, now_ns, x, y, theta, speed_mps=v, yaw_rate_radps=w)
         self._pose_pub.put(encode(msg))
+
+    def _publish_scan(self, now_ns: int, pose: tuple[float, float, float], ranges: FloatArray) -> None:
+        assert self._scan_pub is not None
+        self._scan_seq += 1
+        msg = scan_message(self.robot_id, self._scan_seq, now_ns, pose, self.sensor, ranges)
+        self._scan_pub.put(encode(msg))
+        self._scan_sent[self._scan_seq] = now_ns
+        if len(self._scan_sent) > _SCANS_REMEMBERED:
+            self._scan_sent.popitem(last=False)
 
     def status(self, now_ns: int) -> Status:
         """The status message of this robot now (what it publishes)."""
@@ -328,7 +468,14 @@ class RobotAgent:
             route_latency_ns=self.routes.route_latency_ns,
             routes_rejected=self.routes.routes_rejected,
             payloads_rejected=sum(self.bad_payloads.values()),
+            clock_offset_ns=self.clock[0],
+            clock_rtt_ns=self.clock[1],
+            route_age_ns=self.route_age_ns,
         )
+
+    def set_clock(self, offset_ns: int, rtt_ns: int) -> None:
+        """The clock estimate (shared.clock) to report and to put route stamps on this clock; any thread."""
+        self.clock = (int(offset_ns), int(rtt_ns))  # one tuple: readers never see half an update
 
     def blocked(self, now_ns: int) -> bool:
         """Whether the behaviours have been going round something for `blocked_after_s` without a break
@@ -353,4 +500,4 @@ class RobotAgent:
         self._publishers.clear()
 
 
-__all__ = ["AgentConfig", "RobotAgent"]
+__all__ = ["AgentConfig", "RobotAgent", "build_brain"]

@@ -10,17 +10,22 @@ import logging
 import math
 import signal
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from shared.transport import add_connection_flags
+from shared.clock import ClockSync, decode_clock_reply
+from shared.transport import Transport, add_connection_flags
 
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path("scenarios/warehouse-small.toml")
-SENSOR_BEAMS = 64  # AgentConfig.sensor_beams
+SENSOR_BEAMS = 180  # AgentConfig.sensor_beams
 LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after this long (design.md)
+COMMAND_TIMEOUT_S = 0.5  # AgentConfig.command_timeout_s
+CLOCK_PERIOD_S = 2.0  # one burst of clock pings to the edge this often, per process
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -58,6 +63,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=LINK_LEASE_S,
         help=f"Zenoh link lease: how soon peers notice a frozen robot, s (default {LINK_LEASE_S})",
     )
+    p.add_argument(
+        "--control",
+        choices=["onboard", "central"],
+        default="onboard",
+        help="onboard: the robot runs its tracker and behaviours (default); central: it streams pose and "
+        "scan every tick and drives the wheel commands of `edgefleet central`",
+    )
+    p.add_argument(
+        "--command-timeout-s",
+        type=float,
+        default=COMMAND_TIMEOUT_S,
+        help=f"central control: stop without a wheel command this recent, s (default {COMMAND_TIMEOUT_S})",
+    )
     add_connection_flags(p, default_mode="client")
 
 
@@ -70,6 +88,8 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--duration-s must be >= 0, got {args.duration_s}"
     if not (math.isfinite(args.link_lease_s) and args.link_lease_s > 0):
         return f"--link-lease-s must be > 0, got {args.link_lease_s}"
+    if not (math.isfinite(args.command_timeout_s) and args.command_timeout_s > 0):
+        return f"--command-timeout-s must be > 0, got {args.command_timeout_s}"
     if not 1 <= args.sensor_beams <= 4096:
         return f"--sensor-beams must be in [1, 4096], got {args.sensor_beams}"
     if args.count is not None and args.count < 1:
@@ -97,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     # heavy imports here, so `edgefleet --help` stays fast
     from robot_agent.agent import AgentConfig, RobotAgent
     from robot_agent.fleet import run_loop, spawn_starts
-    from shared.keys import validate_fleet, validate_robot_id
+    from shared.keys import Keys, validate_fleet, validate_robot_id
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
     from shared.transport import ZenohTransport, connection_from_args, init_logging, open_transport
@@ -121,13 +141,22 @@ def run(args: argparse.Namespace) -> int:
     rate_hz = max(args.rate_hz, args.pose_rate_hz)
     if rate_hz > args.rate_hz:
         log.info("control rate raised to the pose rate, %.0f Hz (at most one pose per control tick)", rate_hz)
-    config = AgentConfig(rate_hz=rate_hz, pose_rate_hz=args.pose_rate_hz, sensor_beams=args.sensor_beams)
+    config = AgentConfig(
+        rate_hz=rate_hz,
+        pose_rate_hz=args.pose_rate_hz,
+        sensor_beams=args.sensor_beams,
+        control=args.control,
+        command_timeout_s=args.command_timeout_s,
+    )
+    if args.control == "central":
+        log.info("central control: pose and scan every tick, wheel commands from `edgefleet central`")
 
     init_logging()
     stop = threading.Event()
     previous = _install_signal_handlers(stop)
     transports: list[ZenohTransport] = []
     agents: list[RobotAgent] = []
+    pinger: ClockPinger | None = None
     try:
         for k, robot_id in enumerate(ids):
             try:
@@ -158,15 +187,87 @@ def run(args: argparse.Namespace) -> int:
                 scenario.name,
                 args.fleet,
             )
+
+        def hand_clock(offset_ns: int, rtt_ns: int) -> None:
+            for agent in agents:
+                agent.set_clock(offset_ns, rtt_ns)
+
+        pinger = ClockPinger(transports[0], Keys(args.fleet).clock(), hand_clock)
+        pinger.start()
         ticks = run_loop(agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s)
         log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
         return 0
     finally:
+        if pinger is not None:
+            pinger.stop()
         for agent in agents:
             agent.close()
         for transport in transports:
             transport.close()
         _restore_signal_handlers(previous)
+
+
+class ClockPinger:
+    """Pings the edge's clock queryable from a background thread (a query blocks: never in the control
+    loop), `burst` pings every `period_s`, and hands each new min-RTT estimate (shared.clock) to
+    `on_estimate(offset_ns, rtt_ns)`: edge clock − this host's clock."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        key: str,
+        on_estimate: Callable[[int, int], None],
+        *,
+        period_s: float = CLOCK_PERIOD_S,
+        burst: int = 3,
+        timeout_s: float = 1.0,
+    ) -> None:
+        self.transport = transport
+        self.key = key
+        self.on_estimate = on_estimate
+        self.period_s = period_s
+        self.burst = burst
+        self.timeout_s = timeout_s
+        self.sync = ClockSync()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="clock-ping", daemon=True)
+        self._logged = False
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=self.timeout_s + 2.0)
+
+    def ping(self) -> bool:
+        """One exchange; whether it gave a valid sample."""
+        t0_ns = time.time_ns()
+        try:
+            replies = self.transport.query(self.key, timeout_s=self.timeout_s)
+        except Exception as err:  # zenoh's own errors (session closing, no route): try again later
+            log.debug("clock ping failed: %s", err)
+            return False
+        for reply in replies[:1]:
+            try:
+                r = decode_clock_reply(reply.payload)
+            except ValueError as err:
+                if not self._logged:
+                    self._logged = True
+                    log.warning("bad clock reply on %s: %s", self.key, err)
+                return False
+            return self.sync.add(t0_ns, r.t1_ns, r.t2_ns, reply.received_ns)
+        return False
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            got = [self.ping() for _ in range(self.burst) if not self._stop.is_set()]
+            estimate = self.sync.estimate()
+            if any(got) and estimate is not None:
+                self.on_estimate(estimate.offset_ns, estimate.rtt_ns)
+                log.debug("clock: offset %d ns, rtt %d ns", estimate.offset_ns, estimate.rtt_ns)
+            self._stop.wait(self.period_s)
 
 
 _Handler = Any  # what signal.getsignal returns: a callable, SIG_DFL, SIG_IGN or None

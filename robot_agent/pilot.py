@@ -100,7 +100,7 @@ class Pilot:
         points are approached with the behaviours (none: done at once)."""
         self.clear()
         try:
-            dense, self._dense_to_route = _densify(points, self.config.sample_step_m)
+            dense, self._dense_to_route = densify(points, self.config.sample_step_m)
             self.path = ReferencePath(dense, name="route")
         except ValueError:
             self._target = points[0] if points else None
@@ -227,7 +227,7 @@ class Pilot:
         return float(samples_s[near[-1]]) if len(near) else None
 
 
-def _densify(points: list[tuple[float, float]], step_m: float) -> tuple[FloatArray, npt.NDArray[np.intp]]:
+def densify(points: list[tuple[float, float]], step_m: float) -> tuple[FloatArray, npt.NDArray[np.intp]]:
     """(N, 2) points along the polyline at most `step_m` apart, its vertices kept (repeated ones once),
     and (N - 1,) the index of the polyline segment each short segment lies on.
 
@@ -273,4 +273,4 @@ def _front_blocked(pose: tuple[float, float, float], hits: FloatArray, cfg: Pilo
     )
 
 
-__all__ = ["Pilot", "PilotCommand", "PilotConfig"]
+__all__ = ["Pilot", "PilotCommand", "PilotConfig", "densify"]

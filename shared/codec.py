@@ -16,9 +16,21 @@ from typing import Any, Final, TypeVar, overload
 
 import msgspec
 
+from shared.clock import MAX_CLOCK_OFFSET_NS
 from shared.keys import EDGE_TOPIC_MESSAGE, MAX_NAME_CHARS, TOPIC_MESSAGE, EdgeTopic, RobotTopic, parse_key
 from shared.keys import validate_robot_id as _validate_robot_id
-from shared.messages import SCHEMA_VERSION, Goal, MapUpdate, Message, Pose, Route, Sightings, Status
+from shared.messages import (
+    SCHEMA_VERSION,
+    Goal,
+    MapUpdate,
+    Message,
+    Pose,
+    Route,
+    Scan,
+    Sightings,
+    Status,
+    WheelCommand,
+)
 
 MAX_PAYLOAD_BYTES: Final = 1 << 20
 """Default size limit of one payload; a full map larger than about 1 MiB needs a larger `max_bytes`."""
@@ -27,6 +39,8 @@ MAX_MAP_PAYLOAD_BYTES: Final = (1 << 20) + (1 << 16)
 MAX_WAYPOINTS: Final = 10_000
 MAX_SIGHTING_POINTS: Final = 4096
 """Limit on `Sightings.hits` and on `Sightings.free_ends`, each."""
+MAX_SCAN_BEAMS: Final = 4096
+"""Limit on `Scan.ranges_m`."""
 MAX_MAP_CELLS: Final = 1 << 20
 """Limit on a map's width·height and on the number of cells in a delta."""
 MAX_ID_CHARS: Final = MAX_NAME_CHARS
@@ -52,7 +66,7 @@ REASONS: Final = frozenset(
 )
 """Every value `DecodeError.reason` takes."""
 
-_M = TypeVar("_M", Pose, Sightings, Status, Goal, Route, MapUpdate)
+_M = TypeVar("_M", Pose, Sightings, Status, Goal, Route, MapUpdate, Scan, WheelCommand)
 
 _SHOWN_CHARS: Final = 40
 _OCCUPANCY_MIN: Final = -1  # ROS: -1 unknown, 0 free .. 100 occupied
@@ -253,11 +267,16 @@ def validate(msg: Message) -> None:
             )
             _finite(distance_m=msg.distance_m, max_lateral_dev_m=msg.max_lateral_dev_m)
             _non_negative(distance_m=msg.distance_m, max_lateral_dev_m=msg.max_lateral_dev_m)
-            if msg.route_latency_ns < -1:
+            _at_least_minus_one(
+                route_latency_ns=msg.route_latency_ns,
+                clock_rtt_ns=msg.clock_rtt_ns,
+                route_age_ns=msg.route_age_ns,
+            )
+            if abs(msg.clock_offset_ns) > MAX_CLOCK_OFFSET_NS:
                 raise _fail(
                     "out_of_range",
-                    f"route_latency_ns must be >= -1, got {msg.route_latency_ns}",
-                    "$.route_latency_ns",
+                    f"clock_offset_ns must be within ±{MAX_CLOCK_OFFSET_NS}, got {msg.clock_offset_ns}",
+                    "$.clock_offset_ns",
                 )
         case Goal():
             _robot_id(msg.robot_id)
@@ -282,8 +301,41 @@ def validate(msg: Message) -> None:
             _text("goal_id", msg.goal_id, MAX_ID_CHARS)
         case MapUpdate():
             _validate_map_update(msg)
+        case Scan():
+            _validate_scan(msg)
+        case WheelCommand():
+            _robot_id(msg.robot_id)
+            _non_negative(seq=msg.seq, stamp_ns=msg.stamp_ns, for_seq=msg.for_seq, route_term=msg.route_term)
+            _finite(v_mps=msg.v_mps, w_radps=msg.w_radps)
+            if msg.route_seq < -1:  # -1: no route
+                raise _fail("out_of_range", f"route_seq must be >= -1, got {msg.route_seq}", "$.route_seq")
         case _:
             typing.assert_never(msg)
+
+
+def _validate_scan(msg: Scan) -> None:
+    _robot_id(msg.robot_id)
+    _non_negative(seq=msg.seq, stamp_ns=msg.stamp_ns)
+    _finite(
+        x_m=msg.x_m,
+        y_m=msg.y_m,
+        heading_rad=msg.heading_rad,
+        angle_min_rad=msg.angle_min_rad,
+        angle_step_rad=msg.angle_step_rad,
+        max_range_m=msg.max_range_m,
+    )
+    if msg.max_range_m <= 0:
+        raise _fail("out_of_range", f"max_range_m must be > 0, got {msg.max_range_m}", "$.max_range_m")
+    ranges = msg.ranges_m
+    if len(ranges) > MAX_SCAN_BEAMS:
+        raise _fail("too_long", f"{len(ranges)} ranges exceed the limit of {MAX_SCAN_BEAMS}", "$.ranges_m")
+    if all(map(math.isfinite, ranges)) and (not ranges or min(ranges) >= 0):
+        return  # fast path; locate the culprit only when there is one
+    for i, value in enumerate(ranges):
+        if not math.isfinite(value):
+            raise _fail("not_finite", f"expected a finite float, got {value}", f"$.ranges_m[{i}]")
+        if value < 0:
+            raise _fail("out_of_range", f"ranges must be >= 0, got {value}", f"$.ranges_m[{i}]")
 
 
 def _validate_map_update(msg: MapUpdate) -> None:
@@ -347,6 +399,12 @@ def _non_negative(**fields: float) -> None:
             raise _fail("out_of_range", f"{name} must be >= 0, got {value}", f"$.{name}")
 
 
+def _at_least_minus_one(**fields: int) -> None:
+    for name, value in fields.items():  # -1: none yet
+        if value < -1:
+            raise _fail("out_of_range", f"{name} must be >= -1, got {value}", f"$.{name}")
+
+
 def _finite(**fields: float) -> None:
     for name, value in fields.items():
         if not math.isfinite(value):
@@ -377,6 +435,7 @@ __all__ = [
     "MAX_MAP_CELLS",
     "MAX_MAP_PAYLOAD_BYTES",
     "MAX_PAYLOAD_BYTES",
+    "MAX_SCAN_BEAMS",
     "MAX_SIGHTING_POINTS",
     "MAX_TEXT_CHARS",
     "MAX_WAYPOINTS",

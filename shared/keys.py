@@ -15,7 +15,7 @@ from enum import StrEnum
 from types import MappingProxyType
 from typing import Final, Literal
 
-from shared.messages import Goal, MapUpdate, Message, Pose, Route, Sightings, Status
+from shared.messages import Goal, MapUpdate, Message, Pose, Route, Scan, Sightings, Status, WheelCommand
 
 ROOT: Final = "edgefleet"
 MAX_NAME_CHARS: Final = 64
@@ -34,6 +34,8 @@ class RobotTopic(StrEnum):
     STATUS = "status"
     GOAL = "goal"
     ROUTE = "route"
+    SCAN = "scan"  # central control mode: raw scans, robot → edge
+    CMD = "cmd"  # central control mode: wheel commands, edge → robot
 
 
 class EdgeTopic(StrEnum):
@@ -41,6 +43,7 @@ class EdgeTopic(StrEnum):
 
     MAP = "map"
     METRICS = "metrics"
+    CLOCK = "clock"
 
 
 TOPIC_MESSAGE: Final[Mapping[RobotTopic, type[Message]]] = MappingProxyType(
@@ -50,12 +53,14 @@ TOPIC_MESSAGE: Final[Mapping[RobotTopic, type[Message]]] = MappingProxyType(
         RobotTopic.STATUS: Status,
         RobotTopic.GOAL: Goal,
         RobotTopic.ROUTE: Route,
+        RobotTopic.SCAN: Scan,
+        RobotTopic.CMD: WheelCommand,
     }
 )
 """The message type each per-robot topic carries."""
 
 EDGE_TOPIC_MESSAGE: Final[Mapping[EdgeTopic, type[Message]]] = MappingProxyType({EdgeTopic.MAP: MapUpdate})
-"""The message type each edge topic carries; ``metrics`` is a queryable with no schema here."""
+"""The message type each edge topic carries; ``metrics`` and ``clock`` are queryables with no schema here."""
 
 
 def _validate_name(name: object, what: str) -> str:
@@ -123,6 +128,14 @@ class Keys:
         """The key the edge publishes `robot_id`'s route on."""
         return self.robot(robot_id, RobotTopic.ROUTE)
 
+    def scan(self, robot_id: str) -> str:
+        """The key a robot in central control mode publishes its raw range scans on."""
+        return self.robot(robot_id, RobotTopic.SCAN)
+
+    def cmd(self, robot_id: str) -> str:
+        """The key the central controller publishes `robot_id`'s wheel commands on."""
+        return self.robot(robot_id, RobotTopic.CMD)
+
     def all_robots(self, topic: RobotTopic) -> str:
         """``edgefleet/<fleet>/robot/*/<topic>``: one topic of every robot (for the edge's subscribers)."""
         return f"{self.prefix}/robot/*/{RobotTopic(topic)}"
@@ -134,6 +147,10 @@ class Keys:
     def metrics(self) -> str:
         """``edgefleet/<fleet>/edge/metrics``: the edge's traffic and latency queryable."""
         return f"{self.prefix}/edge/{EdgeTopic.METRICS}"
+
+    def clock(self) -> str:
+        """``edgefleet/<fleet>/edge/clock``: the edge's clock queryable (NTP-style pings, shared.clock)."""
+        return f"{self.prefix}/edge/{EdgeTopic.CLOCK}"
 
     def alive_robot(self, robot_id: str) -> str:
         """``edgefleet/<fleet>/alive/robot/<robot_id>``: a robot's liveliness token."""

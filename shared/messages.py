@@ -74,6 +74,11 @@ class Status(_Message, tag="status", frozen=True):
     route_latency_ns: int = -1  # last accepted route: its cause's stamp to its receipt here (-1: none)
     routes_rejected: int = 0  # stale or out-of-order routes dropped
     payloads_rejected: int = 0  # received payloads that failed strict decoding, all keys together
+    # Clock sync with the edge (shared.clock): edge clock − robot clock, and the round trip of the ping
+    # it came from (-1: no estimate yet, offset 0 assumed)
+    clock_offset_ns: int = 0
+    clock_rtt_ns: int = -1
+    route_age_ns: int = -1  # last accepted route: its stamp to its receipt, on the edge's clock (-1: none)
 
 
 class Goal(_Message, tag="goal", frozen=True):
@@ -130,7 +135,47 @@ class MapUpdate(_Message, tag="map_update", frozen=True):
     version: int = SCHEMA_VERSION
 
 
-Message = Pose | Sightings | Status | Goal | Route | MapUpdate
+class Scan(_Message, tag="scan", frozen=True):
+    """One raw range scan and the pose it was taken at (central control mode: robot → edge, every tick).
+
+    Beam k points at `angle_min_rad + k·angle_step_rad` from the heading; a beam that hit nothing
+    reports `max_range_m` exactly.
+    """
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    x_m: float
+    y_m: float
+    heading_rad: float
+    ranges_m: list[float]
+    angle_min_rad: float
+    angle_step_rad: float
+    max_range_m: float
+    version: int = SCHEMA_VERSION
+
+
+class WheelCommand(_Message, tag="wheel_command", frozen=True):
+    """The twist a robot in central control mode drives until the next one (edge → robot).
+
+    for_seq: the `Scan.seq` it answers. mode: the robot mode the decision implies. (route_term,
+    route_seq): the route the decision followed ((0, -1): none), so the robot reports a mode against
+    the route it belongs to.
+    """
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    v_mps: float
+    w_radps: float
+    for_seq: int
+    mode: RobotMode
+    version: int = SCHEMA_VERSION
+    route_term: int = 0
+    route_seq: int = -1
+
+
+Message = Pose | Sightings | Status | Goal | Route | MapUpdate | Scan | WheelCommand
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -140,6 +185,8 @@ __all__ = [
     "Pose",
     "RobotMode",
     "Route",
+    "Scan",
     "Sightings",
     "Status",
+    "WheelCommand",
 ]

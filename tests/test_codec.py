@@ -20,6 +20,7 @@ from shared.codec import (
     MAX_MAP_CELLS,
     MAX_MAP_PAYLOAD_BYTES,
     MAX_PAYLOAD_BYTES,
+    MAX_SCAN_BEAMS,
     MAX_SIGHTING_POINTS,
     MAX_WAYPOINTS,
     REASONS,
@@ -39,8 +40,10 @@ from shared.messages import (
     Pose,
     RobotMode,
     Route,
+    Scan,
     Sightings,
     Status,
+    WheelCommand,
 )
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -98,6 +101,31 @@ goals = st.builds(
     y_m=finite,
     heading_rad=st.none() | finite,
 )
+scans = st.builds(
+    Scan,
+    robot_id=ids,
+    seq=counts,
+    stamp_ns=counts,
+    x_m=finite,
+    y_m=finite,
+    heading_rad=finite,
+    ranges_m=st.lists(st.floats(min_value=0, allow_infinity=False), max_size=12),
+    angle_min_rad=finite,
+    angle_step_rad=finite,
+    max_range_m=st.floats(min_value=1e-3, allow_infinity=False),
+)
+wheel_commands = st.builds(
+    WheelCommand,
+    robot_id=ids,
+    seq=counts,
+    stamp_ns=counts,
+    v_mps=finite,
+    w_radps=finite,
+    for_seq=counts,
+    mode=st.sampled_from(typing.get_args(RobotMode)),
+    route_term=counts,
+    route_seq=st.integers(-1, 2**63 - 1),
+)
 
 
 @st.composite
@@ -142,7 +170,9 @@ def map_updates(draw: st.DrawFn) -> MapUpdate:
     )
 
 
-messages: st.SearchStrategy[Message] = st.one_of(poses, sightings, statuses, goals, routes(), map_updates())
+messages: st.SearchStrategy[Message] = st.one_of(
+    poses, sightings, statuses, goals, routes(), map_updates(), scans, wheel_commands
+)
 
 
 def tag_of(cls: type[Message]) -> str:
@@ -165,7 +195,15 @@ def plain_fields(msg: Message) -> dict[str, Any]:
 def key_for(msg: Message) -> str:
     if isinstance(msg, MapUpdate):
         return KEYS.map()
-    topic = {Pose: "pose", Sightings: "sightings", Status: "status", Goal: "goal", Route: "route"}[type(msg)]
+    topic = {
+        Pose: "pose",
+        Sightings: "sightings",
+        Status: "status",
+        Goal: "goal",
+        Route: "route",
+        Scan: "scan",
+        WheelCommand: "cmd",
+    }[type(msg)]
     return KEYS.robot(msg.robot_id, RobotTopic(topic))
 
 
@@ -186,6 +224,19 @@ def base_messages() -> list[Message]:
         ),
         MapUpdate(1, 60, 0.0, 0.0, 0.05, 3, 2, full=True, grid=bytes([0, 100, 0xFF, 50, 0, 0])),
         MapUpdate(2, 70, 0.0, 0.0, 0.05, 3, 2, full=False, base_version=1, cells=[0, 5], values=[100, -1]),
+        Scan(
+            "r1",
+            8,
+            80,
+            1.0,
+            2.0,
+            0.5,
+            [0.5, 5.0, 1.25],
+            angle_min_rad=-3.0,
+            angle_step_rad=2.0,
+            max_range_m=5.0,
+        ),
+        WheelCommand("r1", 9, 90, 0.4, -0.2, for_seq=8, mode="tracking", route_term=1, route_seq=5),
     ]
 
 
@@ -393,14 +444,19 @@ def float_paths(msg: Message) -> list[tuple[str, int | None, int | None]]:
             out.append((name, None, None))
         elif isinstance(value, list) and value and isinstance(value[0], tuple):
             out.extend((name, i, j) for i in range(len(value)) for j in range(2))
+        elif isinstance(value, list) and value and isinstance(value[0], float):
+            out.extend((name, i, None) for i in range(len(value)))
     return out
 
 
 def with_float(msg: Message, slot: tuple[str, int | None, int | None], value: float) -> Message:
     name, i, j = slot
-    if i is None or j is None:
+    if i is None:
         return msgspec.structs.replace(msg, **{name: value})
     items = list(getattr(msg, name))
+    if j is None:
+        items[i] = value
+        return msgspec.structs.replace(msg, **{name: items})
     point = list(items[i])
     point[j] = value
     items[i] = tuple(point)
@@ -423,7 +479,7 @@ def test_non_finite_floats_rejected(
         decode(encode(with_float(msg, slot, bad)))
     assert err.value.reason == "not_finite"
     name, i, j = slot
-    path = f"$.{name}" if i is None else f"$.{name}[{i}][{j}]"
+    path = f"$.{name}" if i is None else f"$.{name}[{i}]" if j is None else f"$.{name}[{i}][{j}]"
     assert err.value.path == path
     assert f"`{path}`" in str(err.value)
 
@@ -432,7 +488,7 @@ def test_non_finite_cases_cover_every_float_field() -> None:
     covered = {(type(msg).__name__, slot[0]) for msg, slot in FLOAT_SLOTS}
     for cls in MESSAGE_TYPES:
         for name, hint in typing.get_type_hints(cls).items():
-            if hint in (float, float | None, list[tuple[float, float]]):
+            if hint in (float, float | None, list[tuple[float, float]], list[float]):
                 assert (cls.__name__, name) in covered
 
 
@@ -562,6 +618,9 @@ def test_too_long() -> None:
     assert reason(replaced(goal, goal_id="g" * 65)) == "too_long"
     assert reason(replaced(status, error="e" * 1025)) == "too_long"
     assert reason(replaced(pose, robot_id="r" * 65)) == "too_long"
+    scan = base_messages()[7]
+    assert reason(replaced(scan, ranges_m=[1.0] * (MAX_SCAN_BEAMS + 1))) == "too_long"
+    decode(replaced(scan, ranges_m=[1.0] * MAX_SCAN_BEAMS))
 
 
 @pytest.mark.parametrize("version", [0, 2, 99, -1])
@@ -582,7 +641,7 @@ def test_bad_robot_id(robot_id: str) -> None:
 
 
 def test_out_of_range() -> None:
-    pose, _, status, _, route, full, delta = base_messages()
+    pose, _, status, _, route, full, delta, scan, cmd = base_messages()
     cases: list[tuple[bytes, str]] = [
         (replaced(pose, seq=-1), "$.seq"),
         (replaced(pose, stamp_ns=-5), "$.stamp_ns"),
@@ -598,6 +657,12 @@ def test_out_of_range() -> None:
         (replaced(delta, cells=[-1, 2]), "$.cells[0]"),
         (replaced(delta, values=[101, 0]), "$.values[0]"),
         (replaced(delta, values=[0, -2]), "$.values[1]"),
+        (replaced(scan, ranges_m=[1.0, -0.5]), "$.ranges_m[1]"),
+        (replaced(scan, max_range_m=0.0), "$.max_range_m"),
+        (replaced(scan, seq=-1), "$.seq"),
+        (replaced(cmd, for_seq=-1), "$.for_seq"),
+        (replaced(cmd, route_seq=-2), "$.route_seq"),
+        (replaced(cmd, route_term=-1), "$.route_term"),
     ]
     for data, path in cases:
         with pytest.raises(DecodeError) as err:
@@ -608,7 +673,7 @@ def test_out_of_range() -> None:
 
 
 def test_inconsistent_map_update() -> None:
-    _, _, _, _, _, full, delta = base_messages()
+    full, delta = base_messages()[5:7]
     assert reason(replaced(full, grid=b"\x00" * 5)) == "schema"
     assert reason(replaced(full, cells=[0], values=[0])) == "schema"
     assert reason(replaced(delta, values=[0])) == "schema"
@@ -647,6 +712,7 @@ def test_public_api_is_all() -> None:
         "MAX_MAP_CELLS",
         "MAX_MAP_PAYLOAD_BYTES",
         "MAX_PAYLOAD_BYTES",
+        "MAX_SCAN_BEAMS",
         "MAX_SIGHTING_POINTS",
         "MAX_TEXT_CHARS",
         "MAX_WAYPOINTS",

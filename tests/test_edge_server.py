@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from edge_server.planning import PlanningWorld
-from edge_server.routes import released_count, remaining_route
+from edge_server.routes import remaining_route, split_at
 from edge_server.server import EdgeConfig, EdgeServer
 from robot_agent.agent import RobotAgent
 from shared.codec import decode, encode
@@ -129,9 +129,30 @@ def test_malformed_payloads_are_counted_and_dropped(crossing: Fleet) -> None:
     assert crossing.edge.registry.record("a").pose is not None  # still serving
 
 
+def test_the_live_view_records_map_robots_routes_and_metrics(tmp_path: Path) -> None:
+    from edge_server.rerun_view import RerunView
+    from tests.test_rerun_view import read_rrd
+
+    path = tmp_path / "edge.rrd"
+    fleet = Fleet(load_scenario(DATA / "crossing.toml"), tasks=False)
+    fleet.edge.view = RerunView("save", path=path)
+    try:
+        fleet.step(6.0)
+    finally:
+        fleet.close()
+        fleet.edge.view.close()
+    rec = read_rrd(path)
+    assert {"/world/map", "/world/robots/a", "/world/robots/b", "/world/routes/b"} <= set(rec)
+    assert "/world/obstacles" in rec  # the crate a discovered
+    assert any(e.startswith("/metrics/") for e in rec)
+
+
 def test_lease_release_and_remaining_route_helpers() -> None:
     w = np.array([[0.0, 0.0], [0.3, 0.0], [8.0, 0.0], [9.0, 0.0]])
-    assert released_count(w, 6.0) == 3  # the released part reaches past the horizon
-    assert released_count(w, 100.0) == 4
+    points, released = split_at(w, 6.0)  # the released part ends exactly at the horizon
+    assert points[:released].tolist() == [[0.0, 0.0], [0.3, 0.0], [6.0, 0.0]]
+    assert points[released:].tolist() == [[8.0, 0.0], [9.0, 0.0]]
+    assert split_at(w, 100.0)[1] == 4  # the goal is nearer than the horizon: all of it
+    assert split_at(w, 0.3)[1] == 2  # a waypoint at the horizon is not doubled
     rest = remaining_route(w, (4.0, 0.5))
     assert rest[0].tolist() == [4.0, 0.0] and rest[-1].tolist() == [9.0, 0.0]

@@ -22,7 +22,7 @@ from shared.keys import (
     validate_fleet,
     validate_robot_id,
 )
-from shared.messages import Goal, MapUpdate, Pose, Route, Sightings, Status
+from shared.messages import Goal, MapUpdate, Pose, Route, Scan, Sightings, Status, WheelCommand
 
 NAMES = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", fullmatch=True)
 INVALID_NAMES = [
@@ -53,6 +53,8 @@ def test_keys_match_design_layout() -> None:
     assert k.status("r1") == "edgefleet/warehouse-1/robot/r1/status"
     assert k.goal("r1") == "edgefleet/warehouse-1/robot/r1/goal"
     assert k.route("r1") == "edgefleet/warehouse-1/robot/r1/route"
+    assert k.scan("r1") == "edgefleet/warehouse-1/robot/r1/scan"
+    assert k.cmd("r1") == "edgefleet/warehouse-1/robot/r1/cmd"
     assert k.map() == "edgefleet/warehouse-1/edge/map"
     assert k.metrics() == "edgefleet/warehouse-1/edge/metrics"
     assert k.alive_robot("r1") == "edgefleet/warehouse-1/alive/robot/r1"
@@ -191,6 +193,8 @@ def test_topic_message_types() -> None:
         RobotTopic.STATUS: Status,
         RobotTopic.GOAL: Goal,
         RobotTopic.ROUTE: Route,
+        RobotTopic.SCAN: Scan,
+        RobotTopic.CMD: WheelCommand,
     }
     assert dict(EDGE_TOPIC_MESSAGE) == {EdgeTopic.MAP: MapUpdate}
     with pytest.raises(TypeError):
