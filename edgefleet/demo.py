@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (0: a free one)")
     p.add_argument("--rerun", nargs="+", metavar=("MODE", "FILE"), help="spawn | serve | save FILE")
     p.add_argument("--json-summary", type=Path, help="write the summary as JSON here")
-    p.add_argument("--pose-rate-hz", type=float, default=20.0)
+    p.add_argument("--pose-rate-hz", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--robots-per-process", type=int, default=1, help="agents per robot process (--count)")
     p.add_argument("--quiet", action="store_true", help="no live progress lines")

@@ -280,8 +280,13 @@ def aggregate_run(raw: dict[str, Any]) -> dict[str, Any]:
         "plan_time_p50_s": _stat(plan, "p50"),
         "plan_time_p99_s": _stat(plan, "p99"),
         "plan_count": int((plan or {}).get("count") or 0),
-        # ground truth: true poses against the route each robot reported following, while tracking
-        "max_lateral_dev_m": float(max(all_dev)) if all_dev else None,
+        # the tracking deviation, defined as everywhere in edgefleet (`edgefleet sim`, the demo): the
+        # simulated robot's true pose against its route while the tracker drives, after it first settled
+        # within 2 cm of each new route; each robot measures it on its true pose and reports its maximum
+        "max_lateral_dev_m": monitor.get("max_lateral_dev_m"),
+        # the observer's view of the same: true poses against the route each robot reported following,
+        # sampled at every pose while its status says tracking, route acquisition transients included
+        "max_lateral_dev_incl_transients_m": float(max(all_dev)) if all_dev else None,
         "rms_lateral_dev_m": _rms(all_dev),
         "p99_lateral_dev_m": _pct(all_dev, 99),
         "lateral_dev_samples": len(all_dev),
@@ -289,7 +294,6 @@ def aggregate_run(raw: dict[str, Any]) -> dict[str, Any]:
         "rms_route_dev_m": _rms(all_route_dev),
         "mode_fractions": {m: c / n_mode_samples for m, c in sorted(modes.items())},
         "tracking_fraction": modes["tracking"] / n_mode_samples if n_mode_samples else None,
-        "robot_reported_max_lateral_dev_m": monitor.get("max_lateral_dev_m"),
         "collisions": collisions_obstacle + collisions_robot,
         "collisions_obstacle": collisions_obstacle,
         "collisions_robot": collisions_robot,
@@ -397,10 +401,13 @@ def format_markdown(report: dict[str, Any], *, plots: bool = True) -> str:
         f"{s.get('bandwidth_kbps') or 'unlimited'} kbit/s, one emulator per robot process. "
         "Wire bytes are what the link emulators carried (Zenoh framing included, also the other robots' "
         "poses each robot receives); payload bytes are per-robot key payloads. Latencies are one-way, in "
-        "ms. Deviation is the true pose's distance to the route the robot reported following: while its "
-        "status says tracking (route acquisition transients included), and off-route while it moves in any "
-        "mode (recovery and obstacle avoidance included); tracking % is the share of poses in tracking mode; "
-        "driven m counts from the robots' start.",
+        "ms. `dev max` is the tracking deviation as `edgefleet sim` and the demo define it: the true pose's "
+        "distance to the route while the tracker drives, after the robot first settled within 2 cm of each "
+        "new route (each robot measures it on its true pose). The observer's columns measure the true pose "
+        "against the route the robot reported following at every pose: `dev RMS`, `dev p99` and `+transients "
+        "max` while its status says tracking (the approach onto each new route included), `off-route max` "
+        "while it moves in any mode (recovery and obstacle avoidance included); tracking % is the share of "
+        "poses in tracking mode; driven m counts from the robots' start.",
         "",
         "## Runs",
         "",
@@ -420,6 +427,7 @@ def format_markdown(report: dict[str, Any], *, plots: bool = True) -> str:
             "dev RMS cm",
             "dev p99 cm",
             "dev max cm",
+            "+transients max cm",
             "off-route max cm",
             "collisions",
             "goals",
@@ -440,6 +448,7 @@ def format_markdown(report: dict[str, Any], *, plots: bool = True) -> str:
                 _cm(r["rms_lateral_dev_m"]),
                 _cm(r["p99_lateral_dev_m"]),
                 _cm(r["max_lateral_dev_m"]),
+                _cm(r["max_lateral_dev_incl_transients_m"]),
                 _cm(r["max_route_dev_m"]),
                 str(r["collisions"]),
                 str(r["goals_reached"]),

@@ -54,8 +54,8 @@ class AgentConfig:
     """Rates in Hz, speeds in m/s, times in seconds."""
 
     rate_hz: float = 20.0  # control rate (the loop that calls `tick` keeps it)
-    pose_rate_hz: float = 20.0  # 10-50; at most one pose per tick
-    status_rate_hz: float = 4.0
+    pose_rate_hz: float = 10.0  # 10-50; at most one pose per tick (central mode: every tick)
+    status_rate_hz: float = 1.0  # and on every mode change (at most every 100 ms)
     cruise_speed_mps: float = 0.5
     pose_max_age_s: float = 1.0  # other robots' poses older than this are dropped
     blocked_after_s: float = 5.0  # avoiding this long without a break: status error "blocked"

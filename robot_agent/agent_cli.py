@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fleet", default="demo", help="fleet name, the key namespace (default demo)")
     p.add_argument("--rate-hz", type=float, default=20.0, help="control rate, Hz (default 20)")
     p.add_argument(
-        "--pose-rate-hz", type=float, default=20.0, help="pose publication rate, 10-50 Hz (default 20)"
+        "--pose-rate-hz", type=float, default=10.0, help="pose publication rate, 10-50 Hz (default 10)"
     )
     p.add_argument(
         "--duration-s", type=float, default=0.0, help="stop after this long (0: until SIGINT/SIGTERM)"

@@ -72,7 +72,7 @@ def synthetic_raw(mode: str, delay_ms: float, *, up: int, dev: list[float]) -> d
             "collisions_robot": 2,
             "goals_reached": 3,
             "distance_m": 12.5,
-            "max_lateral_dev_m": 0.04,
+            "max_lateral_dev_m": max(dev, default=0.0),
         },
         "exit_codes": {"router": 0},
     }

@@ -98,7 +98,7 @@ def test_idle_until_a_route_then_drives_it_and_arrives_once_per_goal(rig: Rig) -
     assert last.mode == "arrived" and last.goals_reached == 1 and last.goal_id == "g1" and last.route_seq == 1
     assert {s.waypoint_index for s in statuses} == {0, 1, 2}  # 0 before the route, then the next waypoint
     assert last.progress_m == pytest.approx(10.0, abs=0.1)
-    assert len(statuses) <= 4 * 30  # about 4 Hz, plus a few on mode changes
+    assert len(statuses) <= 2 * 30  # about 1 Hz, plus a few on mode changes
     assert last.collisions_obstacle == 0
     assert last.distance_m == pytest.approx(10.0, abs=0.3)
     assert 0.0 < last.max_lateral_dev_m < 0.05
@@ -122,7 +122,7 @@ def test_stale_and_out_of_order_routes_are_rejected_and_counted(rig: Rig) -> Non
     rig.route(9, [(2.0, 5.0), (12.0, 5.0)], term=0)  # the old edge, late
     rig.tick(5)
     assert rig.agent.routes.last_order == (1, 0)
-    assert rig.statuses()[-1].routes_rejected == 3
+    assert rig.agent.status(rig.now_ns).routes_rejected == 3
 
 
 def test_malformed_route_payloads_are_counted_by_reason_and_dropped(rig: Rig) -> None:
