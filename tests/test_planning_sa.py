@@ -158,3 +158,69 @@ def test_energy_gradient_matches_finite_differences() -> None:
                 xm[0, 0, i + 1, d] -= eps
                 fd = (energy(xp, t_sig)[0] - energy(xm, t_sig)[0]) / (2 * eps)
                 assert float(grad[i, d]) == pytest.approx(float(fd), rel=1e-5, abs=1e-7)
+
+
+def test_running_sum_preconditioner_and_bridge_match_the_second_difference_matrix() -> None:
+    import torch
+
+    from edge_server.planning.sa import _bridge, _solve_second_difference
+
+    n, n_b = 9, torch.tensor([9, 4, 6])  # a batch padded to the longest path
+    pos = torch.arange(1, n + 1)
+    live = (pos[None] <= n_b[:, None])[:, None, :, None].double()
+    lam = (pos[None].double() / (n_b[:, None] + 1).double())[:, None, :, None] * live
+    g = torch.randn(3, 2, n, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * live
+    y = _solve_second_difference(g, lam, pos.double()[:, None], live)
+    for b, k in enumerate(n_b.tolist()):
+        a = 2 * torch.eye(k, dtype=torch.float64) - torch.diag(torch.ones(k - 1, dtype=torch.float64), 1)
+        a = a - torch.diag(torch.ones(k - 1, dtype=torch.float64), -1)
+        assert torch.allclose(y[b, :, :k], torch.linalg.solve(a, g[b, :, :k]), atol=1e-12)
+        assert not y[b, :, k:].any()  # the padding stays put
+    # the bridge's covariance is A⁻¹ (here n_b = 4 of 9, sampled)
+    draws = 100_000
+    w = torch.randn(draws, 1, n + 1, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    end = torch.full((draws, 1, 1, 2), 4)
+    live4 = (pos <= 4).double()[None, None, :, None]
+    lam4 = (pos.double() / 5)[None, None, :, None] * live4
+    noise = _bridge(w, lam4, end, live4)[:, 0, :, 0]
+    assert not noise[:, 4:].any()
+    cov = noise[:, :4].T @ noise[:, :4] / draws
+    a4 = 2 * torch.eye(4, dtype=torch.float64) - torch.diag(torch.ones(3, dtype=torch.float64), 1)
+    a4 = a4 - torch.diag(torch.ones(3, dtype=torch.float64), -1)
+    assert torch.allclose(cov, torch.linalg.inv(a4), atol=0.03)
+
+
+def test_pairwise_penalty_matches_the_padded_one() -> None:
+    import torch
+
+    world = PlanningWorld(BOX, robot_radius_m=0.2)
+    from edge_server.planning.sa import SimulatedAnnealingPlanner
+
+    field = SimulatedAnnealingPlanner()._field(world)
+    points = torch.rand(4000, 2, generator=torch.Generator().manual_seed(2)) * torch.tensor([10.0, 7.0])
+    for t in (0.5, 0.05, 0.005):
+        field.sparse = False
+        z0, g0, in0 = field.evaluate(points, t, slack_m=0.02)
+        field.sparse = True
+        z1, g1, in1 = field.evaluate(points, t, slack_m=0.02)
+        assert g0 is not None and g1 is not None
+        assert torch.allclose(z0, z1, atol=1e-6) and torch.equal(in0, in1)
+        assert torch.allclose(g0, g1, rtol=1e-4, atol=1e-4 * float(g0.abs().max()))
+
+
+def test_a_batch_of_mixed_path_sizes_anneals_each_with_its_own_points() -> None:
+    world = PlanningWorld(BOX)
+    short, long = PlanProblem((1.5, 3.5), (3.5, 3.5)), PlanProblem((0.5, 0.5), (9.5, 6.5))
+    from edge_server.planning.sa import SimulatedAnnealingPlanner
+
+    sa2 = SimulatedAnnealingPlanner(initial=("astar",), min_points=4)
+    initial = sa2._initial_paths(world, [short, long])
+    sizes = [sa2._points_for(world, paths) for paths in initial]
+    assert sizes[0] < sizes[1]
+    best, _, _ = sa2._anneal(world, initial, PlanBudget(max_iterations=40), 0)
+    assert [None if p is None else len(p) for p in best] == sizes
+    together = sa2.plan(world, [short, long], seed=4)
+    alone = [sa2.plan(world, [p], seed=4)[0] for p in (short, long)]
+    for r, a in zip(together, alone, strict=True):
+        assert r.ok and world.path_valid(r.waypoints) and a.ok
+        assert r.length_m <= 1.05 * a.length_m and a.length_m <= 1.05 * r.length_m

@@ -11,7 +11,9 @@ box lies within `reach_m` of its bucket, padded to the most any bucket holds (Kp
 O(Kp·E), independent of how many obstacles the map holds elsewhere. The half-plane rows of each bucket's
 obstacles are gathered once, at construction, into a per-bucket table laid out (3, Kp, E), so a point costs
 one contiguous row gather (where that table would be large, the rows are gathered per point through the
-obstacle ids instead, to the same values); the hot path is a handful of fused element-wise ops.
+obstacle ids instead, to the same values); the hot path is a handful of fused element-wise ops. Where
+the buckets hold on average well under Kp obstacles (`SPARSE_FILL`), the penalty runs over the (point,
+nearby obstacle) pairs instead, without the padding, and sums them per point (`index_add_`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from shared.geometry import ConvexPolygon
 OUTPUT_TEMPERATURE = 0.05
 _BIG = 1e4  # metres: a half-plane row this far off is exactly satisfied (or violated) by every point
 _BUCKET_TABLE_MAX_BYTES = 64 << 20  # beyond this, gather the rows per point through the obstacle ids
+# evaluate (point, obstacle) pairs rather than points × Kp where the buckets hold on average at most this
+# share of Kp (the pairs cost a few index operations more per point)
+SPARSE_FILL = 0.75
 
 
 class ObstacleField:
@@ -92,6 +97,14 @@ class ObstacleField:
         # gathered: every op of the hot path then runs on contiguous length-N vectors, and the sums over
         # edges and obstacles add whole slices instead of reducing short inner rows.
         self._rows = self.halfplanes.permute(2, 1, 0).reshape(3 * e_max, k + 1).contiguous()  # (3E, K+1)
+        # the same lists without the padding (CSR): a point costs only the obstacles its bucket really has,
+        # which on most maps is about half of Kp; `evaluate` works on (point, obstacle) pairs
+        counts = np.array([len(v) for v in lists], dtype=np.int64)
+        self._count = torch.as_tensor(counts)
+        self._start = torch.as_tensor(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
+        csr_ids = torch.as_tensor(np.array([i for v in lists for i in v], dtype=np.int64))
+        self._csr_rows = self._rows.index_select(1, csr_ids).contiguous()  # (3E, Σ counts)
+        self.sparse = bool(counts.mean() <= SPARSE_FILL * self.per_point)
         size = len(lists) * 3 * self.per_point * e_max * self._rows.element_size()
         self._bucket_rows: torch.Tensor | None = None
         if size <= _BUCKET_TABLE_MAX_BYTES:
@@ -135,6 +148,8 @@ class ObstacleField:
         self, points: torch.Tensor, temperature_m: float, *, with_grad: bool = True, slack_m: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """`penalty`, plus the hard test of `inside_any` from the same half-plane values (one gather)."""
+        if self.sparse:
+            return self._evaluate_pairs(points, temperature_m, with_grad=with_grad, slack_m=slack_m)
         shape = points.shape[:-1]
         flat = points.reshape(-1, 2)
         rows = self._rows_near(flat)  # (3, E, Kp, N)
@@ -151,6 +166,36 @@ class ObstacleField:
         # dZ/dp = Σ_k Z_k(1 − Z_k)/T_o · Σ_e h_e(1 − h_e)·(−n_e)/T
         w = (h - h * h).mul_(z - z * z)  # (E, Kp, N)
         grad = (rows[:2] * w).sum((1, 2)).mul_(-1.0 / (OUTPUT_TEMPERATURE * temperature_m))  # (2, N)
+        return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
+
+    def _evaluate_pairs(
+        self, points: torch.Tensor, temperature_m: float, *, with_grad: bool, slack_m: float
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """`evaluate` over the (point, nearby obstacle) pairs, without the padding to Kp: the same values
+        (up to the order of the sums over obstacles)."""
+        shape = points.shape[:-1]
+        flat = points.reshape(-1, 2)
+        n = flat.shape[0]
+        bucket = self.bucket(flat)
+        count = self._count.index_select(0, bucket)  # (N,)
+        owner = torch.repeat_interleave(count)  # (P,) the point of each pair
+        pairs = owner.shape[0]
+        # a pair's position in the CSR lists: its bucket's start plus its rank among its point's pairs
+        shift = self._start.index_select(0, bucket) - (count.cumsum(0) - count)
+        pos = torch.arange(pairs).add_(shift.index_select(0, owner))
+        rows = self._csr_rows.index_select(1, pos).view(3, self.edges, pairs)
+        xy = flat.t().contiguous().index_select(1, owner)  # (2, P)
+        u = torch.addcmul(rows[2], rows[0], xy[0]).addcmul_(rows[1], xy[1])  # (E, P), < 0 inside edge e
+        deep = (u.amax(0) < -slack_m).to(flat.dtype)
+        inside = flat.new_zeros(n).index_add_(0, owner, deep) > 0
+        h = torch.sigmoid(u.mul_(-1.0 / temperature_m))
+        z = torch.sigmoid(h.sum(0).sub_(self.edges - 0.5).mul_(1.0 / OUTPUT_TEMPERATURE))  # (P,)
+        total = flat.new_zeros(n).index_add_(0, owner, z)
+        if not with_grad:
+            return total.view(shape), None, inside.view(shape)
+        w = (h - h * h).mul_(z - z * z)  # (E, P)
+        g = (rows[:2] * w).sum(1).mul_(-1.0 / (OUTPUT_TEMPERATURE * temperature_m))  # (2, P)
+        grad = flat.new_zeros(2, n).index_add_(1, owner, g)
         return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
 
     def inside_any(self, points: torch.Tensor, *, slack_m: float = 0.0) -> torch.Tensor:

@@ -8,11 +8,13 @@ independent of the problem's size; this is the method's δ chosen per problem. F
 path points and at `subsamples` points along each segment, so the energy also sees a chord that clips
 a corner between two free points.
 
-Search: B problems × C chains × M points in one tensor program (problems grouped by path-size class).
+Search: B problems × C chains × M points in one tensor program; each problem has its own size class's
+M_b, the batch is padded to the largest (padding on the goal, without penalty samples).
 Each iteration proposes a neighbouring path for every chain, a preconditioned Langevin step: the
 gradient of F preconditioned by the inverse of the length term's Hessian 2δ'A (A the second-difference
-matrix; CHOMP's covariant step), inside a trust region of a few sigmoid temperatures, plus Gaussian noise
-with covariance ∝ T·A⁻¹ (smooth, as in STOMP). It accepts the proposal by the Metropolis rule
+matrix, A⁻¹ applied as running sums; CHOMP's covariant step), inside a trust region of a few sigmoid
+temperatures, plus Gaussian noise with covariance ∝ T·A⁻¹ (a discrete Brownian bridge; smooth, as in
+STOMP). It accepts the proposal by the Metropolis rule
 min(1, exp(−ΔF / T)), adapts each chain's step to its acceptance, cools the acceptance temperature T
 and the sigmoid temperature (start soft, end sharp: at low temperature a point inside an obstacle sees
 a flat penalty and sticks), ends with a noise-free quench, and keeps, per chain, the shortest path with
@@ -150,21 +152,19 @@ class SimulatedAnnealingPlanner:
         for i, paths in zip(todo, initial, strict=True):
             if not paths:
                 results[i] = PlanResult.failed(PlanFailure.NO_PATH, time_s=time.perf_counter() - t0)
-        # one tensor batch per path-size class: a batch runs with the most points any of its problems
-        # needs, so mixing a 5 m and a 150 m problem would make the short one pay for the long one
-        groups: dict[int, list[tuple[int, list[FloatArray]]]] = {}
-        for item in solvable:
-            groups.setdefault(self._points_for(world, item[1]), []).append(item)
-        for m, group in sorted(groups.items()):
+        # one tensor program for the whole batch: each problem anneals with its own size class's number of
+        # points (the batch is padded to the largest, and the padding has no penalty samples), so a 5 m
+        # problem does not pay the penalty evaluations of a 150 m one, and the per-iteration overhead is
+        # paid once per batch rather than once per size class
+        if solvable:
             best, iterations, stop = self._anneal(
                 world,
-                [paths for _, paths in group],
+                [paths for _, paths in solvable],
                 budget,
                 seed,
-                points=m,
-                problems=[problems[i] for i, _ in group],
+                problems=[problems[i] for i, _ in solvable],
             )
-            for j, (i, paths) in enumerate(group):
+            for j, (i, paths) in enumerate(solvable):
                 if stop is PlanFailure.CANCELLED:
                     results[i] = PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
                 else:
@@ -226,28 +226,51 @@ class SimulatedAnnealingPlanner:
         problems: Sequence[PlanProblem] | None = None,
     ) -> tuple[list[FloatArray | None], int, PlanFailure]:
         """Anneal B problems, chain j of a problem starting from its initial path j mod (its number of
-        initial paths); returns per problem the best feasible path (M, 2) or None. Where `problems` (B)
-        carry `avoid` routes, the energy adds the time-aware separation penalty and the best path is the
-        one with the fewest samples too close to another robot, then the shortest."""
+        initial paths); returns per problem the best feasible path (M_b, 2) or None. Problem b has its own
+        number of points M_b (`points`, else its size class); the batch is padded to the largest, the
+        padding points sitting on the goal (zero-length segments, no penalty samples), so one tensor
+        program serves every size. Where `problems` (B) carry `avoid` routes, the energy adds the
+        time-aware separation penalty and the best path is the one with the fewest samples too close to
+        another robot, then the shortest."""
         cfg = self.config
         res = world.resolution_m
         dtype = getattr(torch, cfg.dtype)
         gen = torch.Generator().manual_seed(seed)
         field = self._field(world)
-        m = points or max(self._points_for(world, paths) for paths in initial)
-        n = m - 2  # free interior points
+        ms = [points or self._points_for(world, paths) for paths in initial]
+        m = max(ms)
+        n = m - 2  # free interior points of the longest path
         b, c = len(initial), cfg.chains
-        starts = [[_resample(paths[j % len(paths)], m) for j in range(c)] for paths in initial]
-        x = torch.as_tensor(np.array(starts), dtype=dtype)  # (B, C, M, 2)
+        starts = np.empty((b, c, m, 2))
+        for i, paths in enumerate(initial):
+            for j in range(c):
+                starts[i, j, : ms[i]] = _resample(paths[j % len(paths)], ms[i])
+                starts[i, j, ms[i] :] = starts[i, j, ms[i] - 1]
+        x = torch.as_tensor(starts, dtype=dtype)  # (B, C, M, 2)
+        m_b = torch.tensor(ms)
+        n_b = m_b - 2  # (B,) interior points per problem
         straight = torch.linalg.norm(x[:, 0, -1] - x[:, 0, 0], dim=-1).clamp(min=res)  # (B,)
-        seg_ref = straight / (m - 1)
+        seg_ref = straight / (m_b - 1).to(dtype)
         delta_l = (cfg.delta / seg_ref**2)[:, None]  # (B, 1): δ scaled by 1/ℓ²
-        # second-difference matrix of the interior points; its inverse preconditions the steps
-        a = 2 * torch.eye(n, dtype=torch.float64) - torch.diag(torch.ones(n - 1, dtype=torch.float64), 1)
-        a = a - torch.diag(torch.ones(n - 1, dtype=torch.float64), -1)
-        p_inv = torch.linalg.inv(a)
-        chol = torch.linalg.cholesky(p_inv).to(dtype)
-        p_inv = p_inv.to(dtype)
+        # interior point i (1 ≤ i ≤ n_b) of problem b; the rest (padding) never moves
+        pos = torch.arange(1, n + 1)
+        live = (pos[None] <= n_b[:, None])[:, None, :, None]  # (B, 1, n, 1)
+        live_f = live.to(dtype)
+        # the steps are preconditioned by A⁻¹, A the second-difference matrix of the n_b interior points:
+        # (A⁻¹)_ij = min(i, j) − i·j/(n_b + 1), the covariance of a discrete Brownian bridge, so A⁻¹g is
+        # two running sums and a dot product, and noise of covariance A⁻¹ is a bridge of Gaussian steps
+        lam = (pos[None].to(dtype) / (n_b[:, None] + 1).to(dtype))[:, None, :, None] * live_f  # (B, 1, n, 1)
+        pos_w = pos.to(dtype)[:, None]  # (n, 1)
+        uniform = min(ms) == m
+        end_index = n_b.view(b, 1, 1, 1).expand(b, c, 1, 2)  # where W_{n_b + 1} sits in the running sum
+
+        mask = None if uniform else live_f
+
+        def precondition(g: torch.Tensor) -> torch.Tensor:
+            return _solve_second_difference(g, lam, pos_w, mask)
+
+        def bridge(w: torch.Tensor) -> torch.Tensor:
+            return _bridge(w, lam, None if uniform else end_index, mask)
 
         iterations = cfg.iterations if budget.max_iterations is None else budget.max_iterations
         deadline = budget.deadline(time.perf_counter())
@@ -264,11 +287,29 @@ class SimulatedAnnealingPlanner:
         tq = torch.arange(q + 1, dtype=dtype)[: q + 1] / (q + 1)  # 0 (the point itself), 1/(q+1), ...
         # a sample at a + t·(b − a) passes (1 − t) of its gradient to a and t to b: (q+1, 2) weights
         spread = torch.stack([1 - tq, tq], -1)
+        # the samples of a problem's real segments (0 .. M_b − 2), flat over (B, C, M−1, q+1); the
+        # padding's zero-length segments at the goal have none
+        real = torch.arange(m - 1)[None] <= (m_b - 2)[:, None]  # (B, M−1)
+        sample_mask = real[:, None, :, None].expand(b, c, m - 1, q + 1)
+        keep = None if uniform else sample_mask.flatten().nonzero().squeeze(1)
 
         def samples(xs: torch.Tensor) -> torch.Tensor:
             """(B, C, M−1, q+1, 2): each segment's start and its q interior sample points."""
             a, d = xs[:, :, :-1, None], (xs[:, :, 1:] - xs[:, :, :-1])[:, :, :, None]
             return a + tq[:, None] * d
+
+        def evaluate(pts: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            """The field's penalty, gradient and hard test at the real samples of `pts`, zero elsewhere."""
+            if keep is None or pts.shape[:2] != (b, c):
+                z, gz, inside = field.evaluate(pts, t_sig, slack_m=slack)
+                assert gz is not None
+                return z, gz, inside
+            zk, gk, ik = field.evaluate(pts.reshape(-1, 2).index_select(0, keep), t_sig, slack_m=slack)
+            assert gk is not None
+            z = pts.new_zeros(pts.shape[:-1]).view(-1).index_copy_(0, keep, zk).view(pts.shape[:-1])
+            gz = pts.new_zeros(pts.shape).view(-1, 2).index_copy_(0, keep, gk).view(pts.shape)
+            inside = torch.zeros(pts.shape[:-1], dtype=torch.bool).view(-1).index_copy_(0, keep, ik)
+            return z, gz, inside.view(pts.shape[:-1])
 
         # other robots' routes (separation.py), only where a problem of the batch has some: zero cost else
         avoid = None
@@ -287,10 +328,13 @@ class SimulatedAnnealingPlanner:
             t = arrival_times_s(xs, speed)  # (B, C, M)
             ts = t[:, :, :-1, None] + tq * (t[:, :, 1:] - t[:, :, :-1])[..., None]  # (B, C, M−1, q+1)
             pen, grad, near = avoid.penalty(pts.reshape(b, -1, 2), ts.reshape(b, -1), t_sig)
-            pen, near = pen.view(ts.shape), near.view(ts.shape)
+            pen, near, grad = pen.view(ts.shape), near.view(ts.shape), grad.view(pts.shape)
+            if not uniform:  # the padding's samples wait on the goal: no penalty
+                pen, near = pen * sample_mask, near & sample_mask
+                grad = grad * sample_mask[..., None]
             pen[:, :, 0, 0] = 0.0  # the start is fixed
             close[0] = near.flatten(2).sum(-1)
-            return pen.sum((-1, -2)), grad.view(pts.shape)
+            return pen.sum((-1, -2)), grad
 
         def energy(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             """F: (B, C) and dF/dx of the interior points, (B, C, n, 2), split into the length term's and
@@ -298,8 +342,7 @@ class SimulatedAnnealingPlanner:
             seg = xs[:, :, 1:] - xs[:, :, :-1]
             f_l = (seg**2).sum((-1, -2))
             pts = samples(xs)
-            z, gz, inside = field.evaluate(pts, t_sig, slack_m=slack)  # (B, C, M−1, q+1), (..., 2)
-            assert gz is not None
+            z, gz, inside = evaluate(pts, t_sig)  # (B, C, M−1, q+1), (..., 2)
             infeasible[0] = inside.flatten(2).any(-1)
             z[:, :, 0, 0] = 0.0  # the start is fixed
             f = delta_l * f_l + (1 - cfg.delta) * z.sum((-1, -2))
@@ -311,6 +354,8 @@ class SimulatedAnnealingPlanner:
             g_ends = gz.transpose(-1, -2) @ spread
             gzp = g_ends[:, :, 1:, :, 0] + g_ends[:, :, :-1, :, 1]  # interior points
             g_l = 2 * (seg[:, :, :-1] - seg[:, :, 1:])  # d Σ L² / d x_i = 2(2x_i − x_{i−1} − x_{i+1})
+            if not uniform and xs.shape[:2] == (b, c):  # the goal of a short path and its padding are fixed
+                g_l, gzp = g_l * live_f, gzp * live_f
             return f, delta_l[..., None, None] * g_l, (1 - cfg.delta) * gzp
 
         t_s0, t_s1 = cfg.sigmoid_t_start_cells * res, cfg.sigmoid_t_end_cells * res
@@ -362,19 +407,21 @@ class SimulatedAnnealingPlanner:
                 bad, near = infeasible[0], close[0]
             # preconditioned Langevin proposal: step along −A⁻¹∇F (scaled by the Hessian 2δ'A of F_l) plus
             # noise with covariance 2·η·T·(2δ'A)⁻¹, so proposals are as wide as the temperature allows
-            step = -eta * scale * torch.einsum("ij,bcjd->bcid", p_inv, g)
+            step = -eta * scale * precondition(g)
             # trust region: no point moves more than a few soft-boundary widths (else a sharp penalty's
             # steep gradient overshoots and the proposal is always rejected); the whole step is scaled,
             # which keeps it a descent direction
             limit = min(cfg.max_move_cells * res, cfg.trust_sigmoids * t_sig)
             longest = torch.linalg.norm(step, dim=-1).amax(-1)[..., None, None].clamp(min=1e-12)
             step = step * torch.clamp(limit / longest, max=1.0)
-            z = torch.randn(b, c, n, 2, generator=gen, dtype=dtype)
-            noise = (
-                cfg.noise_gain * torch.sqrt(2 * eta * t_acc * scale) * torch.einsum("ij,bcjd->bcid", chol, z)
-            )
             proposal = x.clone()  # the end points stay where x has them
-            proposal[:, :, 1:-1] += step + noise
+            if t_acc > 0:
+                w = torch.randn(b, c, n + 1, 2, generator=gen, dtype=dtype)
+                noise = cfg.noise_gain * torch.sqrt(2 * eta * t_acc * scale) * bridge(w)
+                proposal[:, :, 1:-1] += step + noise
+            else:  # the quench: downhill steps only
+                noise = torch.zeros_like(step)
+                proposal[:, :, 1:-1] += step
             f_new, g_new = energy_grad(proposal, t_sig)
             bad_new, near_new = infeasible[0], close[0]
             # Metropolis: accept a worse path with probability exp(−ΔF / T)
@@ -417,7 +464,7 @@ class SimulatedAnnealingPlanner:
         chosen: list[FloatArray | None] = []
         for j in range(b):
             if math.isfinite(float(best[j, pick[j]])):
-                chosen.append(best_x[j, pick[j]].double().numpy())
+                chosen.append(best_x[j, pick[j], : ms[j]].double().numpy())
             else:
                 chosen.append(None)
         return chosen, done, stop
@@ -453,6 +500,31 @@ class SimulatedAnnealingPlanner:
             source, path = min(candidates, key=lambda kv: path_length(kv[1]))
         info["source"] = source
         return finish(world, path, t0=t0, iterations=iterations, **info)
+
+
+def _solve_second_difference(
+    g: torch.Tensor, lam: torch.Tensor, pos_w: torch.Tensor, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """A⁻¹g for g (B, C, n, 2), A the second-difference matrix of each problem's n_b ≤ n interior points
+    (g zero beyond n_b): (A⁻¹)_ij = min(i, j) − i·j/(n_b + 1), so A⁻¹g = Σ_{j ≤ i} Σ_{k ≥ j} g_k −
+    i/(n_b + 1)·Σ_k k·g_k. lam: (B, 1, n, 1) i/(n_b + 1) (zero beyond n_b), pos_w: (n, 1) i; mask: (B, 1, n,
+    1) 1 for i ≤ n_b, None where every n_b = n."""
+    tail = g.sum(-2, keepdim=True) - g.cumsum(-2) + g  # Σ_{k ≥ j} g_k
+    y = tail.cumsum(-2) - lam * (pos_w * g).sum(-2, keepdim=True)
+    return y if mask is None else y * mask
+
+
+def _bridge(
+    w: torch.Tensor, lam: torch.Tensor, end_index: torch.Tensor | None, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """Gaussian noise of covariance A⁻¹ (`_solve_second_difference`) from independent standard steps w
+    (B, C, n + 1, 2): the discrete Brownian bridge W_i − i/(n_b + 1)·W_{n_b + 1}, W the running sum of w,
+    whose covariance min(i, j) − i·j/(n_b + 1) is A⁻¹. end_index: (B, C, 1, 2) n_b, None where every
+    n_b = n."""
+    walk = w.cumsum(-2)
+    end = walk[:, :, -1:] if end_index is None else torch.gather(walk, 2, end_index)
+    y = walk[:, :, :-1] - lam * end
+    return y if mask is None else y * mask
 
 
 def _resample(path: FloatArray, m: int) -> FloatArray:
