@@ -74,6 +74,23 @@ def _plan_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rrt-time-s", type=float, default=1.0, help="rrtstar time budget per problem")
 
 
+def _fleet_arguments(p: argparse.ArgumentParser) -> None:
+    root = Path(__file__).resolve().parents[1]
+    p.add_argument(
+        "--robots", type=_int_list, default=[10, 25, 50, 100], help="fleet sizes (default 10,25,50,100)"
+    )
+    p.add_argument(
+        "--duration", type=float, default=60.0, help="measured seconds per fleet size (default 60)"
+    )
+    p.add_argument("--pose-rate-hz", type=float, default=10.0, help="every robot's pose rate (default 10)")
+    p.add_argument(
+        "--rate-hz", type=float, default=None, help="robots' control rate (default: the pose rate)"
+    )
+    p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
+    p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
     "control": (
@@ -85,6 +102,11 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]
         "benchmarks.plan",
         "planners: optimality on MovingAI maps, the method's Table 1, batching",
         _plan_arguments,
+    ),
+    "fleet": (
+        "benchmarks.fleet",
+        "fleet load: N robots at the pose rate: pose loss and age, planning, edge CPU and memory",
+        _fleet_arguments,
     ),
 }
 

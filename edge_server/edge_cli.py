@@ -39,6 +39,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--metrics-json", type=Path, help="write the final metrics snapshot here on exit")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--planner-threads",
+        type=int,
+        default=1,
+        help="torch threads for the planner (default 1: the loop and the robots keep a core)",
+    )
+    p.add_argument(
+        "--state",
+        type=Path,
+        metavar="FILE",
+        help="durable state: resume from FILE if it holds one, save to it on change (about every 1 s)",
+    )
+    p.add_argument(
+        "--standby",
+        action="store_true",
+        help="start as a standby: follow the active edge, take over when its liveliness token goes "
+        "(give it its own --edge-id, e.g. edge-2)",
+    )
     add_connection_flags(p)
 
 
@@ -81,8 +99,14 @@ def run(args: argparse.Namespace) -> int:
         separation=not args.no_separation,
         seed=args.seed,
         routes=replace(RouteConfig(), lease_s=args.lease_s),
+        state_path=args.state,
+        standby=args.standby,
     )
     init_logging()
+    if args.planner_threads > 0:
+        import torch
+
+        torch.set_num_threads(args.planner_threads)
     try:
         transport = open_transport(connection_from_args(args, lease_s=2.0))
     except ValueError as err:

@@ -5,8 +5,10 @@ Fed by the server: every received payload (`on_message`) and sent one (`on_sent`
 latencies from both ends (`on_sighting_to_route` / `on_status`, from `Status.route_latency_ns`: the
 robot's view, cause stamp to route receipt; `on_cause_to_publish`: the edge's view, cause stamp to
 publication). Rates are over a sliding window of `window_s` seconds kept in
-buckets of `bucket_s`; distributions keep the newest `max_samples` samples each, so memory is bounded
-whatever robots send. Times in are integer nanoseconds; `snapshot` reports seconds.
+buckets of `bucket_s`; distributions keep the newest `max_samples` samples each. Per-robot tables hold
+at most `max_robots` robot ids and the reject table at most `max_reject_causes` (key kind, reason) pairs:
+what arrives beyond them is counted in aggregate rows (`OTHER`), so memory is bounded whatever ids robots
+or attackers send. Times in are integer nanoseconds; `snapshot` reports seconds.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ log = logging.getLogger(__name__)
 
 _NS_PER_S = 1e9
 PERCENTILES = (50, 90, 99)
+OTHER = "(other)"
+"""The robot id (and reject cause) that traffic and rejects beyond the tables' caps are counted under; not a
+valid robot id, so it never collides with one."""
 
 
 class SampleWindow:
@@ -71,9 +76,24 @@ class _Traffic:
 class EdgeMetrics:
     """Counters and distributions of the edge (module docstring)."""
 
-    def __init__(self, *, window_s: float = 5.0, bucket_s: float = 0.25, max_samples: int = 2048) -> None:
+    def __init__(
+        self,
+        *,
+        window_s: float = 5.0,
+        bucket_s: float = 0.25,
+        max_samples: int = 2048,
+        max_robots: int = 4096,
+        max_reject_causes: int = 256,
+    ) -> None:
         if not (math.isfinite(window_s) and window_s > 0 and 0 < bucket_s <= window_s):
             raise ValueError(f"need 0 < bucket_s <= window_s, got {bucket_s}, {window_s}")
+        if max_robots < 1 or max_reject_causes < 1:
+            raise ValueError(
+                f"need max_robots, max_reject_causes >= 1, got {max_robots}, {max_reject_causes}"
+            )
+        self.max_robots = max_robots
+        self.max_reject_causes = max_reject_causes
+        self._robot_ids: set[str] = set()  # the ids the per-robot tables track (at most max_robots)
         self.window_s = float(window_s)
         self.bucket_ns = int(bucket_s * _NS_PER_S)
         self._n_buckets = math.ceil(window_s / bucket_s)
@@ -87,15 +107,18 @@ class EdgeMetrics:
         self._latency_edge = SampleWindow(max_samples)
         self._last_reported_route: dict[str, int] = {}
         self._rejected: dict[tuple[str, str], int] = {}
+        self.sightings = SightingLedger(max_robots=max_robots)
+        """Which sightings were taken; its `duplicate` and `recovered` are the edge's sightings counters."""
         self.latest_ns = 0
         """The newest time any feed reported (`log_summary`'s default clock)."""
 
     # ---- feeding ---------------------------------------------------------------------------------
     def on_message(self, robot_id: str, key_kind: str, payload_bytes: int, received_ns: int) -> None:
         """One payload of `payload_bytes` received on a key of `key_kind` (e.g. "pose") for a robot."""
-        t = self._traffic.get((robot_id, key_kind))
+        row = (robot_id if self._tracked(robot_id) else OTHER, key_kind)
+        t = self._traffic.get(row)
         if t is None:
-            t = self._traffic[(robot_id, key_kind)] = _Traffic(first_ns=received_ns)
+            t = self._traffic[row] = _Traffic(first_ns=received_ns)
         self.latest_ns = max(self.latest_ns, received_ns)
         t.messages += 1
         t.bytes += payload_bytes
@@ -112,16 +135,26 @@ class EdgeMetrics:
         ones: the key kinds of the two directions differ."""
         self.on_message(robot_id, key_kind, payload_bytes, sent_ns)
 
+    def _tracked(self, robot_id: str) -> bool:
+        """Whether the per-robot tables keep `robot_id` (it has a row, or there is room for one)."""
+        if robot_id in self._robot_ids:
+            return True
+        if len(self._robot_ids) >= self.max_robots:
+            return False
+        self._robot_ids.add(robot_id)
+        return True
+
     def _trim(self, t: _Traffic, now_bucket: int) -> None:
         while t.buckets and t.buckets[0][0] <= now_bucket - self._n_buckets:
             t.buckets.popleft()
 
     def on_pose_age(self, robot_id: str, age_ns: int) -> None:
         """A pose's age at the edge, received_ns - pose.stamp_ns (negative under clock skew)."""
-        window = self._pose_age.get(robot_id)
-        if window is None:
-            window = self._pose_age[robot_id] = SampleWindow(self.max_samples)
-        window.add(age_ns / _NS_PER_S)
+        if self._tracked(robot_id):
+            window = self._pose_age.get(robot_id)
+            if window is None:
+                window = self._pose_age[robot_id] = SampleWindow(self.max_samples)
+            window.add(age_ns / _NS_PER_S)
         self._pose_age_all.add(age_ns / _NS_PER_S)
 
     def on_pose(self, pose: Pose, received_ns: int) -> None:
@@ -144,7 +177,7 @@ class EdgeMetrics:
         robot. Negative values (-1: no route yet) are ignored."""
         if latency_ns < 0:
             return
-        if route_seq is not None:
+        if route_seq is not None and self._tracked(robot_id):
             if self._last_reported_route.get(robot_id) == route_seq:
                 return
             self._last_reported_route[robot_id] = route_seq
@@ -155,8 +188,11 @@ class EdgeMetrics:
         self._latency_edge.add(latency_ns / _NS_PER_S)
 
     def on_reject(self, key_kind: str, reason: str, *, detail: str = "") -> None:
-        """A payload dropped for `reason` on a key of `key_kind`; logs once per new (kind, reason)."""
+        """A payload dropped for `reason` on a key of `key_kind`; logs once per new (kind, reason). Causes
+        beyond `max_reject_causes` are counted under (OTHER, OTHER)."""
         cause = (key_kind, reason)
+        if cause not in self._rejected and len(self._rejected) >= self.max_reject_causes:
+            cause = (OTHER, OTHER)
         n = self._rejected.get(cause, 0)
         if n == 0:
             log.warning("rejected a %s message: %s%s", key_kind, reason, f" ({detail})" if detail else "")
@@ -183,6 +219,16 @@ class EdgeMetrics:
 
     def rejected_total(self) -> int:
         return sum(self._rejected.values())
+
+    def sizes(self) -> dict[str, int]:
+        """Entries in each table that grows with the robots seen (for checks that memory stays bounded)."""
+        return {
+            "robot_ids": len(self._robot_ids),
+            "traffic": len(self._traffic),
+            "pose_age": len(self._pose_age),
+            "last_reported_route": len(self._last_reported_route),
+            "rejected": len(self._rejected),
+        }
 
     def snapshot(self, now_ns: int) -> dict[str, Any]:
         """All metrics as plain types (str keys, int, float, None), JSON- and msgpack-able. Layout::
@@ -254,3 +300,108 @@ class EdgeMetrics:
         )
         log.info("metrics: %s", line)
         return line
+
+
+@dataclass
+class _RobotSightings:
+    """One robot's sightings by `seq`: all up to `contiguous_seq` are in, and `above` holds those beyond."""
+
+    first_seq: int
+    contiguous_seq: int
+    highest_seq: int
+    newest_stamp_ns: int
+    above: set[int] = field(default_factory=set)
+    integrated: int = 0
+    duplicate: int = 0
+    recovered: int = 0
+    lost: int = 0
+    restarts: int = 0
+
+    def row(self) -> dict[str, int]:
+        missing = self.highest_seq - self.contiguous_seq - len(self.above)
+        return {
+            "first_seq": self.first_seq,
+            "contiguous_seq": self.contiguous_seq,
+            "highest_seq": self.highest_seq,
+            "missing": missing,
+            "integrated": self.integrated,
+            "duplicate": self.duplicate,
+            "recovered": self.recovered,
+            "lost": self.lost,
+            "restarts": self.restarts,
+        }
+
+
+class SightingLedger:
+    """Which sightings of each robot the edge has taken, by the robot's `Sightings.seq` (1, 2, ... per
+    robot process): a second copy is refused (`admit` False, counted in `duplicate`), one older than
+    `late_after_s` when it arrives (a replay after an outage or a link cut) is taken and counted in
+    `recovered`, and gaps are tracked (`missing`: not arrived yet). A gap older than `window` seqs is given
+    up (`lost`). A seq at or below those seen with a stamp newer than every one seen is a restarted robot
+    (its seq starts again): its record starts over. Memory: at most `window` seqs for each of at most
+    `max_robots` robots; sightings of robots beyond that are taken unchecked.
+    """
+
+    def __init__(self, *, window: int = 1024, late_after_s: float = 1.0, max_robots: int = 4096) -> None:
+        if window < 1 or max_robots < 1 or not (math.isfinite(late_after_s) and late_after_s >= 0):
+            raise ValueError(f"need window, max_robots >= 1, late_after_s >= 0, got {window}, {max_robots}")
+        self.window = window
+        self.late_after_ns = int(late_after_s * _NS_PER_S)
+        self.max_robots = max_robots
+        self._robots: dict[str, _RobotSightings] = {}
+        self.duplicate = 0
+        self.recovered = 0
+
+    def admit(self, robot_id: str, seq: int, stamp_ns: int, *, age_ns: int) -> bool:
+        """Whether sighting `seq` of `robot_id` (stamped `stamp_ns` on the robot's clock, `age_ns` old on
+        arrival) is new: True means integrate it."""
+        r = self._robots.get(robot_id)
+        restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
+        if r is None or restarted:
+            if r is None and len(self._robots) >= self.max_robots:
+                return True
+            prev = r
+            r = self._robots[robot_id] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns)
+            if prev is not None:
+                r.restarts = prev.restarts + 1
+                r.integrated, r.duplicate, r.recovered, r.lost = (
+                    prev.integrated,
+                    prev.duplicate,
+                    prev.recovered,
+                    prev.lost + prev.highest_seq - prev.contiguous_seq - len(prev.above),
+                )
+        if seq <= r.contiguous_seq or seq in r.above:
+            r.duplicate += 1
+            self.duplicate += 1
+            return False
+        r.above.add(seq)
+        r.highest_seq = max(r.highest_seq, seq)
+        r.newest_stamp_ns = max(r.newest_stamp_ns, stamp_ns)
+        if r.highest_seq - r.contiguous_seq > self.window:  # give the oldest gaps up
+            floor = r.highest_seq - self.window
+            kept = {s for s in r.above if s > floor}
+            r.lost += floor - r.contiguous_seq - (len(r.above) - len(kept))
+            r.above, r.contiguous_seq = kept, floor
+        while r.contiguous_seq + 1 in r.above:
+            r.contiguous_seq += 1
+            r.above.discard(r.contiguous_seq)
+        r.integrated += 1
+        if age_ns > self.late_after_ns:
+            r.recovered += 1
+            self.recovered += 1
+        return True
+
+    def marks(self) -> dict[str, tuple[int, int]]:
+        """robot id -> (contiguous_seq, newest_stamp_ns): what a restarted edge needs to refuse the
+        history replay of sightings it already holds (persist it with the fused map)."""
+        return {rid: (r.contiguous_seq, r.newest_stamp_ns) for rid, r in self._robots.items()}
+
+    def restore(self, marks: dict[str, tuple[int, int]]) -> None:
+        """Start from saved `marks`: sightings up to each contiguous_seq count as taken."""
+        for rid, (contiguous_seq, stamp_ns) in list(marks.items())[: self.max_robots]:
+            self._robots[rid] = _RobotSightings(contiguous_seq + 1, contiguous_seq, contiguous_seq, stamp_ns)
+
+    def snapshot(self) -> dict[str, dict[str, int]]:
+        """robot id -> {"first_seq", "contiguous_seq", "highest_seq", "missing", "integrated",
+        "duplicate", "recovered", "lost", "restarts"} (first_seq: the first one this edge took)."""
+        return {rid: r.row() for rid, r in sorted(self._robots.items())}

@@ -11,7 +11,9 @@ edge has not seen (yet) is kept but does not make the robot alive: the record ha
 becomes alive with the pose it already sent, so the planner need not wait for the next pose. The token
 decides because a pose alone may be a late sample of a robot that has just gone, and a robot without a
 token is not being watched for loss. The number of records is bounded (`max_records`): data from an
-unknown robot beyond it is rejected, so a flood of ids cannot grow the registry without limit.
+unknown robot beyond it is rejected, and a new token beyond it evicts the oldest record of a robot
+without a token (gone or pending; `evicted` counts them), so neither a flood of ids nor tokens that come
+and go under fresh ids can grow the registry without limit. Only live tokens can push it past the bound.
 
 Ordering: poses (and, separately, statuses) of one robot are accepted only with a `seq` greater than the
 last accepted one; an older or repeated seq is rejected (`on_pose` returns False). A robot process that
@@ -22,6 +24,7 @@ price is that one pose delayed across a transition may be accepted out of order.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 from dataclasses import dataclass
@@ -68,12 +71,15 @@ class RobotRecord:
 class FleetRegistry:
     """Presence, poses and statuses of the fleet's robots (module docstring for the rules)."""
 
-    def __init__(self, *, max_records: int = 4096) -> None:
-        if max_records < 1:
-            raise ValueError(f"max_records must be >= 1, got {max_records}")
+    def __init__(self, *, max_records: int = 4096, max_events: int = 4096) -> None:
+        if max_records < 1 or max_events < 1:
+            raise ValueError(f"max_records and max_events must be >= 1, got {max_records}, {max_events}")
         self.max_records = max_records
         self._robots: dict[str, RobotRecord] = {}
-        self._events: list[PresenceEvent] = []
+        # undrained events are kept up to max_events (the oldest go first): a reader may never drain
+        self._events: collections.deque[PresenceEvent] = collections.deque(maxlen=max_events)
+        self.evicted = 0
+        """Records of robots without a token dropped to make room for a new token."""
 
     def _get_or_create(self, robot_id: str) -> RobotRecord | None:
         rec = self._robots.get(robot_id)
@@ -86,11 +92,14 @@ class FleetRegistry:
 
     def on_presence(self, robot_id: str, alive: bool, now_ns: int) -> None:
         """A liveliness sample: the robot's token appeared (`alive`) or disappeared. Repeated samples
-        of the current state change nothing; a token always gets a record, even past `max_records`."""
+        of the current state change nothing; a token always gets a record, evicting the oldest record
+        without a token when the registry is full (past `max_records` only when every robot is alive)."""
         rec = self._robots.get(robot_id)
         if rec is None:
             if not alive:
                 return
+            if len(self._robots) >= self.max_records:
+                self._evict_one()
             rec = RobotRecord(robot_id)
             self._robots[robot_id] = rec
         if alive == rec.alive:
@@ -107,6 +116,22 @@ class FleetRegistry:
         kind: PresenceKind = "appeared" if alive else "disappeared"
         self._events.append(PresenceEvent(kind, robot_id, now_ns))
         log.info("robot %s %s", robot_id, kind)
+
+    def _evict_one(self) -> None:
+        """Drop the oldest record (in creation order) of a robot without a token, if there is one."""
+        victim = next((rid for rid, rec in self._robots.items() if not rec.alive), None)
+        if victim is not None:
+            del self._robots[victim]
+            self.evicted += 1
+
+    def __len__(self) -> int:
+        """The number of records."""
+        return len(self._robots)
+
+    def __contains__(self, robot_id: object) -> bool:
+        """Whether the registry holds a record of `robot_id` (data from an unknown robot is dropped when
+        it is full)."""
+        return robot_id in self._robots
 
     def on_pose(self, pose: Pose, received_ns: int) -> bool:
         """Keep `pose` as the robot's latest; False (and counted) if its seq is not newer."""
@@ -149,6 +174,7 @@ class FleetRegistry:
         return dataclasses.replace(self._robots[robot_id])
 
     def drain_events(self) -> list[PresenceEvent]:
-        """The presence events since the last call, oldest first."""
-        events, self._events = self._events, []
+        """The presence events since the last call (at most `max_events`, the newest), oldest first."""
+        events = list(self._events)
+        self._events.clear()
         return events

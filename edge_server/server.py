@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import msgspec
@@ -23,6 +24,17 @@ import numpy as np
 
 from edge_server.fusion import FusedMap, FusionConfig
 from edge_server.metrics import EdgeMetrics
+from edge_server.persist import (
+    EdgeState,
+    PlanState,
+    StateFileError,
+    adopt_goal,
+    export_tasks,
+    load_state,
+    restore_tasks,
+    save_state,
+    set_aside,
+)
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
 from edge_server.planning.anyangle import tauten
 from edge_server.planning.separation import TimedPath
@@ -33,15 +45,19 @@ from shared.clock import encode_clock_reply
 from shared.codec import DecodeError, decode_for_key, encode
 from shared.keys import Keys, RobotTopic, parse_key
 from shared.maps.scenario import Scenario
-from shared.messages import Goal, Pose, Sightings, Status
-from shared.transport import Inbox, PresenceEvent, Received, Transport
+from shared.messages import FleetView, Goal, MapUpdate, Pose, Route, Sightings, Status
+from shared.transport import Handle, Inbox, PresenceEvent, Received, Transport
 
 if TYPE_CHECKING:
     from edge_server.rerun_view import RerunView
 
 log = logging.getLogger(__name__)
 
-_SUBSCRIBED = (RobotTopic.POSE, RobotTopic.SIGHTINGS, RobotTopic.STATUS, RobotTopic.GOAL)
+_SUBSCRIBED = (RobotTopic.POSE, RobotTopic.STATUS, RobotTopic.GOAL)
+# Sightings are subscribed reliably: robots keep their recent sightings, and this edge gets them as
+# history when it (re)starts and again after a link cut (shared.transport, reliable keys); the metrics'
+# SightingLedger drops the copies.
+_SUBSCRIBED_RELIABLE = (RobotTopic.SIGHTINGS,)
 
 
 @dataclass(frozen=True)
@@ -54,12 +70,14 @@ class EdgeConfig:
     plan_period_s: float = 0.5  # requests arriving within one period are planned in one batch
     plan_iterations: int = 100
     plan_time_budget_s: float = 1.5
-    fusion_period_s: float = 0.05
+    fusion_period_s: float = 0.01  # fusing is cheap (µs): a sighting reaches the map within a loop pass
     fast_repair: bool = True  # a blocked route gets an A* detour at once, refined by the planner later
     map_period_s: float = 2.0  # full map update on the map key
+    fleet_period_s: float = 0.1  # FleetView (robot positions) on the edge/fleet key
+    fleet_max_age_s: float = 1.0  # a robot whose last pose is older than this is left out of it
     metrics_period_s: float = 1.0
     log_period_s: float = 10.0
-    loop_period_s: float = 0.02
+    loop_period_s: float = 0.01
     tasks: bool = True  # hand out pick-up/drop-off goals when robots reach theirs
     separation: bool = True  # other robots' routes enter the energy (time-aware)
     speed_mps: float = 0.5  # robots' nominal speed, for route timing
@@ -68,6 +86,10 @@ class EdgeConfig:
     routes: RouteConfig = field(default_factory=RouteConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     seed: int = 0
+    state_path: Path | None = None  # durable state (edge_server.persist): resumed on start, saved on change
+    state_period_s: float = 1.0  # the state is saved at most this often (and on stop)
+    standby: bool = False  # start as a standby: follow the active edge, take over when its token goes
+    standby_grace_s: float = 1.0  # a standby waits this long after start before it may take over
 
 
 class EdgeServer:
@@ -113,13 +135,23 @@ class EdgeServer:
         # robot id -> (edge clock − robot clock, ping round trip) as the robot last reported (ns)
         self.clock_offsets: dict[str, tuple[int, int]] = {}
         self._handles = [transport.subscribe(self.keys.all_robots(t), self._inbox) for t in _SUBSCRIBED]
+        self._handles += [
+            transport.subscribe_reliable(self.keys.all_robots(t), self._inbox) for t in _SUBSCRIBED_RELIABLE
+        ]
         self._handles.append(transport.watch_presence(self.keys.alive_robots(), self._presence))
-        self._handles.append(transport.serve(self.keys.metrics(), self._serve_metrics))
-        self._handles.append(transport.serve(self.keys.clock(), self._serve_clock))
-        self._handles.append(transport.declare_token(self.keys.alive_edge(self.cfg.edge_id)))
+        self._init_state()
+        self._init_roles()
         self._viewed_map_version = -1
         self._map_pub = transport.publisher(self.keys.map(), droppable=True)  # never stall the loop
-        log.info("edge %s serving fleet %r (term %d)", self.cfg.edge_id, self.cfg.fleet, self.term)
+        # robots that may not read each other's poses (secured deployments) see each other through this
+        self._fleet_pub = transport.publisher(self.keys.fleet_view(), droppable=True)
+        log.info(
+            "edge %s %s fleet %r (term %d)",
+            self.cfg.edge_id,
+            "serving" if self.active else "standing by for",
+            self.cfg.fleet,
+            self.term,
+        )
 
     # ---- lifecycle --------------------------------------------------------------------------------
     def start(self) -> None:
@@ -131,8 +163,10 @@ class EdgeServer:
         if self._thread is not None:
             self._thread.join(timeout=10)
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._close_roles()
         for h in reversed(self._handles):
             h.close()
+        self._save_on_stop()
         self.metrics.log_summary()
 
     def _run(self) -> None:
@@ -148,6 +182,10 @@ class EdgeServer:
         """One pass of the loop: ingest, fuse, plan, publish."""
         now = self.clock_ns()
         self._ingest(now)
+        self._ingest_peers(now)
+        if not self.active and not self._standby_step(now):
+            self._save_if_due(now)
+            return
         if self._due("fusion", now, self.cfg.fusion_period_s):
             self._fuse(now)
         self._collect_plans(now)
@@ -157,11 +195,14 @@ class EdgeServer:
         self._refresh_routes(now)
         if self._due("map", now, self.cfg.map_period_s):
             self._map_pub.put(encode(self.fusion.to_map_update(full=True, base_version=None)))
+        if self._due("fleet", now, self.cfg.fleet_period_s):
+            self._fleet_pub.put(encode(self.fleet_view(now)))
         if self._due("metrics", now, self.cfg.metrics_period_s):
             self._metrics_blob = msgspec.msgpack.encode(self.snapshot(now))
             self._log_view(now)
         if self._due("log", now, self.cfg.log_period_s):
             self.metrics.log_summary()
+        self._save_if_due(now)
 
     def _due(self, what: str, now: int, period_s: float) -> bool:
         if now >= self._next.get(what, 0):
@@ -183,6 +224,8 @@ class EdgeServer:
             log.info("robot %s %s", parsed.robot_id, "appeared" if ev.alive else "disappeared")
             if ev.alive:
                 self._plan_for(parsed.robot_id)
+        if len(self.plans) > self.registry.max_records:
+            self._forget_evicted()
         for sample in self._inbox.drain():
             self._handle(sample, now)
 
@@ -196,21 +239,32 @@ class EdgeServer:
         rid = str(getattr(msg, "robot_id", ""))
         self.metrics.on_message(rid, topic, len(sample.payload), sample.received_ns)
         match msg:
+            case Pose() | Sightings() if not self._on_map(*_position(msg)):
+                # a robot is on its map: this is garbage (and huge coordinates would overflow grid casts)
+                self.metrics.on_reject(topic, "off_map", detail=f"at ({_position(msg)[0]:.6g}, ...)")
             case Pose():
                 if self.registry.on_pose(msg, sample.received_ns):
                     # the pose's stamp on the edge's clock: the robot's estimate of the offset corrects it
                     offset_ns = self.clock_offsets.get(rid, (0, -1))[0]
                     self.metrics.on_pose_age(rid, sample.received_ns - (msg.stamp_ns + offset_ns))
-                    plan = self._plan_for(rid)
-                    plan.check_off_route(msg, self.cfg.routes)
-                    plan.check_progress(msg, now, self.cfg.routes)
+                    if (plan := self._plan_if_known(rid)) is not None:
+                        plan.check_off_route(msg, self.cfg.routes)
+                        plan.check_progress(msg, now, self.cfg.routes)
+                elif rid not in self.registry:
+                    self.metrics.on_reject(topic, "registry_full", detail=f"robot {rid!r}")
             case Sightings():
+                # its age on the edge's clock (the robot's clock offset corrects the stamp)
+                age_ns = sample.received_ns - (msg.stamp_ns + self.clock_offsets.get(rid, (0, -1))[0])
+                if not self.metrics.sightings.admit(rid, msg.seq, msg.stamp_ns, age_ns=age_ns):
+                    return  # a copy: a replayed history, or a robot that sent it twice
+                # A late one (recovered after an outage) counts as fresh evidence: its decay starts now.
                 others = [
                     (rec.pose.x_m, rec.pose.y_m, self._radius(r))
                     for r in self.registry.alive_ids()
                     if r != rid and (rec := self._record(r)) is not None and rec.pose is not None
                 ]
-                self.fusion.integrate(msg, received_ns=sample.received_ns, ignore_hits_near=others)
+                with np.errstate(invalid="ignore", over="ignore"):  # far-off beam ends: cast, then dropped
+                    self.fusion.integrate(msg, received_ns=sample.received_ns, ignore_hits_near=others)
                 if self.view is not None:
                     self.view.log_sightings(
                         rid, np.asarray(msg.hits, dtype=float).reshape(-1, 2), stamp_ns=now
@@ -219,10 +273,20 @@ class EdgeServer:
                 if self.registry.on_status(msg, sample.received_ns):
                     if msg.clock_rtt_ns >= 0:
                         self.clock_offsets[rid] = (msg.clock_offset_ns, msg.clock_rtt_ns)
-                    self._on_status(self._plan_for(rid), msg, now)
+                    if (plan := self._plan_if_known(rid)) is not None:
+                        self._on_status(plan, msg, now)
+                elif rid not in self.registry:
+                    self.metrics.on_reject(topic, "registry_full", detail=f"robot {rid!r}")
             case Goal():
+                if not self._on_map(msg.x_m, msg.y_m):
+                    self.metrics.on_reject(topic, "off_map", detail=f"goal ({msg.x_m:.6g}, {msg.y_m:.6g})")
+                    return
+                plan = self._plan_if_known(rid, any_record=True)
+                if plan is None:
+                    self.metrics.on_reject(topic, "unknown_robot", detail=f"robot {rid!r}")
+                    return
                 log.info("goal %s for %s from a client: (%.2f, %.2f)", msg.goal_id, rid, msg.x_m, msg.y_m)
-                self._plan_for(rid).set_goal(msg)
+                plan.set_goal(msg)
             case _:
                 self.metrics.on_reject(topic, "wrong_type")
 
@@ -243,6 +307,31 @@ class EdgeServer:
 
     def _radius(self, robot_id: str) -> float:
         return next((r.radius_m for r in self.scenario.robots if r.robot_id == robot_id), self.radius_m)
+
+    def _on_map(self, x_m: float, y_m: float) -> bool:
+        grid = self.scenario.grid
+        width_m, height_m = grid.size_m
+        return 0.0 <= x_m - grid.origin_x_m < width_m and 0.0 <= y_m - grid.origin_y_m < height_m
+
+    def _plan_if_known(self, robot_id: str, *, any_record: bool = False) -> RobotPlan | None:
+        """The robot's plan, created for a robot whose token is present or that the scenario lists
+        (with `any_record`, also for one the registry holds a pose or status of); None for others, so
+        data under made-up ids neither grows `plans` nor claims stations."""
+        if robot_id in self.plans or any(r.robot_id == robot_id for r in self.scenario.robots):
+            return self._plan_for(robot_id)
+        rec = self._record(robot_id)
+        if rec is not None and (rec.alive or any_record):
+            return self._plan_for(robot_id)
+        return None
+
+    def _forget_evicted(self) -> None:
+        """Drop the plans and clock offsets of robots the registry evicted (gone, and beyond its bound)."""
+        keep = set(self.registry.known_ids()) | {r.robot_id for r in self.scenario.robots}
+        for rid in [r for r in self.plans if r not in keep]:
+            del self.plans[rid]
+            self.tasks.release(rid)
+        for rid in [r for r in self.clock_offsets if r not in keep]:
+            del self.clock_offsets[rid]
 
     def _plan_for(self, robot_id: str) -> RobotPlan:
         plan = self.plans.get(robot_id)
@@ -457,12 +546,304 @@ class EdgeServer:
             rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
             self._send(plan, rest, now, 0)
 
+    # ---- durable state (edge_server.persist) -----------------------------------------------------
+    def _init_state(self) -> None:
+        """Resume from `cfg.state_path` when it holds a state; a damaged one is set aside, never loaded."""
+        self._saved_signature: tuple[object, ...] | None = None
+        self._save_future: concurrent.futures.Future[None] | None = None
+        self._writer = (
+            concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="state-writer")
+            if self.cfg.state_path is not None
+            else None
+        )
+        path = self.cfg.state_path
+        if path is None:
+            return
+        try:
+            state = load_state(path)
+        except FileNotFoundError:
+            log.info("no state file %s yet: starting fresh", path)
+            return
+        except StateFileError as err:
+            log.error("cannot resume: %s; starting fresh, the file is kept as %s", err, set_aside(path))
+            return
+        except OSError as err:
+            log.error("cannot read the state file %s: %s; starting fresh", path, err)
+            return
+        try:
+            self.restore_state(state)
+        except ValueError as err:
+            log.error(
+                "cannot resume from %s: %s; starting fresh, the file is kept as %s",
+                path,
+                err,
+                set_aside(path),
+            )
+            return
+        log.info(
+            "resumed from %s: map v%d, %d robot plan(s), saved term %d -> term %d",
+            path,
+            self.fusion.version,
+            len(self.plans),
+            state.term,
+            self.term,
+        )
+
+    def export_state(self, now: int) -> EdgeState:
+        """What this edge resumes from after a restart (copies: safe to hand to another thread)."""
+        plans = [
+            PlanState(
+                robot_id=rid,
+                radius_m=p.radius_m,
+                goal=p.goal,
+                waypoints=None if p.waypoints is None else [(float(x), float(y)) for x, y in p.waypoints],
+                route_goal_id=p.route_goal_id,
+                route_map_version=p.route_map_version,
+                seq=p.seq,
+                goal_reached_ns=p.goal_reached_ns,
+                goals_reached=p.goals_reached,
+                pending=None if p.pending is None else p.pending.value,
+            )
+            for rid, p in sorted(self.plans.items())
+        ]
+        return EdgeState(
+            edge_id=self.cfg.edge_id,
+            fleet=self.cfg.fleet,
+            term=self.term,
+            saved_ns=now,
+            fusion=self.fusion.export_state(),
+            plans=plans,
+            tasks=export_tasks(self.tasks),
+        )
+
+    def restore_state(self, state: EdgeState) -> None:
+        """Take over `state`: the fused map (same version and discovered obstacles), goals, routes and the
+        task generator; the term becomes newer than the saved one, so the routes this edge re-sends from
+        each robot's pose outrank the ones it sent before. Raises ValueError (nothing changed) when the
+        state is for another fleet or map."""
+        if state.fleet != self.cfg.fleet:
+            raise ValueError(f"the state is for fleet {state.fleet!r}, this edge serves {self.cfg.fleet!r}")
+        plans: dict[str, RobotPlan] = {}
+        for ps in state.plans:
+            pending = next((r for r in ReplanReason if r.value == ps.pending), None)
+            plan = RobotPlan(
+                ps.robot_id,
+                ps.radius_m,
+                goal=ps.goal,
+                waypoints=None
+                if ps.waypoints is None
+                else np.asarray(ps.waypoints, dtype=float).reshape(-1, 2),
+                route_goal_id=ps.route_goal_id,
+                route_map_version=ps.route_map_version,
+                seq=ps.seq,
+                goal_reached_ns=ps.goal_reached_ns,
+                goals_reached=ps.goals_reached,
+                pending=pending,
+            )
+            if plan.goal is not None and plan.waypoints is None and not plan.goal_reached_ns:
+                plan.request(ReplanReason.GOAL)
+            plans[ps.robot_id] = plan
+        self.fusion.restore_state(state.fusion)  # validates before it changes anything
+        self.plans = plans
+        restore_tasks(self.tasks, state.tasks)
+        self.term = max(self.term, state.term + 1)
+
+    def _state_signature(self) -> tuple[object, ...]:
+        """Changes whenever anything saved changes (cheap: no grid copies)."""
+        return (
+            self.term,
+            self.fusion.version,
+            self.fusion.scans_integrated,
+            tuple(
+                (rid, p.seq, p.goal.goal_id if p.goal else "", p.goals_reached, p.goal_reached_ns)
+                for rid, p in self.plans.items()
+            ),
+        )
+
+    def _save_if_due(self, now: int) -> None:
+        if self._writer is None or not self._due("state", now, self.cfg.state_period_s):
+            return
+        if self._save_future is not None and not self._save_future.done():
+            return  # the previous write is still going: try again next period
+        signature = self._state_signature()
+        if signature == self._saved_signature:
+            return
+        self._saved_signature = signature
+        self._save_future = self._writer.submit(self._write_state, self.export_state(now))
+
+    def _write_state(self, state: EdgeState) -> None:
+        assert self.cfg.state_path is not None
+        try:
+            save_state(self.cfg.state_path, state)
+        except OSError as err:  # the edge keeps serving; the previous file is intact
+            log.error("cannot save the state to %s: %s", self.cfg.state_path, err)
+            self._saved_signature = None
+
+    def _save_on_stop(self) -> None:
+        if self._writer is None:
+            return
+        self._writer.shutdown(wait=True)
+        self._write_state(self.export_state(self.clock_ns()))
+
+    # ---- roles: active and standby -----------------------------------------------------------------
+    # An active edge serves: it plans, publishes routes, the map and the fleet view, answers the metrics
+    # and clock queries and holds the token alive/edge/<id>. A standby holds no token, serves and
+    # publishes nothing, and follows: it fuses the robots' sightings and takes in their poses and status
+    # like the active edge, adopts the active edge's full map updates (FusedMap.follow) and keeps the
+    # routes it sends as its own plans (with their term and seq). When no other edge's token is alive
+    # (and `standby_grace_s` has passed since it started) it takes over in that loop pass: a term above
+    # every term it has seen, and every robot's route re-sent from the robot's pose.
+    # Split brain (two active edges: a partition healed, a frozen edge resumed, an old primary restarted
+    # beside the standby that replaced it): the higher term wins. Robots accept only newer (term, seq),
+    # and an active edge that receives a route with a term above its own while another edge's token is
+    # alive steps down to standby. Edge ids must differ; two standbys taking over in the same millisecond
+    # would share a term (not handled: run one standby).
+    def _init_roles(self) -> None:
+        self.active = not self.cfg.standby
+        self.edges_alive: set[str] = set()  # other edges' ids whose alive/edge token is up
+        self._highest_term = 0  # the highest term seen in another edge's routes
+        self._followed: dict[str, tuple[int, int]] = {}  # robot -> (term, seq) of the last route followed
+        self._standby_since_ns = self.clock_ns()
+        self._role_handles: list[Handle] = []
+        self._edge_presence: Inbox[PresenceEvent] = Inbox(maxlen=1_000)
+        self._peer_inbox: Inbox[Received] = Inbox(maxlen=10_000)
+        t = self.transport
+        self._handles.append(t.watch_presence(self.keys.alive_edges(), self._edge_presence))
+        self._handles.append(t.subscribe(self.keys.all_robots(RobotTopic.ROUTE), self._peer_inbox))
+        self._handles.append(t.subscribe(self.keys.map(), self._peer_inbox))
+        if self.active:
+            self._declare_active()
+
+    def _declare_active(self) -> None:
+        t = self.transport
+        self._role_handles = [
+            t.serve(self.keys.metrics(), self._serve_metrics),
+            t.serve(self.keys.clock(), self._serve_clock),
+            t.declare_token(self.keys.alive_edge(self.cfg.edge_id)),
+        ]
+
+    def _close_roles(self) -> None:
+        for h in reversed(self._role_handles):
+            h.close()
+        self._role_handles = []
+
+    def _ingest_peers(self, now: int) -> None:
+        """Other edges: their tokens, the routes on the route keys and the full map updates."""
+        for ev in self._edge_presence.drain():
+            try:
+                edge_id = parse_key(ev.key).edge_id
+            except ValueError:
+                self.metrics.on_reject("alive", "bad_key")
+                continue
+            if edge_id is None or edge_id == self.cfg.edge_id:
+                continue
+            if ev.alive and edge_id not in self.edges_alive:
+                self.edges_alive.add(edge_id)
+                log.info("edge %s appeared", edge_id)
+            elif not ev.alive and edge_id in self.edges_alive:
+                self.edges_alive.discard(edge_id)
+                log.warning("edge %s disappeared", edge_id)
+        for sample in self._peer_inbox.drain():
+            try:
+                msg = decode_for_key(sample.key, sample.payload)
+            except DecodeError as err:
+                self.metrics.on_reject(sample.key.rsplit("/", 1)[-1], err.reason, detail=str(err))
+                continue
+            match msg:
+                case Route():
+                    self._on_peer_route(msg, now)
+                case MapUpdate() if not self.active and msg.full:
+                    try:
+                        self.fusion.follow(msg)
+                    except ValueError as err:
+                        self.metrics.on_reject("map", "geometry", detail=str(err))
+                case _:
+                    pass
+
+    def _on_peer_route(self, route: Route, now: int) -> None:
+        if self.active and route.term == self.term:
+            return  # our own route, back from the bus
+        self._highest_term = max(self._highest_term, route.term)
+        if self.active:
+            if route.term > self.term and self.edges_alive:
+                self._step_down(route.term, now)
+            else:
+                return
+        order = (route.term, route.seq)
+        if order <= self._followed.get(route.robot_id, (-1, -1)):
+            return
+        self._followed[route.robot_id] = order
+        plan = self._plan_for(route.robot_id)
+        plan.waypoints = np.asarray(route.waypoints, dtype=float).reshape(-1, 2)
+        plan.seq = route.seq
+        plan.sent_ns = now
+        plan.route_goal_id = route.goal_id
+        plan.route_map_version = route.map_version
+        if plan.goal is None or plan.goal.goal_id != route.goal_id:
+            # the active edge's goal travels only as its route's end
+            x_m, y_m = route.waypoints[-1]
+            plan.goal = Goal(route.robot_id, route.goal_id, route.stamp_ns, x_m, y_m)
+            plan.goal_reached_ns = 0
+        plan.pending, plan.pending_cause_ns = None, 0
+        plan.failures, plan.retry_after_ns = 0, 0
+
+    def _step_down(self, their_term: int, now: int) -> None:
+        log.warning(
+            "edge %s: routes with term %d > own term %d while edge(s) %s are alive: stepping down to standby",
+            self.cfg.edge_id,
+            their_term,
+            self.term,
+            ", ".join(sorted(self.edges_alive)),
+        )
+        self.active = False
+        self._close_roles()
+        self._inflight = None  # its result, if it comes, is ignored
+        self._standby_since_ns = now
+
+    def _standby_step(self, now: int) -> bool:
+        """A standby's loop pass after ingesting: keep the fused map current; take over when no other
+        edge is alive. Returns whether it took over (then the pass goes on as an active edge's)."""
+        if self._due("fusion", now, self.cfg.fusion_period_s):
+            self.fusion.update(now)
+        if self.edges_alive or now - self._standby_since_ns < self.cfg.standby_grace_s * 1e9:
+            return False
+        self.take_over(now)
+        return True
+
+    def take_over(self, now: int) -> None:
+        """Become the active edge: a new term above every term seen, the role's handles, and every
+        robot's followed route re-sent at once from where the robot is."""
+        self.term = max(now // 1_000_000, self._highest_term + 1, self.term + 1)
+        self.active = True
+        self._declare_active()
+        log.warning("edge %s takes over the fleet (term %d)", self.cfg.edge_id, self.term)
+        sent = 0
+        for rid, plan in sorted(self.plans.items()):
+            if plan.goal is not None:
+                adopt_goal(self.tasks, plan.goal)
+            rec = self._record(rid)
+            if plan.waypoints is None or rec is None or rec.pose is None or not rec.alive:
+                continue
+            if plan.goal_reached_ns or plan.route_goal_id != (plan.goal.goal_id if plan.goal else ""):
+                continue
+            self._send(plan, remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m)), now, 0)
+            sent += 1
+        log.info("edge %s re-sent %d route(s) with term %d", self.cfg.edge_id, sent, self.term)
+
     # ---- output -----------------------------------------------------------------------------------
     def snapshot(self, now: int) -> dict[str, Any]:
         """The metrics snapshot (`EdgeMetrics.snapshot`) plus the fleet and plan state, plain types only;
-        "clock" holds each robot's reported {"offset_ns", "rtt_ns"} (edge clock − robot clock)."""
+        "clock" holds each robot's reported {"offset_ns", "rtt_ns"} (edge clock − robot clock);
+        "sightings_duplicate" counts sightings refused as copies, "sightings_recovered" those taken late
+        (replayed after an outage), and "sightings" is the per-robot `SightingLedger.snapshot`."""
         snap = self.metrics.snapshot(now)
-        snap["edge"] = {"edge_id": self.cfg.edge_id, "term": self.term, "map_version": self.fusion.version}
+        snap["edge"] = {
+            "edge_id": self.cfg.edge_id,
+            "term": self.term,
+            "map_version": self.fusion.version,
+            "role": "active" if self.active else "standby",
+            "edges_alive": sorted(self.edges_alive),
+        }
         snap["fleet"] = {
             "alive": sorted(self.registry.alive_ids()),
             "known": sorted(self.registry.known_ids()),
@@ -482,7 +863,25 @@ class EdgeServer:
             rid: {"offset_ns": offset, "rtt_ns": rtt}
             for rid, (offset, rtt) in sorted(self.clock_offsets.items())
         }
+        snap["sightings_duplicate"] = self.metrics.sightings.duplicate
+        snap["sightings_recovered"] = self.metrics.sightings.recovered
+        snap["sightings"] = self.metrics.sightings.snapshot()
         return snap
+
+    def fleet_view(self, now: int) -> FleetView:
+        """The alive robots' latest positions and radii; robots without a pose received in the last
+        `fleet_max_age_s` are left out (their position is no longer known)."""
+        max_age_ns = int(self.cfg.fleet_max_age_s * 1e9)
+        robots = []
+        for rid in sorted(self.registry.alive_ids()):
+            rec = self._record(rid)
+            if rec is None or rec.pose is None or rec.pose_received_ns is None:
+                continue
+            if now - rec.pose_received_ns > max_age_ns:
+                continue
+            p = rec.pose
+            robots.append((rid, p.x_m, p.y_m, p.heading_rad, self._radius(rid)))
+        return FleetView(stamp_ns=now, robots=robots)
 
     def _serve_clock(self, key: str, payload: bytes) -> bytes:
         """A clock ping (shared.clock): when it arrived and when it is answered, on the edge's clock."""
@@ -530,6 +929,11 @@ class EdgeServer:
             "rejected_total": snap["rejected_total"],
         }
         v.log_metrics({k: float(x) for k, x in figures.items() if x is not None}, stamp_ns=now)
+
+
+def _position(msg: Pose | Sightings) -> tuple[float, float]:
+    """Where a pose puts its robot, or where a scan was taken from (metres, map frame)."""
+    return (msg.x_m, msg.y_m) if isinstance(msg, Pose) else (msg.origin_x_m, msg.origin_y_m)
 
 
 def _free_start(world: PlanningWorld, xy: tuple[float, float]) -> tuple[float, float]:

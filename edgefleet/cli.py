@@ -26,6 +26,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "link": ("edgefleet.link_cli", "run a link emulator (delay, jitter, bandwidth, cuts) before a router"),
     "central": ("edgefleet.central", "run the central controller: the robots' tracking decided at the edge"),
     "measure": ("edgefleet.measure", "measure traffic, latency, tracking: edge vs central over link delays"),
+    "chaos": (
+        "edgefleet.chaos",
+        "inject one fault (edge/robot/router kill, freeze, link cut) and report recovery",
+    ),
+    "certs": ("edgefleet.certs", "create a CA, certificates, passwords and router access rules for a fleet"),
 }
 
 

@@ -2,6 +2,10 @@
 as separate processes on 127.0.0.1, watches the fleet from its own Zenoh session (progress, ground-truth
 robot-robot contacts from the robots' published true poses), then stops everything and prints a summary.
 
+`--secure` runs it as docker-compose.yml deploys it: the router with deploy/zenoh's mutual-TLS config and
+access control (default deny) on tls/127.0.0.1, every program with its own certificate (a temporary CA
+from `edgefleet certs`, or `--certs DIR`), robots taking each other's positions from the edge's fleet view.
+
 Every child is started in its own process group and stopped with SIGINT, then SIGKILL after a grace
 period, also when the demo itself is interrupted: no process is left behind.
 """
@@ -15,6 +19,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -25,9 +30,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from edgefleet.certs import CLIENT_CN, EDGE_CN, ROUTER_CN, create_pki, identities, router_config_text
+
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
+ZENOH_CONFIGS = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+CLIENT_MTLS_CONFIG = ZENOH_CONFIGS / "client-mtls.json5"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,6 +51,61 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--robots-per-process", type=int, default=1, help="agents per robot process (--count)")
     p.add_argument("--quiet", action="store_true", help="no live progress lines")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="mutual TLS and access control as in docker-compose.yml (one certificate per program)",
+    )
+    p.add_argument(
+        "--certs",
+        type=Path,
+        metavar="DIR",
+        help="with --secure: the certificates of `edgefleet certs --out DIR` (default: a temporary CA)",
+    )
+
+
+@dataclass(frozen=True)
+class Security:
+    """The secure demo's credentials: the certificate directory and the router config written for it."""
+
+    certs: Path
+    router_config: Path
+    temporary: bool
+
+    def flags(self, identity: str) -> list[str]:
+        """The connection flags of a program that joins as `identity`."""
+        cfg = ["--config", str(CLIENT_MTLS_CONFIG)] if identity != "router" else []
+        return [*cfg, "--identity", identity, "--tls-dir", str(self.certs)]
+
+    def client_connection(self, endpoint: str) -> Any:
+        """The monitor's ConnectionConfig: the client identity (it reads poses, statuses, metrics)."""
+        from shared.transport import ConnectionConfig, security_json5
+
+        extra = security_json5(mode="client", identity=CLIENT_CN, tls_dir=self.certs, password_file=None)
+        return ConnectionConfig(
+            mode="client", connect=(endpoint,), config_file=CLIENT_MTLS_CONFIG, extra_json5=extra
+        )
+
+
+def prepare_security(certs: Path | None, *, fleet: str, robot_ids: list[str], log_dir: Path) -> Security:
+    """Credentials for a secure demo of `robot_ids`, and the router config (its access rules list exactly
+    these robots). Raises ValueError when a given `certs` directory lacks one of them."""
+    if certs is None:
+        tmp = Path(tempfile.mkdtemp(prefix="edgefleet-certs-"))
+        create_pki(tmp, robot_ids, fleet=fleet)
+        certs, temporary = tmp, True
+    else:
+        names = [ROUTER_CN, *(i.name for i in identities(robot_ids))]
+        missing = [f for n in names for f in (f"{n}.pem", f"{n}.key") if not (certs / f).is_file()]
+        if not (certs / "ca.pem").is_file() or missing:
+            raise ValueError(
+                f"{certs}: missing {', '.join(['ca.pem', *missing][:6])}: run "
+                f"`edgefleet certs --out {certs} --robots {','.join(robot_ids)}`"
+            )
+        temporary = False
+    router_config = log_dir / "router-mtls.json5"
+    router_config.write_text(router_config_text(fleet, robot_ids, auth="mtls"))
+    return Security(certs.resolve(), router_config, temporary)
 
 
 def free_port() -> int:
@@ -113,6 +177,7 @@ def _wait_for_port(port: int, timeout_s: float) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from edgefleet.monitor import FleetMonitor
+    from shared.keys import RobotTopic
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
     from shared.transport import ConnectionConfig, init_logging, open_transport
@@ -126,19 +191,29 @@ def run(args: argparse.Namespace) -> int:
         log.error("--robots must be >= 1, got %d", args.robots)
         return 2
     port = args.port or free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if args.secure else 'tcp'}/127.0.0.1:{port}"
     ids = [r.robot_id for r in scenario.robots][: args.robots]
     extra = (f"r{i}" for i in itertools.count(1) if f"r{i}" not in ids)
     ids += list(itertools.islice(extra, args.robots - len(ids)))
     conn = ["--connect", endpoint]
     children = Children()
+    security: Security | None = None
+    if args.secure:
+        try:
+            security = prepare_security(args.certs, fleet=args.fleet, robot_ids=ids, log_dir=children.log_dir)
+        except (ValueError, OSError) as err:
+            log.error("%s", err)
+            return 2
     interrupted = False
     previous = signal.signal(signal.SIGTERM, _interrupt)
     init_logging()
     transport = None
     summary: dict[str, Any] = {}
     try:
-        children.start("router", ["router", "--listen", endpoint])
+        router_argv = ["router", "--listen", endpoint]
+        if security is not None:
+            router_argv += ["--config", str(security.router_config), *security.flags("router")]
+        children.start("router", router_argv)
         if not _wait_for_port(port, 15):
             log.error("the router did not start listening on %s (log: %s)", endpoint, children.log_dir)
             return 1
@@ -154,19 +229,31 @@ def run(args: argparse.Namespace) -> int:
         ]
         metrics_file = children.log_dir / "edge-metrics.json"
         edge_argv += ["--metrics-json", str(metrics_file)]
+        if security is not None:
+            edge_argv += security.flags(EDGE_CN)
         if args.rerun:
             edge_argv += ["--rerun", *args.rerun]
         children.start("edge", edge_argv)
         per = max(1, args.robots_per_process)
+        if security is not None and per > 1:
+            log.warning("--secure: one robot per process (each process has one identity)")
+            per = 1
         for k in range(0, len(ids), per):
             group = ids[k : k + per]
             argv = ["robot", "--scenario", str(args.scenario), "--fleet", args.fleet, *conn]
             argv += ["--pose-rate-hz", str(args.pose_rate_hz), "--seed", str(args.seed + k)]
             for rid in group:
                 argv += ["--id", rid]
+            if security is not None:
+                argv += ["--others-from", "edge", *security.flags(group[0])]
             children.start("robot-" + "-".join(group), argv)
-        transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
-        monitor = FleetMonitor(transport, args.fleet, scenario, ids)
+        if security is None:
+            transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
+            monitor = FleetMonitor(transport, args.fleet, scenario, ids)
+        else:
+            transport = open_transport(security.client_connection(endpoint))
+            readable = (RobotTopic.POSE, RobotTopic.STATUS)  # the client role's access rules
+            monitor = FleetMonitor(transport, args.fleet, scenario, ids, topics=readable)
         log.info(
             "demo: %d robots on %s for %.0f s (router %s, logs in %s)",
             len(ids),
@@ -198,6 +285,8 @@ def run(args: argparse.Namespace) -> int:
             transport.close()
         codes = children.stop()
         signal.signal(signal.SIGTERM, previous)
+        if security is not None and security.temporary:
+            shutil.rmtree(security.certs, ignore_errors=True)  # no private keys left in /tmp
     summary["exit_codes"] = codes
     if summary.get("robots") is not None:
         metrics_file = children.log_dir / "edge-metrics.json"

@@ -5,10 +5,12 @@ progress line and the summary. It never publishes.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import logging
 import math
 from collections import defaultdict
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import msgspec
@@ -17,25 +19,39 @@ import numpy as np
 from shared.codec import DecodeError, decode_for_key
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import Scenario
-from shared.messages import Pose, Status
+from shared.messages import Message, Pose, Route, Sightings, Status
 from shared.transport import Inbox, Received, Transport
 
 log = logging.getLogger(__name__)
 
 _FRESH_NS = 300_000_000  # two poses this close in time are compared for contact
+_ROUTES_KEPT = 512  # per robot: the newest routes seen, for ground-truth checks of the lease
+
+# what a listener gets: each decoded pose, status, sightings or route, with the sample it came in
+Listener = Callable[[Message, Received], None]
 
 
 class FleetMonitor:
     """Ground truth and traffic of a running fleet, as seen from the network."""
 
-    def __init__(self, transport: Transport, fleet: str, scenario: Scenario, robot_ids: list[str]) -> None:
+    def __init__(
+        self,
+        transport: Transport,
+        fleet: str,
+        scenario: Scenario,
+        robot_ids: list[str],
+        *,
+        topics: Sequence[RobotTopic] = tuple(RobotTopic),
+    ) -> None:
+        """`topics`: the robot topics to subscribe to (a client identity on a secured router may read only
+        poses and statuses)."""
         self.transport = transport
         self.keys = Keys(fleet)
         self.ids = list(robot_ids)
         self.radius = {r.robot_id: r.radius_m for r in scenario.robots}
         self.default_radius = max(self.radius.values(), default=0.25)
         self.inbox: Inbox[Received] = Inbox(maxlen=100_000)
-        self.handles = [transport.subscribe(self.keys.all_robots(t), self.inbox) for t in RobotTopic]
+        self.handles = [transport.subscribe(self.keys.all_robots(t), self.inbox) for t in topics]
         self.poses: dict[str, Pose] = {}
         self.status: dict[str, Status] = {}
         self.msgs: dict[str, int] = defaultdict(int)
@@ -46,12 +62,26 @@ class FleetMonitor:
         self.collisions_robot = 0
         self.min_separation_m = math.inf
         self.bad = 0
+        # routes the edge sent, as seen on the route keys: robot id -> (received_ns, Route), oldest first
+        self.routes: dict[str, collections.deque[tuple[int, Route]]] = {}
+        # sightings the robots published: the highest seq seen and how many were seen, per robot
+        self.sightings_max_seq: dict[str, int] = {}
+        self.sightings_seen: dict[str, int] = defaultdict(int)
+        self.listeners: list[Listener] = []
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call `listener(message, sample)` from `poll` for every decoded pose, status, sightings and
+        route, in arrival order, after the monitor's own bookkeeping of it."""
+        self.listeners.append(listener)
 
     def poll(self) -> None:
         for s in self.inbox.drain():
             topic = s.key.rsplit("/", 1)[-1]
+            if topic == RobotTopic.ROUTE:
+                self._route(s)  # the edge's traffic: kept for ground truth, not counted as the robot's
+                continue
             if topic not in (RobotTopic.POSE, RobotTopic.STATUS, RobotTopic.SIGHTINGS):
-                continue  # routes and goals are the edge's traffic
+                continue  # goals are the clients' traffic
             try:
                 msg = decode_for_key(s.key, s.payload)
             except DecodeError:
@@ -66,7 +96,25 @@ class FleetMonitor:
                 self.poses[rid] = msg
             elif isinstance(msg, Status):
                 self.status[rid] = msg
+            elif isinstance(msg, Sightings):
+                self.sightings_max_seq[rid] = max(self.sightings_max_seq.get(rid, 0), msg.seq)
+                self.sightings_seen[rid] += 1
+            for listener in self.listeners:
+                listener(msg, s)
         self._contacts()
+
+    def _route(self, s: Received) -> None:
+        try:
+            msg = decode_for_key(s.key, s.payload)
+        except DecodeError:
+            self.bad += 1
+            return
+        if not isinstance(msg, Route):
+            return
+        kept = self.routes.setdefault(msg.robot_id, collections.deque(maxlen=_ROUTES_KEPT))
+        kept.append((s.received_ns, msg))
+        for listener in self.listeners:
+            listener(msg, s)
 
     def _contacts(self) -> None:
         for a, b in itertools.combinations(sorted(self.poses), 2):

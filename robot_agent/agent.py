@@ -35,7 +35,7 @@ from shared.codec import DecodeError, decode_for_key, encode
 from shared.geometry import Circle
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
-from shared.messages import Pose, RobotMode, Route, Status, WheelCommand
+from shared.messages import FleetView, Pose, RobotMode, Route, Status, WheelCommand
 from shared.transport import Handle, Inbox, Publisher, Received, Transport
 
 log = logging.getLogger(__name__)
@@ -73,6 +73,12 @@ class AgentConfig:
     control: Literal["onboard", "central"] = "onboard"
     command_timeout_s: float = 0.5  # central: no command newer than this, and the robot stops
     cmd_inbox_len: int = 64
+    # sightings kept on board for an edge that missed them (down, restarting, a cut link): 256 messages
+    # are a minute at the evidence filter's 4 Hz cap, several minutes at a parked robot's keep-alive rate
+    sightings_history: int = 256
+    # where the other robots' positions come from: every robot's pose key ("poses"), or the edge's
+    # FleetView ("edge": for routers whose access rules let a robot read no other robot's keys)
+    others_from: Literal["poses", "edge"] = "poses"
 
     def __post_init__(self) -> None:
         for name in (
@@ -88,6 +94,8 @@ class AgentConfig:
                 raise ValueError(f"{name} must be a positive number, got {value}")
         if self.control not in ("onboard", "central"):
             raise ValueError(f"control must be 'onboard' or 'central', got {self.control!r}")
+        if self.others_from not in ("poses", "edge"):
+            raise ValueError(f"others_from must be 'poses' or 'edge', got {self.others_from!r}")
 
 
 def build_brain(robot_id: str, scenario: Scenario, config: AgentConfig) -> Brain:
@@ -192,16 +200,24 @@ class RobotAgent:
         self._publishers: list[Publisher] = []
         self._closed = False
         # Every publisher drops under congestion: a robot's control loop never waits on the network, and
-        # pose, status and sightings are all periodic (a lost one is replaced within a period).
+        # pose and status are periodic (a lost one is replaced within a period). Sightings are evidence
+        # that is not repeated: their publisher keeps the last `sightings_history` on board, and the
+        # edge's reliable subscriber fetches what it missed (shared.transport, reliable keys).
         self._pose_pub = self._publisher(transport, self._own_pose_key)
         self._status_pub = self._publisher(transport, self.keys.status(robot_id))
         # central mode: no sightings from the robot (the edge derives them from the scans)
-        self._sightings_pub = (
-            None if self.central else self._publisher(transport, self.keys.sightings(robot_id))
-        )
+        self._sightings_pub: Publisher | None = None
+        if not self.central:
+            self._sightings_pub = transport.reliable_publisher(
+                self.keys.sightings(robot_id), history=cfg.sightings_history
+            )
+            self._publishers.append(self._sightings_pub)
         self._scan_pub = self._publisher(transport, self.keys.scan(robot_id)) if self.central else None
         self._handles.append(transport.subscribe(self.keys.route(robot_id), self._route_inbox))
-        self._handles.append(transport.subscribe(self.keys.all_robots(RobotTopic.POSE), self._pose_inbox))
+        others_key = (
+            self.keys.fleet_view() if cfg.others_from == "edge" else self.keys.all_robots(RobotTopic.POSE)
+        )
+        self._handles.append(transport.subscribe(others_key, self._pose_inbox))
         if self.central:
             self._handles.append(transport.subscribe(self.keys.cmd(robot_id), self._cmd_inbox))
         self._handles.append(transport.declare_token(self.keys.alive_robot(robot_id)))
@@ -384,7 +400,11 @@ class RobotAgent:
     def _take_poses(self, now_ns: int) -> None:
         """Keep the newest pose of every other robot; only the newest sample per key is decoded."""
         seen: set[str] = set()
-        for sample in reversed(self._pose_inbox.drain()):
+        samples = self._pose_inbox.drain()
+        if self.config.others_from == "edge":
+            self._take_fleet_view(samples, now_ns)
+            return
+        for sample in reversed(samples):
             if sample.key in seen or sample.key == self._own_pose_key:
                 continue
             try:
@@ -395,6 +415,23 @@ class RobotAgent:
             seen.add(sample.key)
             assert isinstance(msg, Pose)
             self.others[msg.robot_id] = (msg, now_ns)
+
+    def _take_fleet_view(self, samples: list[Received], now_ns: int) -> None:
+        """Take the other robots from the newest valid FleetView (own entry skipped); a robot missing from
+        it stays until `pose_max_age_s` passes without news of it, as with poses."""
+        for sample in reversed(samples):
+            try:
+                msg = decode_for_key(sample.key, sample.payload)
+            except DecodeError as err:
+                self._bad(sample.key, err)
+                continue
+            assert isinstance(msg, FleetView)
+            for robot_id, x_m, y_m, heading_rad, radius_m in msg.robots:
+                if robot_id == self.robot_id:
+                    continue
+                self._radius_by_id[robot_id] = radius_m
+                self.others[robot_id] = (Pose(robot_id, 0, msg.stamp_ns, x_m, y_m, heading_rad), now_ns)
+            return
 
     def _take_commands(self, start_ns: int, now_ns: int) -> None:
         """Take the wheel commands received since the last tick (central mode); every one is decoded, so

@@ -76,6 +76,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=COMMAND_TIMEOUT_S,
         help=f"central control: stop without a wheel command this recent, s (default {COMMAND_TIMEOUT_S})",
     )
+    p.add_argument(
+        "--others-from",
+        choices=["poses", "edge"],
+        default="poses",
+        help="where other robots' positions come from: their pose keys (default), or the edge's fleet "
+        "view (for a router whose access rules let a robot read only its own keys)",
+    )
     add_connection_flags(p, default_mode="client")
 
 
@@ -147,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         sensor_beams=args.sensor_beams,
         control=args.control,
         command_timeout_s=args.command_timeout_s,
+        others_from=args.others_from,
     )
     if args.control == "central":
         log.info("central control: pose and scan every tick, wheel commands from `edgefleet central`")

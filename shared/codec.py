@@ -21,6 +21,7 @@ from shared.keys import EDGE_TOPIC_MESSAGE, MAX_NAME_CHARS, TOPIC_MESSAGE, EdgeT
 from shared.keys import validate_robot_id as _validate_robot_id
 from shared.messages import (
     SCHEMA_VERSION,
+    FleetView,
     Goal,
     MapUpdate,
     Message,
@@ -43,6 +44,8 @@ MAX_SCAN_BEAMS: Final = 4096
 """Limit on `Scan.ranges_m`."""
 MAX_MAP_CELLS: Final = 1 << 20
 """Limit on a map's width·height and on the number of cells in a delta."""
+MAX_FLEET_ROBOTS: Final = 4096
+"""Limit on `FleetView.robots`."""
 MAX_ID_CHARS: Final = MAX_NAME_CHARS
 """Limit on robot and goal ids."""
 MAX_TEXT_CHARS: Final = 1024
@@ -66,7 +69,7 @@ REASONS: Final = frozenset(
 )
 """Every value `DecodeError.reason` takes."""
 
-_M = TypeVar("_M", Pose, Sightings, Status, Goal, Route, MapUpdate, Scan, WheelCommand)
+_M = TypeVar("_M", Pose, Sightings, Status, Goal, Route, MapUpdate, Scan, WheelCommand, FleetView)
 
 _SHOWN_CHARS: Final = 40
 _OCCUPANCY_MIN: Final = -1  # ROS: -1 unknown, 0 free .. 100 occupied
@@ -309,8 +312,28 @@ def validate(msg: Message) -> None:
             _finite(v_mps=msg.v_mps, w_radps=msg.w_radps)
             if msg.route_seq < -1:  # -1: no route
                 raise _fail("out_of_range", f"route_seq must be >= -1, got {msg.route_seq}", "$.route_seq")
+        case FleetView():
+            _validate_fleet_view(msg)
         case _:
             typing.assert_never(msg)
+
+
+def _validate_fleet_view(msg: FleetView) -> None:
+    _non_negative(stamp_ns=msg.stamp_ns)
+    if len(msg.robots) > MAX_FLEET_ROBOTS:
+        raise _fail(
+            "too_long", f"{len(msg.robots)} robots exceed the limit of {MAX_FLEET_ROBOTS}", "$.robots"
+        )
+    for i, entry in enumerate(msg.robots):
+        try:
+            _robot_id(entry[0])
+        except DecodeError as err:
+            raise _fail(err.reason, err.message.split(" - at ")[0], f"$.robots[{i}][0]") from None
+        for j, value in enumerate(entry[1:], start=1):
+            if not math.isfinite(value):
+                raise _fail("not_finite", f"expected a finite float, got {value}", f"$.robots[{i}][{j}]")
+        if entry[4] <= 0:
+            raise _fail("out_of_range", f"radius_m must be > 0, got {entry[4]}", f"$.robots[{i}][4]")
 
 
 def _validate_scan(msg: Scan) -> None:
@@ -431,6 +454,7 @@ def _in_range(name: str, values: Sequence[int], low: int, high: int) -> None:
 
 
 __all__ = [
+    "MAX_FLEET_ROBOTS",
     "MAX_ID_CHARS",
     "MAX_MAP_CELLS",
     "MAX_MAP_PAYLOAD_BYTES",

@@ -15,7 +15,18 @@ from enum import StrEnum
 from types import MappingProxyType
 from typing import Final, Literal
 
-from shared.messages import Goal, MapUpdate, Message, Pose, Route, Scan, Sightings, Status, WheelCommand
+from shared.messages import (
+    FleetView,
+    Goal,
+    MapUpdate,
+    Message,
+    Pose,
+    Route,
+    Scan,
+    Sightings,
+    Status,
+    WheelCommand,
+)
 
 ROOT: Final = "edgefleet"
 MAX_NAME_CHARS: Final = 64
@@ -44,6 +55,7 @@ class EdgeTopic(StrEnum):
     MAP = "map"
     METRICS = "metrics"
     CLOCK = "clock"
+    FLEET = "fleet"  # the fleet's positions, for robots that may not read each other's poses
 
 
 TOPIC_MESSAGE: Final[Mapping[RobotTopic, type[Message]]] = MappingProxyType(
@@ -59,7 +71,9 @@ TOPIC_MESSAGE: Final[Mapping[RobotTopic, type[Message]]] = MappingProxyType(
 )
 """The message type each per-robot topic carries."""
 
-EDGE_TOPIC_MESSAGE: Final[Mapping[EdgeTopic, type[Message]]] = MappingProxyType({EdgeTopic.MAP: MapUpdate})
+EDGE_TOPIC_MESSAGE: Final[Mapping[EdgeTopic, type[Message]]] = MappingProxyType(
+    {EdgeTopic.MAP: MapUpdate, EdgeTopic.FLEET: FleetView}
+)
 """The message type each edge topic carries; ``metrics`` and ``clock`` are queryables with no schema here."""
 
 
@@ -151,6 +165,12 @@ class Keys:
     def clock(self) -> str:
         """``edgefleet/<fleet>/edge/clock``: the edge's clock queryable (NTP-style pings, shared.clock)."""
         return f"{self.prefix}/edge/{EdgeTopic.CLOCK}"
+
+    def fleet_view(self) -> str:
+        """``edgefleet/<fleet>/edge/fleet``: the fleet's positions as the edge knows them (FleetView).
+
+        (Not ``fleet()``: that name is the fleet name field.)"""
+        return f"{self.prefix}/edge/{EdgeTopic.FLEET}"
 
     def alive_robot(self, robot_id: str) -> str:
         """``edgefleet/<fleet>/alive/robot/<robot_id>``: a robot's liveliness token."""

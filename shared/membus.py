@@ -1,9 +1,17 @@
 """An in-memory `Transport` for logic tests: many `MemoryTransport`s on one `MemoryBus`, delivering
 synchronously into the same `Inbox` queues the Zenoh transport feeds. No network, no threads.
+
+Reliable keys behave as zenoh-ext's do: a reliable publisher keeps its last `history` samples on the
+bus, a new reliable subscriber gets them first (history), and `MemoryTransport.set_link(False)` cuts one
+participant off (its puts fill its caches but reach nobody, it receives nothing) until
+`set_link(True)`, when reliable subscribers with recovery get what they missed, in order, once
+(liveliness tokens and queries do not see the cut).
 """
 
 from __future__ import annotations
 
+import collections
+import itertools
 import threading
 import time
 from collections.abc import Callable
@@ -13,10 +21,26 @@ from shared.transport import Handle, Inbox, PresenceEvent, Publisher, QueryHandl
 
 
 @dataclass
+class _Cache:
+    """A reliable publisher's last samples: (sample number, payload), numbers from 0 up."""
+
+    cache_id: int
+    key: str
+    owner: MemoryTransport
+    samples: collections.deque[tuple[int, bytes]]
+    next_sn: int = 0
+
+
+@dataclass
 class _Sub:
     key_expr: str
     inbox: Inbox[Received]
+    owner: MemoryTransport
     open: bool = True
+    reliable: bool = False
+    history: bool = False
+    recovery: bool = False
+    delivered: dict[int, int] = field(default_factory=dict)  # reliable: cache id -> last sample number
 
 
 @dataclass
@@ -38,23 +62,74 @@ class MemoryBus:
     """The shared medium. `published` counts (key, payload bytes) of every put, for traffic assertions."""
 
     subs: list[_Sub] = field(default_factory=list)
+    caches: list[_Cache] = field(default_factory=list)
     watches: list[_Watch] = field(default_factory=list)
     tokens: dict[int, str] = field(default_factory=dict)
     queryables: list[_Queryable] = field(default_factory=list)
     published: list[tuple[str, int]] = field(default_factory=list)
     lock: threading.RLock = field(default_factory=threading.RLock)
     _next_token: int = 0
+    _cache_ids: itertools.count[int] = field(default_factory=itertools.count)
 
     def transport(self) -> MemoryTransport:
         return MemoryTransport(self)
 
-    def deliver(self, key: str, payload: bytes) -> None:
+    def deliver(self, key: str, payload: bytes, *, sender: MemoryTransport | None = None) -> None:
         with self.lock:
             self.published.append((key, len(payload)))
+            if sender is not None and not sender.link_up:
+                return
             now = time.time_ns()
             for s in self.subs:
-                if s.open and key_matches(s.key_expr, key):
+                if s.open and s.owner.link_up and key_matches(s.key_expr, key):
                     s.inbox.push(Received(key, bytes(payload), now))
+
+    def deliver_cached(self, cache: _Cache, payload: bytes) -> None:
+        """A reliable publisher's put: cached, then sent to every subscriber its link reaches (a
+        reliable one with recovery first gets what it missed of this cache)."""
+        with self.lock:
+            sn = cache.next_sn
+            cache.next_sn += 1
+            cache.samples.append((sn, bytes(payload)))
+            self.published.append((cache.key, len(payload)))
+            if not cache.owner.link_up:
+                return
+            now = time.time_ns()
+            for s in self.subs:
+                if not (s.open and s.owner.link_up and key_matches(s.key_expr, cache.key)):
+                    continue
+                first_contact = s.reliable and cache.cache_id not in s.delivered
+                if first_contact and not s.history:
+                    s.delivered[cache.cache_id] = sn - 1
+                if s.reliable and (s.recovery or first_contact):
+                    self._catch_up(s, cache)
+                else:
+                    s.inbox.push(Received(cache.key, bytes(payload), now))
+                    s.delivered[cache.cache_id] = sn
+
+    def _catch_up(self, sub: _Sub, cache: _Cache) -> None:
+        """Push the samples of `cache` that `sub` has not had yet, in order."""
+        last = sub.delivered.get(cache.cache_id, -1)
+        now = time.time_ns()
+        for sn, payload in cache.samples:
+            if sn > last:
+                sub.inbox.push(Received(cache.key, payload, now))
+                last = sn
+        sub.delivered[cache.cache_id] = last
+
+    def recover(self) -> None:
+        """Reliable subscribers catch up on the caches they can reach now: with recovery, on what they
+        missed; with history, on caches they never heard from."""
+        with self.lock:
+            for s in self.subs:
+                if not (s.open and s.reliable and s.owner.link_up):
+                    continue
+                for c in self.caches:
+                    if not (c.owner.link_up and key_matches(s.key_expr, c.key)):
+                        continue
+                    known = c.cache_id in s.delivered
+                    if (s.recovery and known) or (s.history and not known):
+                        self._catch_up(s, c)
 
     def _presence(self, key: str, alive: bool) -> None:
         now = time.time_ns()
@@ -75,14 +150,27 @@ class _Closer:
 
 
 class _MemPublisher:
-    def __init__(self, bus: MemoryBus, key: str) -> None:
-        self._bus, self._key = bus, key
+    def __init__(self, transport: MemoryTransport, key: str) -> None:
+        self._transport, self._key = transport, key
 
     def put(self, payload: bytes) -> None:
-        self._bus.deliver(self._key, payload)
+        self._transport.bus.deliver(self._key, payload, sender=self._transport)
 
     def close(self) -> None:
         return None
+
+
+class _MemReliablePublisher:
+    def __init__(self, bus: MemoryBus, cache: _Cache) -> None:
+        self._bus, self._cache = bus, cache
+
+    def put(self, payload: bytes) -> None:
+        self._bus.deliver_cached(self._cache, payload)
+
+    def close(self) -> None:
+        with self._bus.lock:
+            if self._cache in self._bus.caches:
+                self._bus.caches.remove(self._cache)
 
 
 class MemoryTransport:
@@ -92,20 +180,58 @@ class MemoryTransport:
         self.bus = bus
         self._handles: list[_Closer] = []
         self.closed = False
+        self.link_up = True
+
+    def set_link(self, up: bool) -> None:
+        """Cut this participant off the bus (False) or reconnect it (True: reliable subscribers recover)."""
+        with self.bus.lock:
+            self.link_up = up
+            if up:
+                self.bus.recover()
 
     def _keep(self, closer: _Closer) -> Handle:
         self._handles.append(closer)
         return closer
 
     def publisher(self, key: str, *, droppable: bool = False) -> Publisher:
-        return _MemPublisher(self.bus, key)
+        return _MemPublisher(self, key)
+
+    def reliable_publisher(self, key: str, *, history: int) -> Publisher:
+        if history < 1:
+            raise ValueError(f"history must be >= 1 sample, got {history}")
+        with self.bus.lock:
+            cache = _Cache(next(self.bus._cache_ids), key, self, collections.deque(maxlen=history))
+            self.bus.caches.append(cache)
+        pub = _MemReliablePublisher(self.bus, cache)
+        self._keep(_Closer(pub.close))
+        return pub
 
     def put(self, key: str, payload: bytes) -> None:
-        self.bus.deliver(key, payload)
+        self.bus.deliver(key, payload, sender=self)
 
     def subscribe(self, key_expr: str, inbox: Inbox[Received]) -> Handle:
-        sub = _Sub(key_expr, inbox)
+        sub = _Sub(key_expr, inbox, self)
         with self.bus.lock:
+            self.bus.subs.append(sub)
+
+        def close() -> None:
+            sub.open = False
+
+        return self._keep(_Closer(close))
+
+    def subscribe_reliable(
+        self, key_expr: str, inbox: Inbox[Received], *, history: bool = True, recovery: bool = True
+    ) -> Handle:
+        sub = _Sub(key_expr, inbox, self, reliable=True, history=history, recovery=recovery)
+        with self.bus.lock:
+            for c in self.bus.caches:
+                if not key_matches(key_expr, c.key):
+                    continue
+                if not history:
+                    sub.delivered[c.cache_id] = c.next_sn - 1
+                elif self.link_up and c.owner.link_up:
+                    self.bus._catch_up(sub, c)
+                # else: the history comes when the link does (`recover`)
             self.bus.subs.append(sub)
 
         def close() -> None:

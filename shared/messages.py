@@ -175,10 +175,24 @@ class WheelCommand(_Message, tag="wheel_command", frozen=True):
     route_seq: int = -1
 
 
-Message = Pose | Sightings | Status | Goal | Route | MapUpdate | Scan | WheelCommand
+class FleetView(_Message, tag="fleet_view", frozen=True):
+    """Where the fleet's robots are, as the edge's registry knows them (edge → robots, about 10 Hz).
+
+    Robots whose access rules let them read no other robot's pose (docs/deployment.md) take the other
+    robots' positions from here: each entry is (robot_id, x_m, y_m, heading_rad, radius_m) of a robot
+    alive at the edge, in the map frame, as of its latest pose.
+    """
+
+    stamp_ns: int
+    robots: list[tuple[str, float, float, float, float]] = []
+    version: int = SCHEMA_VERSION
+
+
+Message = Pose | Sightings | Status | Goal | Route | MapUpdate | Scan | WheelCommand | FleetView
 
 __all__ = [
     "SCHEMA_VERSION",
+    "FleetView",
     "Goal",
     "MapUpdate",
     "Message",

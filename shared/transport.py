@@ -5,6 +5,16 @@ plain bytes: publish, subscribe into an `Inbox` (a bounded queue the program dra
 no project code ever runs inside a Zenoh callback), declare and watch liveliness tokens, serve and send
 queries. `shared.membus` implements the same interface in memory, so planning, fusion and control are
 tested without a network.
+
+Reliable keys (sightings) use zenoh-ext: a `reliable_publisher` is an AdvancedPublisher that keeps its
+last `history` samples, numbers them (sample-miss detection) and sends a heartbeat with the newest
+number; a `subscribe_reliable` subscriber is an AdvancedSubscriber that asks every publisher's cache for
+its history when it (or a later publisher) appears, and fetches again what it missed (a link cut, an
+outage of its own) when a newer sample or a heartbeat shows a gap. The sample numbers de-duplicate, so
+timestamping is not needed in client sessions (only a cache without miss detection would need it).
+Everything zenoh-ext declares sits under the published key: `<key>/@adv/pub/<zid>/<eid>/_` (liveliness
+token, cache queryable, heartbeat), which access-control rules must allow explicitly (`*` and `**` never
+match an `@` chunk).
 """
 
 from __future__ import annotations
@@ -21,12 +31,14 @@ from pathlib import Path
 from typing import Generic, Literal, Protocol, TypeVar
 
 import zenoh
+import zenoh.ext
 
 log = logging.getLogger(__name__)
 
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+RELIABLE_HEARTBEAT_S = 0.5  # how soon a subscriber learns it missed a reliable publisher's last sample
 
 T = TypeVar("T")
 
@@ -87,6 +99,26 @@ def add_connection_flags(parser: argparse.ArgumentParser, *, default_mode: Mode 
     )
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on")
     g.add_argument("--config", type=Path, default=None, metavar="FILE", help="Zenoh JSON5 config file")
+    g.add_argument(
+        "--identity",
+        default=None,
+        metavar="NAME",
+        help="who this program is to a secured router: its certificate (--tls-dir) or user name",
+    )
+    g.add_argument(
+        "--tls-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="mutual TLS with DIR/ca.pem and DIR/<identity>.pem/.key (from `edgefleet certs`)",
+    )
+    g.add_argument(
+        "--password-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="user/password auth: this identity's password (router mode: the user:password dictionary)",
+    )
 
 
 def connection_from_args(args: argparse.Namespace, *, lease_s: float | None = None) -> ConnectionConfig:
@@ -100,7 +132,52 @@ def connection_from_args(args: argparse.Namespace, *, lease_s: float | None = No
         listen=tuple(args.listen),
         config_file=args.config,
         lease_s=lease_s,
+        extra_json5=security_json5(
+            mode=args.mode,
+            identity=getattr(args, "identity", None),
+            tls_dir=getattr(args, "tls_dir", None),
+            password_file=getattr(args, "password_file", None),
+        ),
     )
+
+
+def security_json5(
+    *, mode: Mode, identity: str | None, tls_dir: Path | None, password_file: Path | None
+) -> tuple[tuple[str, str], ...]:
+    """Config inserts for `--identity`, `--tls-dir` and `--password-file` (ValueError if incomplete).
+
+    `tls_dir` is laid out as `edgefleet certs` writes it: DIR/ca.pem and DIR/<identity>.pem/.key. A router
+    presents its certificate on its listeners and demands one from every client (mutual TLS); a client or
+    peer presents its own (Zenoh sends none unless `enable_mtls` is set on its side too). A router's
+    `password_file` is the user:password dictionary; anyone else's holds its own password (kept out of
+    the command line, where `ps` would show it).
+    """
+    inserts: list[tuple[str, str]] = []
+    if (tls_dir is not None or (password_file is not None and mode != "router")) and not identity:
+        raise ValueError("--tls-dir and --password-file need --identity NAME")
+    if tls_dir is not None and identity:
+        side = "listen" if mode == "router" else "connect"
+        tls = "transport/link/tls"
+        inserts += [
+            (f"{tls}/root_ca_certificate", json.dumps(str(tls_dir / "ca.pem"))),
+            (f"{tls}/{side}_certificate", json.dumps(str(tls_dir / f"{identity}.pem"))),
+            (f"{tls}/{side}_private_key", json.dumps(str(tls_dir / f"{identity}.key"))),
+            (f"{tls}/enable_mtls", "true"),
+        ]
+    if password_file is not None:
+        usrpwd = "transport/auth/usrpwd"
+        if mode == "router":
+            inserts.append((f"{usrpwd}/dictionary_file", json.dumps(str(password_file))))
+        else:
+            try:
+                password = password_file.read_text().strip()
+            except OSError as err:
+                raise ValueError(f"--password-file {password_file}: {err}") from err
+            inserts += [
+                (f"{usrpwd}/user", json.dumps(identity)),
+                (f"{usrpwd}/password", json.dumps(password)),
+            ]
+    return tuple(inserts)
 
 
 @dataclass(frozen=True)
@@ -181,9 +258,25 @@ class Transport(Protocol):
         """A publisher on `key`. Droppable samples (poses) are dropped under congestion, the others wait."""
         ...
 
+    def reliable_publisher(self, key: str, *, history: int) -> Publisher:
+        """A publisher on `key` that keeps its last `history` samples for `subscribe_reliable`
+        subscribers: a late joiner gets them as history, one that missed some gets them again. A put
+        never blocks: what congestion or a dead link drops, the cache repairs (while it still holds it)."""
+        ...
+
     def put(self, key: str, payload: bytes) -> None: ...
 
     def subscribe(self, key_expr: str, inbox: Inbox[Received]) -> Handle: ...
+
+    def subscribe_reliable(
+        self, key_expr: str, inbox: Inbox[Received], *, history: bool = True, recovery: bool = True
+    ) -> Handle:
+        """Like `subscribe`, and for reliable publishers' samples also: with `history`, what their
+        caches hold when this subscriber or a later publisher appears; with `recovery`, the samples it
+        missed, fetched again from the caches. Per publisher, samples arrive in publication order and at
+        most once; a new subscription (a restarted program) gets the history again, so de-duplicate by
+        the message's own sequence number."""
+        ...
 
     def declare_token(self, key: str) -> Handle:
         """A liveliness token: alive while the handle (or the transport) stays open."""
@@ -204,7 +297,15 @@ def _bytes(payload: zenoh.ZBytes | None) -> bytes:
     return b"" if payload is None else payload.to_bytes()
 
 
-_Declared = zenoh.Subscriber[None] | zenoh.LivelinessToken | zenoh.Queryable[None] | zenoh.Publisher
+_Declared = (
+    zenoh.Subscriber[None]
+    | zenoh.LivelinessToken
+    | zenoh.Queryable[None]
+    | zenoh.Publisher
+    | zenoh.ext.AdvancedPublisher
+    | zenoh.ext.AdvancedSubscriber[None]
+    | zenoh.ext.SampleMissListener[None]
+)
 
 
 class _ZenohHandle:
@@ -222,12 +323,31 @@ class _ZenohHandle:
 
 
 class _ZenohPublisher(_ZenohHandle):
-    def __init__(self, pub: zenoh.Publisher) -> None:
+    def __init__(self, pub: zenoh.Publisher | zenoh.ext.AdvancedPublisher) -> None:
         super().__init__(pub)
         self._pub = pub
 
     def put(self, payload: bytes) -> None:
         self._pub.put(payload)
+
+
+class _ZenohReliableSubscriber(_ZenohHandle):
+    """An AdvancedSubscriber and its sample-miss listener; `missed` counts samples it gave up on (a
+    publisher's cache no longer held them)."""
+
+    def __init__(self, sub: zenoh.ext.AdvancedSubscriber[None], key_expr: str) -> None:
+        super().__init__(sub)
+        self.missed = 0
+        self._key_expr = key_expr
+        self._listener = _ZenohHandle(sub.sample_miss_listener(self._on_miss))
+
+    def _on_miss(self, miss: zenoh.ext.Miss) -> None:
+        self.missed += miss.nb  # only this callback thread writes it
+        log.warning("%s: %d sample(s) lost: no longer in the publisher's cache", self._key_expr, miss.nb)
+
+    def close(self) -> None:
+        self._listener.close()
+        super().close()
 
 
 @dataclass
@@ -251,6 +371,23 @@ class ZenohTransport:
         self._keep(handle)
         return handle
 
+    def reliable_publisher(self, key: str, *, history: int) -> Publisher:
+        if history < 1:
+            raise ValueError(f"history must be >= 1 sample, got {history}")
+        pub = zenoh.ext.declare_advanced_publisher(
+            self.session,
+            key,
+            congestion_control=zenoh.CongestionControl.DROP,  # the cache repairs what is dropped
+            cache=zenoh.ext.CacheConfig(history),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                heartbeat=RELIABLE_HEARTBEAT_S, sporadic_heartbeat=None
+            ),
+            publisher_detection=True,  # subscribers that started first ask a late publisher for history
+        )
+        handle = _ZenohPublisher(pub)
+        self._keep(handle)
+        return handle
+
     def put(self, key: str, payload: bytes) -> None:
         self.session.put(key, payload)
 
@@ -259,6 +396,21 @@ class ZenohTransport:
             inbox.push(Received(str(sample.key_expr), _bytes(sample.payload), time.time_ns()))
 
         return self._keep(_ZenohHandle(self.session.declare_subscriber(key_expr, on_sample)))
+
+    def subscribe_reliable(
+        self, key_expr: str, inbox: Inbox[Received], *, history: bool = True, recovery: bool = True
+    ) -> Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.push(Received(str(sample.key_expr), _bytes(sample.payload), time.time_ns()))
+
+        sub = zenoh.ext.declare_advanced_subscriber(
+            self.session,
+            key_expr,
+            on_sample,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True) if history else None,
+            recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True) if recovery else None,
+        )
+        return self._keep(_ZenohReliableSubscriber(sub, key_expr))
 
     def declare_token(self, key: str) -> Handle:
         return self._keep(_ZenohHandle(self.session.liveliness().declare_token(key)))
@@ -337,6 +489,7 @@ def _match(pattern: Sequence[str], chunks: Sequence[str]) -> bool:
 __all__ = [
     "DEFAULT_ROUTER_ENDPOINT",
     "MODES",
+    "RELIABLE_HEARTBEAT_S",
     "ConnectionConfig",
     "Handle",
     "Inbox",
@@ -352,4 +505,5 @@ __all__ = [
     "init_logging",
     "key_matches",
     "open_transport",
+    "security_json5",
 ]

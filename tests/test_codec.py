@@ -34,6 +34,7 @@ from shared.codec import (
 from shared.keys import Keys, RobotTopic
 from shared.messages import (
     SCHEMA_VERSION,
+    FleetView,
     Goal,
     MapUpdate,
     Message,
@@ -170,8 +171,16 @@ def map_updates(draw: st.DrawFn) -> MapUpdate:
     )
 
 
+fleet_views = st.builds(
+    FleetView,
+    stamp_ns=counts,
+    robots=st.lists(
+        st.tuples(ids, finite, finite, finite, st.floats(min_value=1e-3, allow_infinity=False)), max_size=8
+    ),
+)
+
 messages: st.SearchStrategy[Message] = st.one_of(
-    poses, sightings, statuses, goals, routes(), map_updates(), scans, wheel_commands
+    poses, sightings, statuses, goals, routes(), map_updates(), scans, wheel_commands, fleet_views
 )
 
 
@@ -195,6 +204,8 @@ def plain_fields(msg: Message) -> dict[str, Any]:
 def key_for(msg: Message) -> str:
     if isinstance(msg, MapUpdate):
         return KEYS.map()
+    if isinstance(msg, FleetView):
+        return KEYS.fleet_view()
     topic = {
         Pose: "pose",
         Sightings: "sightings",
@@ -238,6 +249,10 @@ def base_messages() -> list[Message]:
         ),
         WheelCommand("r1", 9, 90, 0.4, -0.2, for_seq=8, mode="tracking", route_term=1, route_seq=5),
     ]
+
+
+# not in base_messages (whose order other tests unpack); its checks are in tests/test_fleet_view.py too
+FLEET_VIEW = FleetView(100, [("r1", 1.0, 2.0, 0.5, 0.25), ("r2", 3.0, 4.0, -0.5, 0.3)])
 
 
 def reason(data: bytes, **kwargs: Any) -> str:
@@ -443,7 +458,13 @@ def float_paths(msg: Message) -> list[tuple[str, int | None, int | None]]:
         if isinstance(value, float) and hints[name] in (float, float | None):
             out.append((name, None, None))
         elif isinstance(value, list) and value and isinstance(value[0], tuple):
-            out.extend((name, i, j) for i in range(len(value)) for j in range(2))
+            # points are (x, y); fleet view entries (id, x, y, heading, radius)
+            out.extend(
+                (name, i, j)
+                for i in range(len(value))
+                for j, v in enumerate(value[i])
+                if isinstance(v, float)
+            )
         elif isinstance(value, list) and value and isinstance(value[0], float):
             out.extend((name, i, None) for i in range(len(value)))
     return out
@@ -463,7 +484,7 @@ def with_float(msg: Message, slot: tuple[str, int | None, int | None], value: fl
     return msgspec.structs.replace(msg, **{name: items})
 
 
-FLOAT_SLOTS = [(msg, slot) for msg in base_messages() for slot in float_paths(msg)]
+FLOAT_SLOTS = [(msg, slot) for msg in [*base_messages(), FLEET_VIEW] for slot in float_paths(msg)]
 NON_FINITE_CASES = [
     pytest.param(msg, slot, bad, id=f"{type(msg).__name__}.{slot[0]}[{slot[1]}][{slot[2]}]={bad}")
     for msg, slot in FLOAT_SLOTS
@@ -708,6 +729,7 @@ def test_huge_bad_id_is_not_echoed_whole() -> None:
 
 def test_public_api_is_all() -> None:
     assert set(codec.__all__) == {
+        "MAX_FLEET_ROBOTS",
         "MAX_ID_CHARS",
         "MAX_MAP_CELLS",
         "MAX_MAP_PAYLOAD_BYTES",

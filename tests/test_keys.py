@@ -22,7 +22,7 @@ from shared.keys import (
     validate_fleet,
     validate_robot_id,
 )
-from shared.messages import Goal, MapUpdate, Pose, Route, Scan, Sightings, Status, WheelCommand
+from shared.messages import FleetView, Goal, MapUpdate, Pose, Route, Scan, Sightings, Status, WheelCommand
 
 NAMES = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", fullmatch=True)
 INVALID_NAMES = [
@@ -76,7 +76,9 @@ def test_robot_key_round_trip_every_topic(topic: RobotTopic) -> None:
 @pytest.mark.parametrize("topic", list(EdgeTopic))
 def test_edge_key_round_trip(topic: EdgeTopic) -> None:
     k = Keys("f")
-    key = getattr(k, topic.value)()
+    builder = {EdgeTopic.FLEET: "fleet_view"}.get(topic, topic.value)  # `fleet` is the fleet name field
+    key = getattr(k, builder)()
+    assert key == f"edgefleet/f/edge/{topic.value}"
     assert parse_key(key) == ParsedKey(fleet="f", kind="edge", topic=topic)
 
 
@@ -196,7 +198,7 @@ def test_topic_message_types() -> None:
         RobotTopic.SCAN: Scan,
         RobotTopic.CMD: WheelCommand,
     }
-    assert dict(EDGE_TOPIC_MESSAGE) == {EdgeTopic.MAP: MapUpdate}
+    assert dict(EDGE_TOPIC_MESSAGE) == {EdgeTopic.MAP: MapUpdate, EdgeTopic.FLEET: FleetView}
     with pytest.raises(TypeError):
         TOPIC_MESSAGE[RobotTopic.POSE] = Route  # type: ignore[index]
 

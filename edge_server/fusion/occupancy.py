@@ -28,6 +28,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -123,6 +124,30 @@ def _resampled_base(base: OccupancyGrid, resolution_m: float) -> npt.NDArray[np.
     out[any_in(base.occupancy < 0)] = UNKNOWN
     out[any_in(base.blocked(unknown_is_blocked=False))] = OCCUPIED
     return out
+
+
+class FusionState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """What a `FusedMap` needs to resume where it was (`FusedMap.export_state` / `restore_state`).
+
+    Grids are row-major over (height, width): `logodds` float32 little-endian bytes, `discovered` the
+    bit-packed (np.packbits) discovered mask; `changed_cells` / `changed_versions` the cells whose value
+    last changed after version 1 and that version (the rest are 1), so deltas keep working.
+    """
+
+    width: int
+    height: int
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+    version: int
+    logodds: bytes
+    discovered: bytes
+    changed_cells: list[int] = []
+    changed_versions: list[int] = []
+    clock_ns: int | None = None
+    last_update_ns: int = 0
+    last_change_cause_ns: int = 0
+    last_received_ns: int = 0
 
 
 class FusedMap:
@@ -267,15 +292,7 @@ class FusedMap:
             self._discovered = discovered
             self.version += 1
             self._cell_version[flipped] = self.version
-            for tile in self._tiles.update(discovered, flipped):
-                rects = self._tiles.tile_rects(tile)
-                if rects:
-                    self._tile_polys[tile] = tuple(
-                        rectangles_to_polygons(rects, self.resolution_m, self.origin_x_m, self.origin_y_m)
-                    )
-                else:
-                    self._tile_polys.pop(tile, None)
-            self._obstacles = tuple(p for t in sorted(self._tile_polys) for p in self._tile_polys[t])
+            self._refresh_tiles(flipped)
             self._worlds = {k: w for k, w in self._worlds.items() if k[0] == self.version}
             log.debug(
                 "map version %d: %d cells flipped, %d discovered",
@@ -285,6 +302,18 @@ class FusedMap:
             )
         self._pending_stamp.fill(-1)
         return changed
+
+    def _refresh_tiles(self, flipped: npt.NDArray[np.bool_]) -> None:
+        """Recompute the rectangles of the tiles holding a `flipped` (H, W) cell, and the obstacle list."""
+        for tile in self._tiles.update(self._discovered, flipped):
+            rects = self._tiles.tile_rects(tile)
+            if rects:
+                self._tile_polys[tile] = tuple(
+                    rectangles_to_polygons(rects, self.resolution_m, self.origin_x_m, self.origin_y_m)
+                )
+            else:
+                self._tile_polys.pop(tile, None)
+        self._obstacles = tuple(p for t in sorted(self._tile_polys) for p in self._tile_polys[t])
 
     # ---- views -----------------------------------------------------------------------------------
     @property
@@ -367,3 +396,110 @@ class FusedMap:
             cells=cells or [],
             values=values or [],
         )
+
+    # ---- durable state and following another edge ------------------------------------------------
+    def export_state(self) -> FusionState:
+        """The evidence, version and discovered cells as a `FusionState` (copies; pending sighting
+        stamps are not kept: a resumed map's next change has cause 0 unless new sightings arrive)."""
+        changed = np.flatnonzero(self._cell_version.reshape(-1) != 1)
+        return FusionState(
+            width=self.width,
+            height=self.height,
+            resolution_m=self.resolution_m,
+            origin_x_m=self.origin_x_m,
+            origin_y_m=self.origin_y_m,
+            version=self.version,
+            logodds=self._logodds.astype("<f4").tobytes(),
+            discovered=np.packbits(self._discovered.reshape(-1)).tobytes(),
+            changed_cells=changed.tolist(),
+            changed_versions=self._cell_version.reshape(-1)[changed].tolist(),
+            clock_ns=self._clock_ns,
+            last_update_ns=self.last_update_ns,
+            last_change_cause_ns=self.last_change_cause_ns,
+            last_received_ns=self.last_received_ns,
+        )
+
+    def restore_state(self, state: FusionState) -> None:
+        """Resume from `state` (same version, evidence and discovered obstacles). Raises ValueError,
+        leaving this map unchanged, when `state` is for another grid or is inconsistent."""
+        n = self.width * self.height
+        if (state.width, state.height) != (self.width, self.height) or not (
+            math.isclose(state.resolution_m, self.resolution_m)
+            and math.isclose(state.origin_x_m, self.origin_x_m, abs_tol=1e-9)
+            and math.isclose(state.origin_y_m, self.origin_y_m, abs_tol=1e-9)
+        ):
+            raise ValueError(
+                f"fusion state is for a {state.width}x{state.height} grid of {state.resolution_m} m at "
+                f"({state.origin_x_m}, {state.origin_y_m}); this map is {self.width}x{self.height} of "
+                f"{self.resolution_m} m at ({self.origin_x_m}, {self.origin_y_m})"
+            )
+        if len(state.logodds) != 4 * n or len(state.discovered) != (n + 7) // 8:
+            raise ValueError(
+                f"fusion state grids hold {len(state.logodds)} and {len(state.discovered)} bytes, "
+                f"expected {4 * n} and {(n + 7) // 8}"
+            )
+        if state.version < 1:
+            raise ValueError(f"fusion state version must be >= 1, got {state.version}")
+        logodds = np.frombuffer(state.logodds, dtype="<f4").astype(np.float32).reshape(self.height, -1)
+        if not np.isfinite(logodds).all():
+            raise ValueError("fusion state log-odds are not all finite")
+        cells = np.asarray(state.changed_cells, dtype=np.int64)
+        versions = np.asarray(state.changed_versions, dtype=np.int64)
+        if len(cells) != len(versions) or ((cells < 0) | (cells >= n)).any():
+            raise ValueError("fusion state cell versions are inconsistent")
+        if ((versions < 1) | (versions > state.version)).any():
+            raise ValueError(f"fusion state cell versions lie outside [1, {state.version}]")
+        bits = np.unpackbits(np.frombuffer(state.discovered, dtype=np.uint8), count=n)
+        cfg = self.config
+        self._logodds = np.clip(logodds, cfg.min_logodds, cfg.max_logodds).astype(np.float32)
+        self._discovered = bits.astype(bool).reshape(self.height, self.width) & self._base_free
+        self._cell_version = np.ones((self.height, self.width), dtype=np.int64)
+        self._cell_version.reshape(-1)[cells] = versions
+        self._pending_stamp.fill(-1)
+        self._tiles = TiledRectangles((self.height, self.width), tile_cells=cfg.tile_cells)
+        self._tile_polys = {}
+        self._refresh_tiles(np.ones_like(self._discovered))
+        self._worlds = {}
+        self.version = state.version
+        self._clock_ns = state.clock_ns
+        self.last_update_ns = state.last_update_ns
+        self.last_change_cause_ns = state.last_change_cause_ns
+        self.last_received_ns = state.last_received_ns
+
+    def follow(self, update: MapUpdate) -> bool:
+        """Adopt another edge's full map update (a standby following the primary): its version and its
+        discovered cells. Returns whether the discovered cells or the version changed; raises ValueError
+        for a delta or an update of another grid.
+
+        Only the thresholded grid travels, so what is kept is approximate: a cell the other edge found
+        occupied and this map did not gets `max_logodds` (it may outlive the other edge's copy by up to
+        `seconds_to_clear()`), one it found free loses this map's hit evidence (set to 0), and the other
+        cells keep this map's own evidence (from the sightings it fused itself).
+        """
+        if not update.full:
+            raise ValueError("follow() takes full map updates only")
+        if (update.width, update.height) != (self.width, self.height) or len(update.grid) != (
+            self.width * self.height
+        ):
+            raise ValueError(
+                f"map update is {update.width}x{update.height} ({len(update.grid)} bytes), this map is "
+                f"{self.width}x{self.height}"
+            )
+        grid = np.frombuffer(update.grid, dtype=np.int8).reshape(self.height, self.width)
+        discovered = (grid >= OCCUPIED) & self._base_free
+        cfg = self.config
+        lo = self._logodds
+        lo[discovered & (lo < cfg.occupied_logodds)] = cfg.max_logodds
+        lo[~discovered & (lo >= cfg.occupied_logodds)] = 0.0
+        flipped = discovered != self._discovered
+        changed = bool(flipped.any()) or update.map_version != self.version
+        if not changed:
+            return False
+        self.version = max(1, update.map_version)
+        self._discovered = discovered
+        self._cell_version[flipped] = self.version
+        np.minimum(self._cell_version, self.version, out=self._cell_version)
+        self._refresh_tiles(flipped)
+        self._worlds = {}  # a version number may come back with other cells: drop every cached world
+        self.last_update_ns = max(self.last_update_ns, update.stamp_ns)
+        return True

@@ -1,0 +1,412 @@
+"""`edgefleet bench fleet`: the fleet load test (issue 7). For each fleet size N it runs a Zenoh router,
+the edge server (with tasks, so planning runs) and `edgefleet robot --count N` (one process) as real
+processes on 127.0.0.1, and measures at the edge: pose loss, pose age p50/p99, planning batches per second
+and plan time (the edge's metrics), edge CPU and peak RSS (/proc), the robot process's CPU and whether its
+control loop kept its rate (its log). Writes `fleet.json`, `fleet.md` and `fleet.png` to `--out`.
+
+Pose loss counts, per robot, the poses the edge received against the poses the robot published: the
+robot's pose seq counts from 1 with no gaps, so its last seq (seen by this benchmark's own subscriber,
+which is on the same router) is the number it published. The edge is running before the robots start
+and stops after them, so it had the chance to receive every one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import re
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from edgefleet.demo import Children, free_port
+from shared.codec import DecodeError, decode
+from shared.keys import Keys, RobotTopic
+from shared.messages import Pose
+from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SCENARIO = ROOT / "scenarios" / "warehouse-large.toml"
+FLEET = "demo"
+STARTUP_S = 120.0
+_CLK_TCK = 100  # os.sysconf("SC_CLK_TCK") on Linux
+_OVERRUN_RE = re.compile(r"control loop overran its ([\d.]+) ms period \((\d+) times so far")
+_TICKS_RE = re.compile(r"stopping (\d+) robot\(s\) after (\d+) ticks")
+
+
+# ---- /proc ----------------------------------------------------------------------------------------------
+def cpu_s(pid: int) -> float:
+    """utime + stime of `pid` in seconds (0.0 when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
+
+
+def rss_bytes(pid: int, field: str = "VmRSS") -> int:
+    """VmRSS (or VmHWM, the peak) of `pid` in bytes (0 when it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+# ---- one fleet size -------------------------------------------------------------------------------------
+class PoseWatch:
+    """The newest pose seq of every robot, from this benchmark's own subscriber (drained by a thread)."""
+
+    def __init__(self, transport: ZenohTransport, keys: Keys) -> None:
+        self.inbox: Inbox[Received] = Inbox(maxlen=500_000)
+        self.last_seq: dict[str, int] = {}
+        self.handle = transport.subscribe(keys.all_robots(RobotTopic.POSE), self.inbox)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pose-watch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.1):
+            self.drain()
+
+    def drain(self) -> None:
+        for sample in self.inbox.drain():
+            try:
+                pose = decode(sample.payload, expected=Pose)
+            except DecodeError:
+                continue
+            if pose.seq > self.last_seq.get(pose.robot_id, 0):
+                self.last_seq[pose.robot_id] = pose.seq
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.handle.close()
+        self.drain()
+
+
+def _metrics(transport: ZenohTransport, keys: Keys) -> dict[str, Any] | None:
+    for reply in transport.query(keys.metrics(), timeout_s=2.0):
+        snap = msgpack.unpackb(reply.payload, raw=False, strict_map_key=False)
+        if isinstance(snap, dict) and "fleet" in snap:
+            return snap
+    return None
+
+
+def _wait(cond: Any, timeout_s: float, what: str, children: Children) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        failed = children.failed()
+        if failed:
+            raise RuntimeError(
+                f"{', '.join(failed)} exited while waiting for {what} (logs: {children.log_dir})"
+            )
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.3)
+    raise RuntimeError(f"timed out after {timeout_s:.0f} s waiting for {what} (logs: {children.log_dir})")
+
+
+def _progress(n: int, elapsed_s: float, total_s: float, quiet: bool) -> None:
+    if quiet:
+        return
+    width = 40
+    done = min(1.0, elapsed_s / total_s)
+    bar = "#" * int(done * width)
+    sys.stderr.write(f"\r  N={n:<4d} [{bar:<{width}}] {elapsed_s:5.0f}/{total_s:.0f} s")
+    sys.stderr.flush()
+
+
+def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
+    """Run router, edge and N robots for `args.duration` seconds; the figures of this fleet size."""
+    keys = Keys(FLEET)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    children = Children()
+    metrics_json = children.log_dir / "edge-metrics.json"
+    transport: ZenohTransport | None = None
+    watch: PoseWatch | None = None
+    row: dict[str, Any] = {"robots": n}
+    try:
+        ready = children.log_dir / "router.ready"
+        children.start("router", ["router", "--listen", endpoint, "--ready-file", str(ready)])
+        _wait(ready.exists, STARTUP_S, "the router", children)
+        edge = children.start(
+            "edge",
+            [
+                "edge",
+                "--scenario",
+                str(args.scenario),
+                "--connect",
+                endpoint,
+                "--metrics-json",
+                str(metrics_json),
+            ],
+        )
+        transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
+        _wait(lambda: _metrics(transport, keys), STARTUP_S, "the edge's metrics", children)
+        watch = PoseWatch(transport, keys)
+        robots = children.start(
+            "robots",
+            [
+                "robot",
+                "--count",
+                str(n),
+                "--scenario",
+                str(args.scenario),
+                "--connect",
+                endpoint,
+                "--pose-rate-hz",
+                str(args.pose_rate_hz),
+                "--rate-hz",
+                str(rate_hz),
+            ],
+        )
+
+        def all_alive() -> dict[str, Any] | None:
+            snap = _metrics(transport, keys)
+            return snap if snap is not None and len(snap["fleet"]["alive"]) >= n else None
+
+        first = _wait(all_alive, STARTUP_S + n, f"{n} robots alive at the edge", children)
+        t0 = time.monotonic()
+        edge_cpu0, robot_cpu0 = cpu_s(edge.pid), cpu_s(robots.pid)
+        batches0 = first["plan_batch"]["count"]
+        p50s: list[float] = []
+        p99s: list[float] = []
+        peak_rss = 0
+        next_poll = t0
+        while (elapsed := time.monotonic() - t0) < args.duration:
+            peak_rss = max(peak_rss, rss_bytes(edge.pid))
+            if time.monotonic() >= next_poll:
+                snap = _metrics(transport, keys)
+                if snap is not None and snap["pose_age_s"]["p99"] is not None:
+                    p50s.append(snap["pose_age_s"]["p50"])
+                    p99s.append(snap["pose_age_s"]["p99"])
+                next_poll += 2.0
+            if children.failed():
+                raise RuntimeError(f"{', '.join(children.failed())} exited (logs: {children.log_dir})")
+            _progress(n, elapsed, args.duration, args.quiet)
+            time.sleep(0.5)
+        _progress(n, args.duration, args.duration, args.quiet)
+        window_s = time.monotonic() - t0
+        edge_cpu = (cpu_s(edge.pid) - edge_cpu0) / window_s
+        robot_cpu = (cpu_s(robots.pid) - robot_cpu0) / window_s
+        last = _metrics(transport, keys) or first
+        batches = last["plan_batch"]["count"] - batches0
+        peak_rss = max(peak_rss, rss_bytes(edge.pid, "VmHWM"))
+        # robots first, so the edge (still running) takes every pose they published
+        children.procs = [(name, p) for name, p in children.procs if p is not robots]
+        _stop_one(robots)
+        time.sleep(1.5)
+        watch.close()
+        children.stop()
+        final = json.loads(metrics_json.read_text())
+        received = {
+            rid: entry["traffic"].get("pose", {}).get("messages", 0) for rid, entry in final["robots"].items()
+        }
+        published = dict(watch.last_seq)
+        lost = {rid: max(0, seq - received.get(rid, 0)) for rid, seq in published.items()}
+        robot_log = (children.log_dir / "robots.log").read_text(errors="replace")
+        overruns = [int(m.group(2)) for m in _OVERRUN_RE.finditer(robot_log)]
+        ticks = _TICKS_RE.search(robot_log)
+        row.update(
+            {
+                "duration_s": round(window_s, 1),
+                "poses_published": sum(published.values()),
+                "poses_received": sum(min(received.get(r, 0), s) for r, s in published.items()),
+                "pose_loss": sum(lost.values()) / max(1, sum(published.values())),
+                "robots_with_loss": sum(1 for v in lost.values() if v),
+                "pose_age_p50_ms": 1e3 * statistics.median(p50s) if p50s else None,
+                "pose_age_p99_ms": 1e3 * statistics.median(p99s) if p99s else None,
+                "pose_age_p99_worst_ms": 1e3 * max(p99s) if p99s else None,
+                "plan_batches_per_s": batches / window_s,
+                "plan_batch_p50": final["plan_batch"]["p50"],
+                "plan_time_p50_ms": _ms(final["plan_time_s"]["p50"]),
+                "plan_time_p99_ms": _ms(final["plan_time_s"]["p99"]),
+                "edge_cpu_cores": edge_cpu,
+                "edge_rss_peak_mib": peak_rss / 2**20,
+                "robot_cpu_cores": robot_cpu,
+                "robot_loop_overruns": max(overruns, default=0),
+                "robot_tick_rate_hz": None,
+                "rejected_total": final["rejected_total"],
+                "logs": str(children.log_dir),
+            }
+        )
+        if ticks is not None:
+            run_s = _robot_run_s(robot_log)
+            if run_s:
+                row["robot_tick_rate_hz"] = int(ticks.group(2)) / run_s
+        return row
+    finally:
+        if watch is not None:
+            watch.handle.close()
+        if transport is not None:
+            transport.close()
+        children.stop()
+        if not args.quiet:
+            sys.stderr.write("\n")
+
+
+def _ms(value: float | None) -> float | None:
+    return None if value is None else 1e3 * value
+
+
+def _robot_run_s(text: str) -> float | None:
+    """Seconds the robot process's control loop ran: from its last 'started at' line (the last agent
+    made) to its 'stopping' line."""
+    stamp = r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d{3}) "
+    starts = re.findall(stamp + r".*started at", text, re.M)
+    stops = re.findall(stamp + r".*stopping \d+ robot", text, re.M)
+    if not starts or not stops:
+        return None
+
+    def seconds(m: tuple[str, str]) -> float:
+        return time.mktime(time.strptime(m[0], "%Y-%m-%d %H:%M:%S")) + int(m[1]) / 1e3
+
+    return seconds(stops[-1]) - seconds(starts[-1])
+
+
+def _stop_one(proc: Any) -> None:
+    one = Children()
+    one.procs = [("robots", proc)]
+    one.stop(grace_s=20.0)
+
+
+# ---- report ---------------------------------------------------------------------------------------------
+COLUMNS = [
+    ("robots", "robots", "{:d}"),
+    ("pose_loss", "pose loss", "{:.3%}"),
+    ("pose_age_p50_ms", "pose age p50 ms", "{:.1f}"),
+    ("pose_age_p99_ms", "pose age p99 ms", "{:.1f}"),
+    ("pose_age_p99_worst_ms", "p99 worst 2 s ms", "{:.1f}"),
+    ("plan_batches_per_s", "plan batches/s", "{:.2f}"),
+    ("plan_time_p50_ms", "plan ms p50", "{:.0f}"),
+    ("plan_time_p99_ms", "plan ms p99", "{:.0f}"),
+    ("edge_cpu_cores", "edge CPU (cores)", "{:.2f}"),
+    ("edge_rss_peak_mib", "edge RSS peak MiB", "{:.0f}"),
+    ("robot_cpu_cores", "robots CPU (cores)", "{:.2f}"),
+    ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
+    ("robot_loop_overruns", "loop overruns", "{:d}"),
+]
+
+
+def _cell(value: Any, fmt: str) -> str:
+    return "-" if value is None else fmt.format(value)
+
+
+def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
+    head = "| " + " | ".join(title for _, title, _ in COLUMNS) + " |"
+    rule = "|" + "|".join("---:" for _ in COLUMNS) + "|"
+    body = ["| " + " | ".join(_cell(r.get(k), f) for k, _, f in COLUMNS) + " |" for r in rows]
+    return "\n".join(
+        [
+            "# Fleet load test",
+            "",
+            f"`{config['command']}` on {config['host']}: router, edge (with tasks) and one robot process "
+            f"(`edgefleet robot --count N`, control and pose rate {config['rate_hz']:g} / "
+            f"{config['pose_rate_hz']:g} Hz) on scenario `{config['scenario']}`, {config['duration_s']:g} s "
+            "measured per fleet size after every robot is alive at the edge.",
+            "",
+            head,
+            rule,
+            *body,
+            "",
+            "- pose loss: 1 − received / published over all robots; published = each robot's last pose seq "
+            "(seqs count from 1 without gaps), received = the edge's pose count per robot.",
+            "- pose age: the edge's metrics (receipt − stamp, clock-offset corrected), polled every 2 s over "
+            "its newest 2048 poses; p50 and p99 are the medians over the polls, 'worst' the largest p99.",
+            "- plan batches/s: planning ticks per second; plan time: per tick (the edge's metrics).",
+            "- CPU: utime + stime from /proc/PID/stat over the measured window, in cores (1.0 = one core "
+            "busy); RSS peak: VmHWM of the edge process.",
+            "- robot tick Hz: control-loop rounds per second of the robot process (its log); loop overruns: "
+            "rounds that took longer than one period.",
+            "",
+        ]
+    )
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["robots"] for r in rows]
+
+    def series(key: str, scale: float = 1.0) -> list[float]:
+        return [float("nan") if r.get(key) is None else r[key] * scale for r in rows]
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    ax = axes[0][0]
+    ax.plot(n, series("pose_loss", 100), "o-")
+    ax.set_title("pose loss at the edge (%)")
+    ax = axes[0][1]
+    ax.plot(n, series("pose_age_p50_ms"), "o-", label="p50")
+    ax.plot(n, series("pose_age_p99_ms"), "s-", label="p99")
+    ax.axhline(100, color="grey", ls="--", lw=0.8, label="target p99")
+    ax.set_title("pose age at the edge (ms)")
+    ax.legend()
+    ax = axes[1][0]
+    ax.plot(n, series("edge_cpu_cores"), "o-", label="edge")
+    ax.plot(n, series("robot_cpu_cores"), "s-", label="robot process")
+    ax.set_title("CPU (cores)")
+    ax.legend()
+    ax = axes[1][1]
+    ax.plot(n, series("edge_rss_peak_mib"), "o-", label="edge RSS peak (MiB)")
+    ax2 = ax.twinx()
+    ax2.plot(n, series("plan_time_p50_ms"), "s-", color="tab:orange", label="plan time p50 (ms)")
+    ax.set_title("edge memory and plan time")
+    ax.legend(loc="upper left")
+    ax2.legend(loc="lower right")
+    for a in axes.flat:
+        a.set_xlabel("robots")
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+    import platform
+
+    sizes: list[int] = args.robots
+    rate_hz = args.rate_hz or args.pose_rate_hz
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in sizes:
+        if not args.quiet:
+            sys.stderr.write(f"fleet of {n} robots ({args.duration:g} s)\n")
+        try:
+            rows.append(run_one(n, args, rate_hz))
+        except RuntimeError as err:
+            log.error("N=%d: %s", n, err)
+            rows.append({"robots": n, "error": str(err)})
+    config = {
+        "command": "edgefleet bench fleet --robots "
+        + ",".join(map(str, sizes))
+        + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}",
+        "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
+        "rate_hz": rate_hz,
+        "pose_rate_hz": args.pose_rate_hz,
+        "duration_s": args.duration,
+        "scenario": Path(args.scenario).name,
+    }
+    (args.out / "fleet.json").write_text(json.dumps({"config": config, "rows": rows}, indent=2) + "\n")
+    ok = [r for r in rows if "error" not in r]
+    (args.out / "fleet.md").write_text(markdown(ok, config))
+    if ok:
+        plot(ok, args.out / "fleet.png")
+    print(markdown(ok, config))
+    return 0 if len(ok) == len(rows) else 1

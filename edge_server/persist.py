@@ -1,0 +1,245 @@
+"""The edge's durable state: one file holding the fused map, every robot's goal and route and the task
+generator's position, so an edge restarted after a crash resumes where it was.
+
+File layout: a 24-byte header, then the payload (an `EdgeState` as MessagePack).
+
+    magic     8 bytes   b"EFSTATE\\n"
+    schema    u16 LE    SCHEMA_VERSION of the payload
+    flags     u16 LE    0
+    length    u64 LE    payload bytes
+    crc32     u32 LE    zlib.crc32 of the payload
+
+`save_state` writes atomically (a temporary file in the same directory, fsync, rename, fsync of the
+directory): a reader sees the old file or the new one, never a mix. `load_state` checks every header
+field and the checksum and decodes strictly; anything wrong raises `StateFileError` naming the file and
+the fault; a damaged file is never loaded in part.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import random
+import struct
+import time
+import zlib
+from pathlib import Path
+from typing import BinaryIO
+
+import msgspec
+
+from edge_server.fusion.occupancy import FusionState
+from edge_server.tasks import TaskGenerator
+from shared.messages import Goal
+
+MAGIC = b"EFSTATE\n"
+SCHEMA_VERSION = 1
+_HEADER = struct.Struct("<8sHHQI")
+HEADER_BYTES = _HEADER.size  # 24
+MAX_STATE_BYTES = 1 << 30
+
+
+class StateFileError(Exception):
+    """A state file that cannot be loaded: truncated, corrupt, of another format or schema version."""
+
+    def __init__(self, path: Path, why: str) -> None:
+        super().__init__(f"{path}: {why}")
+        self.path = path
+        self.why = why
+
+
+class PlanState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """One robot's goal and route (edge_server.routes.RobotPlan, the durable part)."""
+
+    robot_id: str
+    radius_m: float
+    goal: Goal | None = None
+    waypoints: list[tuple[float, float]] | None = None  # the current route, metres in the map frame
+    route_goal_id: str = ""
+    route_map_version: int = 0
+    seq: int = 0  # of the last route sent
+    goal_reached_ns: int = 0
+    goals_reached: int = 0
+    pending: str | None = None  # a ReplanReason value
+
+
+class TaskState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Where the task generator is: per robot, goals issued, next kind, stations, generator state.
+    Stations are named ("" for none)."""
+
+    goal_count: dict[str, int] = {}
+    next_kind: dict[str, str] = {}
+    target: dict[str, str] = {}
+    last: dict[str, str] = {}
+    current_goal: dict[str, tuple[str, str]] = {}
+    rng: dict[str, list[int]] = {}  # random.Random.getstate()[1] per robot
+
+
+class EdgeState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Everything an edge resumes from (module docstring for the file around it)."""
+
+    edge_id: str
+    fleet: str
+    term: int
+    saved_ns: int
+    fusion: FusionState
+    plans: list[PlanState] = []
+    tasks: TaskState = TaskState()
+    schema: int = SCHEMA_VERSION
+
+
+_ENCODER = msgspec.msgpack.Encoder()
+_DECODER = msgspec.msgpack.Decoder(EdgeState)
+
+
+def encode_state(state: EdgeState) -> bytes:
+    """The whole file's bytes for `state`: header + payload."""
+    payload = _ENCODER.encode(state)
+    return _HEADER.pack(MAGIC, SCHEMA_VERSION, 0, len(payload), zlib.crc32(payload)) + payload
+
+
+def decode_state(data: bytes, path: Path) -> EdgeState:
+    """The `EdgeState` in a file's bytes `data`; raises StateFileError saying what is wrong."""
+    if len(data) < HEADER_BYTES:
+        raise StateFileError(
+            path, f"truncated: {len(data)} bytes, shorter than the {HEADER_BYTES}-byte header"
+        )
+    magic, schema, _flags, length, crc = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise StateFileError(path, f"not an edgefleet state file (magic {magic!r}, expected {MAGIC!r})")
+    if schema != SCHEMA_VERSION:
+        raise StateFileError(path, f"schema version {schema}; this edge reads version {SCHEMA_VERSION}")
+    payload = data[HEADER_BYTES:]
+    if len(payload) < length:
+        raise StateFileError(path, f"truncated: payload of {len(payload)} bytes, the header says {length}")
+    if len(payload) > length:
+        raise StateFileError(path, f"{len(payload) - length} bytes after the {length}-byte payload")
+    if zlib.crc32(payload) != crc:
+        raise StateFileError(
+            path, f"checksum mismatch (crc32 {zlib.crc32(payload):#010x}, header {crc:#010x})"
+        )
+    try:
+        state = _DECODER.decode(payload)
+    except msgspec.DecodeError as err:  # a valid checksum over a payload this schema does not describe
+        raise StateFileError(path, f"payload does not decode: {err}") from None
+    if state.schema != SCHEMA_VERSION:
+        raise StateFileError(path, f"payload schema version {state.schema}, header {schema}")
+    return state
+
+
+def _write_all(f: BinaryIO, data: bytes) -> None:
+    """Write `data` to `f` (its own function so that tests can make a write fail midway)."""
+    f.write(data)
+
+
+def save_state(path: Path, state: EdgeState) -> None:
+    """Write `state` to `path` atomically and durably; on any error the previous file is left intact
+    (and the temporary file removed) and the error propagates."""
+    path = Path(path)
+    data = encode_state(state)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            _write_all(f, data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # the rename itself survives a crash
+    finally:
+        os.close(dir_fd)
+
+
+def load_state(path: Path) -> EdgeState:
+    """The state saved in `path`. Raises FileNotFoundError when there is none, StateFileError when the
+    file is damaged or not one of ours (never a partial load)."""
+    path = Path(path)
+    size = path.stat().st_size
+    if size > MAX_STATE_BYTES:
+        raise StateFileError(path, f"{size} bytes, more than the {MAX_STATE_BYTES} a state file may hold")
+    return decode_state(path.read_bytes(), path)
+
+
+def set_aside(path: Path, *, now_ns: int | None = None) -> Path:
+    """Rename a bad state file to `<path>.corrupt-<ms>` (kept for inspection); returns the new path."""
+    stamp_ms = (time.time_ns() if now_ns is None else now_ns) // 1_000_000
+    aside = path.with_name(f"{path.name}.corrupt-{stamp_ms}")
+    os.replace(path, aside)
+    return aside
+
+
+# ---- the task generator's position -----------------------------------------------------------------
+# TaskGenerator keeps these private; they are read and written here, the only place that needs them.
+
+
+def export_tasks(gen: TaskGenerator) -> TaskState:
+    """The generator's position (TaskState)."""
+    return TaskState(
+        goal_count=dict(gen._goal_count),
+        next_kind=dict(gen._next_kind),
+        target={r: s.name if s is not None else "" for r, s in gen._target.items()},
+        last=dict(gen._last),
+        current_goal={r: (g, s.name if s is not None else "") for r, (g, s) in gen._current_goal.items()},
+        rng={r: list(rng.getstate()[1]) for r, rng in gen._rngs.items()},
+    )
+
+
+def restore_tasks(gen: TaskGenerator, state: TaskState) -> None:
+    """Put `gen` where `state` says; stations unknown to `gen` count as none."""
+    stations = {s.name: s for s in gen.stations}
+    gen._goal_count = dict(state.goal_count)
+    gen._next_kind = {r: "dropoff" if k == "dropoff" else "pickup" for r, k in state.next_kind.items()}
+    gen._target = {r: stations.get(n) for r, n in state.target.items()}
+    gen._last = dict(state.last)
+    gen._current_goal = {r: (g, stations.get(n)) for r, (g, n) in state.current_goal.items()}
+    gen._rngs = {}
+    for rid, words in state.rng.items():
+        rng = random.Random()
+        rng.setstate((3, tuple(words), None))
+        gen._rngs[rid] = rng
+
+
+def adopt_goal(gen: TaskGenerator, goal: Goal) -> None:
+    """Make `gen` continue after `goal`, another edge's goal for its robot (a standby taking over):
+    later goal ids count on from its "<robot>-g<n>", and a goal at a station counts as that station's
+    task (the next is the other kind; others avoid it while the robot heads there)."""
+    rid = goal.robot_id
+    prefix = f"{rid}-g"
+    if goal.goal_id.startswith(prefix) and goal.goal_id[len(prefix) :].isdigit():
+        n = int(goal.goal_id[len(prefix) :])
+        gen._goal_count[rid] = max(gen._goal_count.get(rid, 0), n)
+    station = next(
+        (s for s in gen.stations if abs(s.position[0] - goal.x_m) + abs(s.position[1] - goal.y_m) < 1e-3),
+        None,
+    )
+    gen._target[rid] = station
+    gen._current_goal[rid] = (goal.goal_id, station)
+    if station is not None:
+        gen._last[rid] = station.name
+        dropoff, pickup = station in gen.pools["dropoff"], station in gen.pools["pickup"]
+        if dropoff != pickup:  # a station of one kind only: the next task is the other kind
+            gen._next_kind[rid] = "pickup" if dropoff else "dropoff"
+
+
+__all__ = [
+    "HEADER_BYTES",
+    "MAGIC",
+    "SCHEMA_VERSION",
+    "EdgeState",
+    "PlanState",
+    "StateFileError",
+    "TaskState",
+    "adopt_goal",
+    "decode_state",
+    "encode_state",
+    "export_tasks",
+    "load_state",
+    "restore_tasks",
+    "save_state",
+    "set_aside",
+]

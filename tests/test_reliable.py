@@ -1,0 +1,374 @@
+"""No lost sightings (issue 7, part 2): reliable publishers keep their recent samples, reliable subscribers
+get them as history and again after a cut, and the edge takes each sighting once.
+
+In memory (the bus's caches, `MemoryTransport.set_link`, the edge's `SightingLedger`), over real Zenoh
+sessions on loopback (a late subscriber, a link cut through `LinkEmulator`), and end to end with real
+processes (the edge SIGKILLed while a robot keeps sighting, then restarted).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from edge_server.metrics import SightingLedger
+from edge_server.server import EdgeConfig, EdgeServer
+from robot_agent.agent import RobotAgent
+from shared.codec import DecodeError, decode_for_key, encode
+from shared.linkemu import LinkEmulator
+from shared.maps.scenario import load_scenario
+from shared.membus import MemoryBus
+from shared.messages import Sightings
+from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
+from tests.fleet import KEYS, STARTUP_S, Fleet, free_port, wait_for
+
+pytestmark = pytest.mark.timeout(90)
+
+DATA = Path(__file__).parent / "data"
+KEY = "edgefleet/t/robot/r1/sightings"
+ALL = "edgefleet/t/robot/*/sightings"
+TICK_NS = 50_000_000
+S_NS = 1_000_000_000
+
+
+def _payloads(inbox: Inbox[Received]) -> list[bytes]:
+    return [r.payload for r in inbox.drain()]
+
+
+# --- in memory ----------------------------------------------------------------------------------------
+
+
+def test_memory_late_subscriber_gets_the_publishers_history() -> None:
+    bus = MemoryBus()
+    robot, edge = bus.transport(), bus.transport()
+    pub = robot.reliable_publisher(KEY, history=5)
+    for i in range(8):
+        pub.put(bytes([i]))
+    late: Inbox[Received] = Inbox()
+    plain: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(ALL, late)
+    edge.subscribe(ALL, plain)
+    assert _payloads(late) == [bytes([i]) for i in range(3, 8)]  # the last 5, in order
+    pub.put(b"live")
+    assert _payloads(late) == [b"live"]
+    assert _payloads(plain) == [b"live"]  # a plain subscriber sees live samples only
+
+    no_history: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(ALL, no_history, history=False)
+    assert _payloads(no_history) == []
+    with pytest.raises(ValueError):
+        robot.reliable_publisher(KEY, history=0)
+
+
+def test_memory_a_cut_link_is_recovered_once_in_order() -> None:
+    bus = MemoryBus()
+    robot, edge = bus.transport(), bus.transport()
+    got: Inbox[Received] = Inbox()
+    plain: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(ALL, got)
+    edge.subscribe(ALL, plain)
+    pub = robot.reliable_publisher(KEY, history=16)
+    pub.put(b"0")
+    robot.set_link(False)
+    for i in range(1, 4):
+        pub.put(str(i).encode())
+    assert _payloads(got) == [b"0"]
+    robot.set_link(True)
+    pub.put(b"4")
+    assert _payloads(got) == [b"1", b"2", b"3", b"4"]
+    assert _payloads(plain) == [b"0", b"4"]  # a plain subscriber lost what was put during the cut
+
+    edge.set_link(False)  # the edge's own link this time
+    pub.put(b"5")
+    edge.set_link(True)
+    assert _payloads(got) == [b"5"]
+
+
+def test_ledger_takes_each_sighting_once_and_tracks_gaps() -> None:
+    ledger = SightingLedger(window=8, late_after_s=1.0)
+    fresh = 10_000_000
+    assert ledger.admit("r1", 1, 100, age_ns=fresh)
+    assert not ledger.admit("r1", 1, 100, age_ns=fresh)  # a copy
+    assert ledger.admit("r1", 3, 300, age_ns=fresh)
+    assert ledger.snapshot()["r1"]["missing"] == 1
+    assert ledger.admit("r1", 2, 200, age_ns=5 * S_NS)  # late: recovered
+    row = ledger.snapshot()["r1"]
+    assert (row["contiguous_seq"], row["highest_seq"], row["missing"]) == (3, 3, 0)
+    assert (ledger.duplicate, ledger.recovered, row["integrated"]) == (1, 1, 3)
+    assert not ledger.admit("r1", 2, 200, age_ns=fresh)
+
+    # a restarted robot counts from 1 again, with newer stamps: not copies
+    assert ledger.admit("r1", 1, 1000, age_ns=fresh)
+    row = ledger.snapshot()["r1"]
+    assert (row["restarts"], row["first_seq"], row["contiguous_seq"], row["integrated"]) == (1, 1, 1, 4)
+
+    # a gap older than the window is given up
+    assert ledger.admit("r1", 20, 2000, age_ns=fresh)
+    row = ledger.snapshot()["r1"]
+    assert row["contiguous_seq"] == 12 and row["lost"] == 11 and row["missing"] == 7
+
+    # a restarted edge that saved its marks refuses the replayed history it already holds
+    again = SightingLedger()
+    again.restore({"r1": (5, 500)})
+    assert not again.admit("r1", 5, 500, age_ns=fresh)
+    assert again.admit("r1", 6, 600, age_ns=fresh)
+
+
+class _Rig:
+    """The crossing scenario's edge and robots on one MemoryBus, on a fake clock near the wall clock."""
+
+    def __init__(self) -> None:
+        scenario = load_scenario(DATA / "crossing.toml")
+        self.bus = MemoryBus()
+        self.now = time.time_ns()
+        self.edge_transport = self.bus.transport()
+        cfg = EdgeConfig(plan_iterations=30, tasks=False)
+        self.edge = EdgeServer(self.edge_transport, scenario, cfg, clock_ns=lambda: self.now)
+        self.robot_transport = self.bus.transport()
+        self.agent = RobotAgent("a", scenario, self.robot_transport, seed=1)
+        self.probe = self.bus.transport()
+
+    def step(self, seconds: float) -> None:
+        for _ in range(int(seconds * S_NS / TICK_NS)):
+            self.now += TICK_NS
+            self.agent.tick(self.now)
+            self.edge.step()
+            if self.edge._inflight is not None:
+                self.edge._inflight.result()
+
+    def row(self) -> dict[str, int]:
+        return dict(self.edge.snapshot(self.now)["sightings"]["a"])
+
+    def close(self) -> None:
+        self.edge.stop()
+        self.agent.close()
+        self.probe.close()
+
+
+@pytest.fixture
+def rig() -> Iterator[_Rig]:
+    r = _Rig()
+    yield r
+    r.close()
+
+
+def test_memory_edge_drops_duplicate_sightings(rig: _Rig) -> None:
+    rig.step(1.0)
+    before = rig.row()
+    scans = rig.edge.fusion.scans_integrated
+    copy = Sightings("a", before["highest_seq"], rig.now - S_NS, 17.0, 8.5, hits=[(19.5, 6.0)])
+    rig.probe.put(KEYS.sightings("a"), encode(copy))  # the seq the edge already took
+    rig.edge.step()
+    snap = rig.edge.snapshot(rig.now)
+    assert snap["sightings_duplicate"] == 1
+    assert snap["sightings"]["a"]["integrated"] == before["integrated"]
+    assert rig.edge.fusion.scans_integrated == scans
+
+
+def test_memory_sightings_made_while_the_link_is_down_reach_the_edge(rig: _Rig) -> None:
+    rig.step(1.0)
+    assert rig.row()["integrated"] >= 1
+    rig.robot_transport.set_link(False)
+    cut_from = rig.agent.evidence.seq
+    rig.step(6.0)  # the robot keeps sighting (its keep-alive free space at least)
+    made = rig.agent.evidence.seq - cut_from
+    assert made >= 2
+    assert rig.row()["highest_seq"] == cut_from  # nothing got through
+    rig.robot_transport.set_link(True)
+    rig.step(0.2)
+    row = rig.row()
+    assert row["contiguous_seq"] == row["highest_seq"] == rig.agent.evidence.seq
+    assert (row["missing"], row["duplicate"], row["first_seq"]) == (0, 0, 1)
+    assert row["integrated"] == rig.agent.evidence.seq
+
+    # a restarted edge (a new subscriber) gets the history: all of it, each sighting once
+    rig.edge.stop()
+    rig.edge = EdgeServer(rig.bus.transport(), rig.edge.scenario, rig.edge.cfg, clock_ns=lambda: rig.now)
+    rig.step(0.1)
+    row = rig.row()
+    assert row["first_seq"] == 1 and row["contiguous_seq"] == rig.agent.evidence.seq
+    assert rig.edge.snapshot(rig.now)["fleet"]["discovered_obstacles"] >= 1  # the crate, from history
+
+
+# --- real Zenoh sessions --------------------------------------------------------------------------------
+
+
+class _Net:
+    """A router and client sessions on loopback; every session (and the link emulator) closed at the end."""
+
+    def __init__(self) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.opened: list[ZenohTransport] = []
+        self.emus: list[LinkEmulator] = []
+        self.open(ConnectionConfig(mode="router", listen=(self.endpoint,)))
+
+    def open(self, conn: ConnectionConfig) -> ZenohTransport:
+        t = open_transport(conn)
+        self.opened.append(t)
+        return t
+
+    def client(self, endpoint: str | None = None) -> ZenohTransport:
+        return self.open(ConnectionConfig(connect=(endpoint or self.endpoint,), lease_s=1.0))
+
+    def link(self) -> tuple[LinkEmulator, str]:
+        emu = LinkEmulator(upstream=("127.0.0.1", self.port))
+        self.emus.append(emu)
+        return emu, f"tcp/127.0.0.1:{emu.start()}"
+
+    def close(self) -> None:
+        for t in reversed(self.opened):
+            t.close()
+        for emu in self.emus:
+            emu.stop()
+
+
+@pytest.fixture
+def net() -> Iterator[_Net]:
+    n = _Net()
+    try:
+        yield n
+    finally:
+        n.close()
+
+
+def _collect(inbox: Inbox[Received], into: list[int]) -> Callable[[], int]:
+    def count() -> int:
+        into.extend(int(r.payload) for r in inbox.drain())
+        return len(into)
+
+    return count
+
+
+def test_zenoh_subscriber_opened_later_gets_every_sample_put_before(net: _Net) -> None:
+    robot = net.client()
+    pub = robot.reliable_publisher(KEY, history=64)
+    n = 40
+    for i in range(n):
+        pub.put(str(i).encode())
+    time.sleep(0.2)
+    edge = net.client()  # its session did not exist when the samples were put
+    inbox: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(ALL, inbox)
+    got: list[int] = []
+    assert wait_for_count(_collect(inbox, got), n)
+    time.sleep(0.3)
+    _collect(inbox, got)()
+    assert got == list(range(n))
+
+
+def test_zenoh_a_late_publisher_is_asked_for_its_history(net: _Net) -> None:
+    edge = net.client()
+    inbox: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(ALL, inbox)
+    robot = net.client()
+    pub = robot.reliable_publisher(KEY, history=64)
+    for i in range(10):  # may go out before the router knows the subscriber: the history repairs it
+        pub.put(str(i).encode())
+    got: list[int] = []
+    assert wait_for_count(_collect(inbox, got), 10)
+    time.sleep(0.3)
+    _collect(inbox, got)()
+    assert got == list(range(10))
+
+
+def test_zenoh_samples_put_during_a_link_cut_arrive_exactly_once(net: _Net) -> None:
+    emu, robot_endpoint = net.link()
+    robot = net.client(robot_endpoint)  # the robot reaches the router through the emulated link
+    edge = net.client()
+    inbox: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(ALL, inbox)
+    pub = robot.reliable_publisher(KEY, history=256)
+    got: list[int] = []
+    count = _collect(inbox, got)
+    pub.put(b"0")
+    assert wait_for_count(count, 1)
+    i = 1
+    t0 = time.monotonic()
+    cut_at = None
+    while time.monotonic() - t0 < 4.0:  # 20 Hz for 4 s, the link down for 2 s of it
+        if cut_at is None and time.monotonic() - t0 > 1.0:
+            emu.cut(2.0)
+            cut_at = i
+        pub.put(str(i).encode())
+        i += 1
+        time.sleep(0.05)
+    assert cut_at is not None
+    assert wait_for_count(count, i, timeout_s=10.0)
+    time.sleep(1.0)  # a heartbeat period and more: nothing arrives twice
+    count()
+    assert got == list(range(i))
+    assert emu.stats()["connections"] >= 2  # the robot's session was reset and reconnected
+
+
+def wait_for_count(count: Callable[[], int], n: int, *, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if count() >= n:
+            return True
+        time.sleep(0.02)
+    return count() >= n
+
+
+# --- end to end -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(180)
+def test_sightings_made_while_the_edge_is_down_are_integrated_after_it_restarts(fleet: Fleet) -> None:
+    """Robot a stands in view of the hidden crate and keeps sending sightings (hit refreshes and
+    keep-alive free space) while the edge is SIGKILLed; the restarted edge integrates every one of them."""
+    fleet.start_router()
+    watch = fleet.session()
+    sent: Inbox[Received] = Inbox()
+    watch.subscribe(KEYS.sightings("a"), sent)  # a plain subscriber: what a put, live
+    edge = fleet.start_edge("--no-tasks")
+    fleet.start_robots("a", "b")
+    fleet.wait_edge(watch, alive=("a", "b"))
+
+    def row_a() -> dict[str, int] | None:
+        snap = fleet.metrics(watch)
+        return None if snap is None else snap.get("sightings", {}).get("a")
+
+    wait_for(lambda: (r := row_a()) is not None and r["highest_seq"] >= 2, STARTUP_S, "a's sightings")
+    fleet.kill(edge, signal.SIGKILL)
+    sent.drain()
+    outage_s = 5.0
+    time.sleep(outage_s)
+    during = sorted(_seqs(sent.drain()))
+    assert len(during) >= 2, f"a made {len(during)} sightings in {outage_s} s"
+
+    fleet.start_edge("--no-tasks")
+
+    def caught_up() -> dict[str, int] | None:
+        fleet.check_alive(*(p for p in fleet.procs if p.popen is not edge.popen))
+        r = row_a()
+        return r if r is not None and r["contiguous_seq"] >= during[-1] else None
+
+    row = wait_for(caught_up, STARTUP_S, f"the restarted edge to take a's sightings up to {during[-1]}")
+    assert row["first_seq"] <= during[0], row  # the history reaches back before the outage
+    assert row["missing"] == 0 and row["lost"] == 0, row
+    snap = fleet.metrics(watch)
+    assert snap is not None
+    assert snap["sightings_recovered"] >= len(during), snap["sightings"]
+    wait_for(
+        lambda: (s := fleet.metrics(watch)) is not None and s["fleet"]["discovered_obstacles"] >= 1,
+        10.0,
+        "the crate in the restarted edge's map",
+    )
+
+
+def _seqs(samples: list[Received]) -> list[int]:
+    out = []
+    for s in samples:
+        try:
+            msg = decode_for_key(s.key, s.payload)
+        except DecodeError:
+            continue
+        if isinstance(msg, Sightings):
+            out.append(msg.seq)
+    return out
