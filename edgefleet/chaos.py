@@ -310,7 +310,16 @@ class ChaosRig:
         for pid in list(self.frozen):  # a stopped process cannot act on SIGINT
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(pid, signal.SIGCONT)
-        codes = self.children.stop()
+        # robots and edges first, the router last: an edge whose router vanished while it closes hangs
+        others = [p for n, p in self.children.procs if not n.startswith("router") and p.poll() is None]
+        for proc in others:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGINT)
+        deadline = time.monotonic() + 8.0
+        for proc in others:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        codes = self.children.stop()  # the router, and SIGKILL for whatever did not stop
         for emu in self.emulators.values():
             emu.stop()
         return codes
