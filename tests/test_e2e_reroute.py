@@ -102,5 +102,10 @@ def test_hidden_obstacle_seen_by_a_reroutes_b_before_b_reaches_it(fleet: Fleet) 
     assert np.allclose(avoiding.waypoints[-1], b.goal, atol=0.05), avoiding.waypoints[-1]
     # the route starts where b is: it is a route for b's way on, not a stale one
     assert np.hypot(avoiding.waypoints[0][0] - b_pose.x_m, avoiding.waypoints[0][1] - b_pose.y_m) < 1.5
-    snap = fleet.metrics(watch)
-    assert snap is not None and snap["fleet"]["discovered_obstacles"] > 0, snap
+
+    # the edge refreshes the snapshot it serves once a second: the quick repair can be faster than that
+    def discovered() -> bool:
+        snap = fleet.metrics(watch)
+        return snap is not None and snap["fleet"]["discovered_obstacles"] > 0
+
+    wait_for(discovered, 5.0, "the discovered crate in the edge's metrics")
