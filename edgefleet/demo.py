@@ -140,19 +140,26 @@ class Children:
         return [f"{n} (exit {p.returncode})" for n, p in self.procs if p.poll() is not None and p.returncode]
 
     def stop(self, grace_s: float = 8.0) -> dict[str, int | None]:
-        for _, p in reversed(self.procs):
-            if p.poll() is None:
-                _signal(p, signal.SIGINT)
-        deadline = time.monotonic() + grace_s
+        """Stop the children in tiers, newest first: all robots together, then each other process in
+        reverse start order (the edge before the router), each tier with SIGINT, then SIGKILL after
+        `grace_s`. A router that goes at the same time as its clients can leave a client's session
+        close waiting on the dead link, so the router goes last."""
+        robots = [(n, p) for n, p in self.procs if n.startswith("robot")]
+        others = [(n, p) for n, p in reversed(self.procs) if not n.startswith("robot")]
         codes: dict[str, int | None] = {}
-        for name, p in reversed(self.procs):
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop on SIGINT; killing it", name)
-                _signal(p, signal.SIGKILL)
-                p.wait(timeout=5)
-            codes[name] = p.returncode
+        for tier in [robots, *([item] for item in others)]:
+            for _, p in tier:
+                if p.poll() is None:
+                    _signal(p, signal.SIGINT)
+            deadline = time.monotonic() + grace_s
+            for name, p in tier:
+                try:
+                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop on SIGINT; killing it", name)
+                    _signal(p, signal.SIGKILL)
+                    p.wait(timeout=5)
+                codes[name] = p.returncode
         return codes
 
 
