@@ -108,6 +108,7 @@ def _role_rules(ident: Identity, fleet: str) -> list[dict[str, Any]]:
     n = ident.name
     if ident.role == "robot":
         robot = f"{pre}/robot/{n}"
+        own_adv, all_adv = f"{robot}/sightings/@adv/**", f"{pre}/robot/*/sightings/@adv/**"
         writes = [f"{robot}/pose", f"{robot}/sightings", f"{robot}/status", f"{robot}/scan"]
         reads = [f"{robot}/route", f"{robot}/cmd", f"{pre}/edge/map", f"{pre}/edge/fleet"]
         token = [f"{pre}/alive/robot/{n}"]
@@ -122,11 +123,19 @@ def _role_rules(ident: Identity, fleet: str) -> list[dict[str, Any]]:
             # the edge's and the client's wildcard subscriptions: a publisher hears of them, else it
             # filters its own samples out (writer-side filtering)
             _rule(f"{n}-declarations", _DECL_MSGS, ["egress"], [*writes, *_wild(writes), *queries]),
+            # zenoh-ext history and recovery (AdvancedPublisher): its cache's queryable, its liveliness
+            # token and its heartbeats under its own `sightings/@adv/**`; the cache replies on the key
+            _rule(f"{n}-history", ["declare_queryable", "liveliness_token", "put"], ["ingress"], [own_adv]),
+            _rule(f"{n}-history-replies", ["reply"], ["ingress"], [f"{robot}/sightings"]),
+            # the edge's history and recovery queries and its heartbeat subscription name every robot
+            # (`robot/*/sightings/@adv/...`); without the latter the heartbeats are filtered out
+            _rule(f"{n}-history-queries", ["query", "declare_subscriber"], ["egress"], [all_adv]),
         ]
     if ident.role == "edge":
         robot_keys = [f"{pre}/robot/*/{t}" for t in ("pose", "sightings", "status", "goal", "scan")]
         writes = [f"{pre}/robot/*/route", f"{pre}/robot/*/cmd", f"{pre}/edge/map", f"{pre}/edge/fleet"]
         served = [f"{pre}/edge/metrics", f"{pre}/edge/clock"]
+        adv = f"{pre}/robot/*/sightings/@adv/**"
         return [
             _rule(f"{n}-subscribe", ["declare_subscriber"], ["ingress"], robot_keys),
             _rule(f"{n}-deliver", ["put"], ["egress"], robot_keys),
@@ -138,6 +147,16 @@ def _role_rules(ident: Identity, fleet: str) -> list[dict[str, Any]]:
             _rule(f"{n}-presence", ["declare_liveliness_subscriber"], ["ingress"], [f"{pre}/alive/robot/*"]),
             _rule(f"{n}-presence-tokens", ["liveliness_token"], ["egress"], [f"{pre}/alive/robot/*"]),
             _rule(f"{n}-declarations", _DECL_MSGS, ["egress"], [*writes, *robot_keys]),
+            # zenoh-ext history and recovery (AdvancedSubscriber): its queries, heartbeat and liveliness
+            # subscriptions under `robot/*/sightings/@adv/**`; the caches reply on the sightings keys
+            _rule(
+                f"{n}-history",
+                ["query", "declare_subscriber", "declare_liveliness_subscriber"],
+                ["ingress"],
+                [adv],
+            ),
+            _rule(f"{n}-history-deliver", ["put", "liveliness_token"], ["egress"], [adv]),
+            _rule(f"{n}-history-replies", ["reply"], ["egress"], [f"{pre}/robot/*/sightings"]),
         ]
     reads = [f"{pre}/robot/*/pose", f"{pre}/robot/*/status", f"{pre}/edge/map"]
     goals = [f"{pre}/robot/*/goal"]

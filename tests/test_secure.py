@@ -20,7 +20,7 @@ import pytest
 from edgefleet.certs import CLIENT_CN, EDGE_CN, ROUTER_CN, Pki, create_pki
 from shared.codec import encode
 from shared.keys import Keys
-from shared.messages import FleetView, Pose
+from shared.messages import FleetView, Pose, Sightings
 from shared.transport import (
     ConnectionConfig,
     Inbox,
@@ -322,6 +322,53 @@ def test_the_client_role_sends_goals_and_reads_state_but_speaks_for_no_robot(mtl
     edge.put(KEYS.route("r1"), b"route")
     time.sleep(QUIET_S)
     assert len(routes) == 0
+
+
+def sighting(rid: str, seq: int) -> bytes:
+    return encode(Sightings(rid, seq, time.time_ns(), 1.0, 2.0, [(1.5, 2.0)], []))
+
+
+def test_a_late_edge_gets_a_robots_sightings_history_through_the_router(mtls: Net) -> None:
+    # zenoh-ext's machinery lives under <key>/@adv/...: the cache's queryable, the publisher's liveliness
+    # token, its heartbeat; the subscriber queries and watches there (deploy/zenoh ACL, docs/deployment.md)
+    r1 = mtls.join("r1")
+    pub = r1.reliable_publisher(KEYS.sightings("r1"), history=16)
+    sent = [sighting("r1", i) for i in range(3)]
+    for payload in sent:
+        pub.put(payload)
+    settle()
+    edge = mtls.join(EDGE_CN)
+    inbox: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(KEYS.all_robots("sightings"), inbox)  # type: ignore[arg-type]
+    got = wait_for(inbox, lambda s: s.payload == sent[-1], ARRIVE_S)
+    assert [(s.key, s.payload) for s in got] == [(KEYS.sightings("r1"), p) for p in sent]
+    live = sighting("r1", 3)
+    pub.put(live)
+    assert [s.payload for s in wait_for(inbox, lambda s: True, ARRIVE_S)] == [live]
+
+
+def test_a_robot_cannot_serve_or_read_another_robots_sightings_history(mtls: Net) -> None:
+    r1, r2 = mtls.join("r1"), mtls.join("r2")
+    fake = r2.reliable_publisher(KEYS.sightings("r1"), history=16)  # r2 poses as r1's cache
+    for i in range(3):
+        fake.put(sighting("r1", 100 + i))
+    real = r1.reliable_publisher(KEYS.sightings("r1"), history=16)
+    sent = [sighting("r1", i) for i in range(3)]
+    for payload in sent:
+        real.put(payload)
+    settle()
+    # r2 cannot ask r1's cache either
+    assert r2.query(f"{KEYS.sightings('r1')}/@adv/pub/**", timeout_s=QUIET_S) == []
+    edge = mtls.join(EDGE_CN)
+    inbox: Inbox[Received] = Inbox()
+    edge.subscribe_reliable(KEYS.all_robots("sightings"), inbox)  # type: ignore[arg-type]
+    got = wait_for(inbox, lambda s: False, ARRIVE_S / 2)
+    assert [s.payload for s in got] == sent  # r1's history only, nothing of r2's
+    fake.put(sighting("r1", 200))
+    real.put(live := sighting("r1", 3))
+    got = wait_for(inbox, lambda s: s.payload == live, ARRIVE_S)
+    time.sleep(QUIET_S)
+    assert [s.payload for s in [*got, *inbox.drain()]] == [live]
 
 
 # --- user/password -----------------------------------------------------------------------------------------
