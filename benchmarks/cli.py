@@ -86,6 +86,13 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rate-hz", type=float, default=None, help="robots' control rate (default: the pose rate)"
     )
+    p.add_argument(
+        "--processes",
+        type=_positive_int,
+        default=None,
+        metavar="K",
+        help="robot processes, each with N/K of the robots (default: one per CPU, at most N)",
+    )
     p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,8 +1,10 @@
 """`edgefleet bench fleet`: the fleet load test (issue 7). For each fleet size N it runs a Zenoh router,
-the edge server (with tasks, so planning runs) and `edgefleet robot --count N` (one process) as real
-processes on 127.0.0.1, and measures at the edge: pose loss, pose age p50/p99, planning batches per second
-and plan time (the edge's metrics), edge CPU and peak RSS (/proc), the robot process's CPU and whether its
-control loop kept its rate (its log). Writes `fleet.json`, `fleet.md` and `fleet.png` to `--out`.
+the edge server (with tasks, so planning runs) and the N robots in `--processes K` robot processes
+(default: one per CPU, at most N; each `edgefleet robot --id ...` with its share of r1..rN, the seeds and
+the start cells `--count N` would give them) as real processes on 127.0.0.1, and measures at the edge: pose
+loss, pose age p50/p99, planning batches per second and plan time (the edge's metrics), edge CPU and peak
+RSS (/proc), the robot processes' CPU and whether their control loops kept their rate (their logs), and
+the machine's load average. Writes `fleet.json`, `fleet.md` and `fleet.png` to `--out`.
 
 Pose loss counts, per robot, the poses the edge received against the poses the robot published: the
 robot's pose seq counts from 1 with no gaps, so its last seq (seen by this benchmark's own subscriber,
@@ -13,8 +15,10 @@ and stops after them, so it had the chance to receive every one.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
+import os
 import re
 import statistics
 import sys
@@ -128,7 +132,26 @@ def _progress(n: int, elapsed_s: float, total_s: float, quiet: bool) -> None:
     sys.stderr.flush()
 
 
-def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
+def robot_groups(scenario: Any, n: int, processes: int) -> list[list[str]]:
+    """The `edgefleet robot` arguments of each of `processes` (at most n) robot processes: r1..rN as
+    `--count N` names them, split into contiguous near-equal shares, each with the seed and start cells
+    its robots would have in one `--count N` process (`--seed`: its first robot's index; `--spawn-offset`:
+    the robots the scenario does not list in the earlier shares)."""
+    from robot_agent.agent_cli import robot_ids
+
+    ids = robot_ids(scenario, ids=None, count=n)
+    listed = {r.robot_id for r in scenario.robots}
+    k = max(1, min(processes, n))
+    bounds = [round(i * n / k) for i in range(k + 1)]
+    groups = []
+    for a, b in itertools.pairwise(bounds):
+        offset = sum(1 for i in ids[:a] if i not in listed)
+        argv = [x for i in ids[a:b] for x in ("--id", i)]
+        groups.append([*argv, "--seed", str(a), "--spawn-offset", str(offset)])
+    return groups
+
+
+def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> dict[str, Any]:
     """Run router, edge and N robots for `args.duration` seconds; the figures of this fleet size."""
     keys = Keys(FLEET)
     port = free_port()
@@ -157,22 +180,12 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
         _wait(lambda: _metrics(transport, keys), STARTUP_S, "the edge's metrics", children)
         watch = PoseWatch(transport, keys)
-        robots = children.start(
-            "robots",
-            [
-                "robot",
-                "--count",
-                str(n),
-                "--scenario",
-                str(args.scenario),
-                "--connect",
-                endpoint,
-                "--pose-rate-hz",
-                str(args.pose_rate_hz),
-                "--rate-hz",
-                str(rate_hz),
-            ],
-        )
+        common = ["--scenario", str(args.scenario), "--connect", endpoint]
+        common += ["--pose-rate-hz", str(args.pose_rate_hz), "--rate-hz", str(rate_hz)]
+        groups = robot_groups(scenario, n, args.processes or os.cpu_count() or 1)
+        robots = [
+            children.start(f"robots-{k + 1}", ["robot", *group, *common]) for k, group in enumerate(groups)
+        ]
 
         def all_alive() -> dict[str, Any] | None:
             snap = _metrics(transport, keys)
@@ -180,7 +193,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
 
         first = _wait(all_alive, STARTUP_S + n, f"{n} robots alive at the edge", children)
         t0 = time.monotonic()
-        edge_cpu0, robot_cpu0 = cpu_s(edge.pid), cpu_s(robots.pid)
+        load0 = os.getloadavg()[0]
+        edge_cpu0, robot_cpu0 = cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
         batches0 = first["plan_batch"]["count"]
         p50s: list[float] = []
         p99s: list[float] = []
@@ -201,13 +215,14 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
         _progress(n, args.duration, args.duration, args.quiet)
         window_s = time.monotonic() - t0
         edge_cpu = (cpu_s(edge.pid) - edge_cpu0) / window_s
-        robot_cpu = (cpu_s(robots.pid) - robot_cpu0) / window_s
+        robot_cpus = [(cpu_s(p.pid) - c0) / window_s for p, c0 in zip(robots, robot_cpu0, strict=True)]
+        load1 = os.getloadavg()[0]
         last = _metrics(transport, keys) or first
         batches = last["plan_batch"]["count"] - batches0
         peak_rss = max(peak_rss, rss_bytes(edge.pid, "VmHWM"))
         # robots first, so the edge (still running) takes every pose they published
-        children.procs = [(name, p) for name, p in children.procs if p is not robots]
-        _stop_one(robots)
+        children.procs = [(name, p) for name, p in children.procs if all(p is not r for r in robots)]
+        _stop_robots(robots)
         time.sleep(1.5)
         watch.close()
         children.stop()
@@ -217,9 +232,11 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
         }
         published = dict(watch.last_seq)
         lost = {rid: max(0, seq - received.get(rid, 0)) for rid, seq in published.items()}
-        robot_log = (children.log_dir / "robots.log").read_text(errors="replace")
-        overruns = [int(m.group(2)) for m in _OVERRUN_RE.finditer(robot_log)]
-        ticks = _TICKS_RE.search(robot_log)
+        robot_logs = [
+            (children.log_dir / f"robots-{k + 1}.log").read_text(errors="replace") for k in range(len(robots))
+        ]
+        overruns = [max((int(m.group(2)) for m in _OVERRUN_RE.finditer(t)), default=0) for t in robot_logs]
+        rates = [_tick_rate_hz(t) for t in robot_logs]
         row.update(
             {
                 "duration_s": round(window_s, 1),
@@ -236,17 +253,17 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
                 "plan_time_p99_ms": _ms(final["plan_time_s"]["p99"]),
                 "edge_cpu_cores": edge_cpu,
                 "edge_rss_peak_mib": peak_rss / 2**20,
-                "robot_cpu_cores": robot_cpu,
-                "robot_loop_overruns": max(overruns, default=0),
-                "robot_tick_rate_hz": None,
+                "robot_processes": len(robots),
+                "robot_cpu_cores": sum(robot_cpus),
+                "robot_cpu_cores_per_process": robot_cpus,
+                "robot_loop_overruns": sum(overruns),
+                "robot_tick_rate_hz": min((r for r in rates if r is not None), default=None),
+                "robot_tick_rate_hz_per_process": rates,
+                "load_avg_1min": (load0 + load1) / 2,
                 "rejected_total": final["rejected_total"],
                 "logs": str(children.log_dir),
             }
         )
-        if ticks is not None:
-            run_s = _robot_run_s(robot_log)
-            if run_s:
-                row["robot_tick_rate_hz"] = int(ticks.group(2)) / run_s
         return row
     finally:
         if watch is not None:
@@ -260,6 +277,13 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float) -> dict[str, Any]:
 
 def _ms(value: float | None) -> float | None:
     return None if value is None else 1e3 * value
+
+
+def _tick_rate_hz(robot_log: str) -> float | None:
+    """Control-loop rounds per second of one robot process, from its log."""
+    ticks = _TICKS_RE.search(robot_log)
+    run_s = _robot_run_s(robot_log) if ticks is not None else None
+    return int(ticks.group(2)) / run_s if ticks is not None and run_s else None
 
 
 def _robot_run_s(text: str) -> float | None:
@@ -277,15 +301,16 @@ def _robot_run_s(text: str) -> float | None:
     return seconds(stops[-1]) - seconds(starts[-1])
 
 
-def _stop_one(proc: Any) -> None:
-    one = Children()
-    one.procs = [("robots", proc)]
-    one.stop(grace_s=20.0)
+def _stop_robots(procs: list[Any]) -> None:
+    some = Children()
+    some.procs = [(f"robots-{k + 1}", p) for k, p in enumerate(procs)]
+    some.stop(grace_s=20.0)
 
 
 # ---- report ---------------------------------------------------------------------------------------------
 COLUMNS = [
     ("robots", "robots", "{:d}"),
+    ("robot_processes", "robot procs", "{:d}"),
     ("pose_loss", "pose loss", "{:.3%}"),
     ("pose_age_p50_ms", "pose age p50 ms", "{:.1f}"),
     ("pose_age_p99_ms", "pose age p99 ms", "{:.1f}"),
@@ -298,6 +323,7 @@ COLUMNS = [
     ("robot_cpu_cores", "robots CPU (cores)", "{:.2f}"),
     ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
     ("robot_loop_overruns", "loop overruns", "{:d}"),
+    ("load_avg_1min", "load avg", "{:.1f}"),
 ]
 
 
@@ -313,10 +339,11 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         [
             "# Fleet load test",
             "",
-            f"`{config['command']}` on {config['host']}: router, edge (with tasks) and one robot process "
-            f"(`edgefleet robot --count N`, control and pose rate {config['rate_hz']:g} / "
-            f"{config['pose_rate_hz']:g} Hz) on scenario `{config['scenario']}`, {config['duration_s']:g} s "
-            "measured per fleet size after every robot is alive at the edge.",
+            f"`{config['command']}` on {config['host']}: router, edge (with tasks) and the N robots in "
+            f"{config['processes']} robot processes (`edgefleet robot --id ...`, each a share of r1..rN, "
+            f"control and pose rate {config['rate_hz']:g} / {config['pose_rate_hz']:g} Hz) on scenario "
+            f"`{config['scenario']}`, {config['duration_s']:g} s measured per fleet size after every robot is "
+            "alive at the edge.",
             "",
             head,
             rule,
@@ -329,8 +356,11 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- plan batches/s: planning ticks per second; plan time: per tick (the edge's metrics).",
             "- CPU: utime + stime from /proc/PID/stat over the measured window, in cores (1.0 = one core "
             "busy); RSS peak: VmHWM of the edge process.",
-            "- robot tick Hz: control-loop rounds per second of the robot process (its log); loop overruns: "
-            "rounds that took longer than one period.",
+            "- CPU of the robots: all robot processes together.",
+            "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); loop "
+            "overruns: rounds that took longer than one period, all processes together.",
+            "- load avg: the machine's 1-minute load average (os.getloadavg) over the measured window, "
+            "everything on the machine included: on a shared machine other work competes for the cores.",
             "",
         ]
     )
@@ -378,26 +408,35 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
     import platform
+
+    from shared.maps.scenario import load_scenario
 
     sizes: list[int] = args.robots
     rate_hz = args.rate_hz or args.pose_rate_hz
+    if args.processes is not None and args.processes < 1:
+        log.error("--processes must be at least 1, got %d", args.processes)
+        return 2
+    scenario = load_scenario(args.scenario)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in sizes:
         if not args.quiet:
             sys.stderr.write(f"fleet of {n} robots ({args.duration:g} s)\n")
         try:
-            rows.append(run_one(n, args, rate_hz))
+            rows.append(run_one(n, args, rate_hz, scenario))
         except RuntimeError as err:
             log.error("N=%d: %s", n, err)
             rows.append({"robots": n, "error": str(err)})
     config = {
         "command": "edgefleet bench fleet --robots "
         + ",".join(map(str, sizes))
-        + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}",
+        + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}"
+        + ("" if args.processes is None else f" --processes {args.processes}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
+        "processes": f"--processes {args.processes}"
+        if args.processes is not None
+        else f"min(N, {os.cpu_count()} CPUs)",
         "rate_hz": rate_hz,
         "pose_rate_hz": args.pose_rate_hz,
         "duration_s": args.duration,

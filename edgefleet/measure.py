@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import shlex
 import signal
 import time
@@ -64,7 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="agents per robot process, each process behind its own link (default 1 up to 8 robots, "
-        "else all in one process)",
+        "else the robots spread over one process per CPU)",
     )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report folder")
     p.add_argument("--seed", type=int, default=0)
@@ -90,6 +91,7 @@ class RunSettings:
     seed: int
     startup_timeout_s: float
     log_dir: Path
+    listed_ids: frozenset[str] = frozenset()  # the scenario's own robots (the others get spawned starts)
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -151,7 +153,11 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
             emulators.append((group, emu))
             argv = ["robot", *common, "--connect", link, "--seed", str(s.seed + k)]
             whole = len(group) == len(ids)
-            argv += ["--count", str(len(ids))] if whole else [a for r in group for a in ("--id", r)]
+            if whole:
+                argv += ["--count", str(len(ids))]
+            else:  # the start cells `--count` would give them: skip those of the earlier groups' extras
+                argv += [a for r in group for a in ("--id", r)]
+                argv += ["--spawn-offset", str(sum(1 for r in ids[:k] if r not in s.listed_ids))]
             if s.mode == "central":
                 argv += ["--control", "central"]
             children.start("robot-" + ("all" if whole else "-".join(group)), argv)
@@ -258,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, MapFormatError, ValueError) as err:
         log.error("cannot load scenario: %s", err)
         return 2
-    per = args.robots_per_process or (1 if args.robots <= 8 else args.robots)
+    per = args.robots_per_process or default_robots_per_process(args.robots)
     per = max(1, min(per, args.robots))
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -303,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 startup_timeout_s=args.startup_timeout_s,
                 log_dir=out / "logs" / run_name(mode, delay),
+                listed_ids=frozenset(r.robot_id for r in scenario.robots),
             )
             raws.append(measure_run(settings, scenario, progress=bar))
             write_report(out, raws, command=command, settings=settings_doc, plots=False)
@@ -328,6 +335,14 @@ def run(args: argparse.Namespace) -> int:
         log.error("runs with problems: %s (logs in %s)", ", ".join(failed), out / "logs")
         return 1
     return 0
+
+
+def default_robots_per_process(robots: int, cpus: int | None = None) -> int:
+    """1 up to 8 robots (each behind its own link); more are spread evenly over one process per CPU."""
+    if robots <= 8:
+        return 1
+    cpus = max(1, cpus if cpus is not None else os.cpu_count() or 1)
+    return -(-robots // cpus)
 
 
 def _bad_exit(entry: dict[str, Any]) -> bool:

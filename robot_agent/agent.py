@@ -35,7 +35,7 @@ from shared.codec import DecodeError, decode_for_key, encode
 from shared.geometry import Circle
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
-from shared.messages import FleetView, Pose, RobotMode, Route, Status, WheelCommand
+from shared.messages import FleetView, Message, Pose, RobotMode, Route, Status, WheelCommand
 from shared.transport import Handle, Inbox, Publisher, Received, Transport
 
 log = logging.getLogger(__name__)
@@ -47,6 +47,22 @@ _SCANS_REMEMBERED = 256  # central: scan stamps kept to time the commands that a
 _MIN_STATUS_GAP_NS = (
     100_000_000  # a stalled loop does not make the simulated robot jump further than this per tick
 )
+_POSE_CACHE_MAX = 4096  # decoded poses kept per process (cleared when full: a few seconds of a big fleet)
+_pose_cache: dict[tuple[str, bytes], Message] = {}
+
+
+def _decode_pose(key: str, payload: bytes) -> Message:
+    """`decode_for_key` of another robot's pose, memoised per process: every agent of a process receives
+    the same payload of every robot's pose, and decoding is a pure function of (key, payload), so it is
+    decoded once rather than once per agent. A payload that fails raises DecodeError and is not kept."""
+    entry = (key, payload)
+    msg = _pose_cache.get(entry)
+    if msg is None:
+        msg = decode_for_key(key, payload)
+        if len(_pose_cache) >= _POSE_CACHE_MAX:
+            _pose_cache.clear()
+        _pose_cache[entry] = msg
+    return msg
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -408,7 +424,7 @@ class RobotAgent:
             if sample.key in seen or sample.key == self._own_pose_key:
                 continue
             try:
-                msg = decode_for_key(sample.key, sample.payload)
+                msg = _decode_pose(sample.key, sample.payload)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue

@@ -58,6 +58,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=0, help="seed of the first robot's noise (the next get +1, ...)"
     )
     p.add_argument(
+        "--spawn-offset",
+        type=int,
+        default=0,
+        metavar="K",
+        help="robots the scenario does not list skip the first K free start cells, which another "
+        "process's robots take (default 0)",
+    )
+    p.add_argument(
         "--link-lease-s",
         type=float,
         default=LINK_LEASE_S,
@@ -101,6 +109,8 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--sensor-beams must be in [1, 4096], got {args.sensor_beams}"
     if args.count is not None and args.count < 1:
         return f"--count must be at least 1, got {args.count}"
+    if args.spawn_offset < 0:
+        return f"--spawn-offset must be >= 0, got {args.spawn_offset}"
     if args.ids is not None and len(set(args.ids)) != len(args.ids):
         return f"--id values must differ, got {args.ids}"
     return None
@@ -140,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
         known = {r.robot_id: r.start for r in scenario.robots}
         extra = [i for i in ids if i not in known]
         taken = [start[:2] for start in known.values()]
-        starts = dict(known) | dict(zip(extra, spawn_starts(scenario, len(extra), taken=taken), strict=True))
+        spawned = spawn_starts(scenario, args.spawn_offset + len(extra), taken=taken)[args.spawn_offset :]
+        starts = dict(known) | dict(zip(extra, spawned, strict=True))
         conn = connection_from_args(args, lease_s=args.link_lease_s)
     except (MapFormatError, ValueError) as err:
         log.error("%s", err)
