@@ -19,16 +19,14 @@ import argparse
 import collections
 import logging
 import math
-import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING
 
+from edgefleet.signals import stop_on_signals
 from shared.codec import DecodeError, decode_for_key, encode
 from shared.keys import Keys, RobotTopic, parse_key
 from shared.messages import Route, Scan, WheelCommand
@@ -293,25 +291,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_connection_flags(p, default_mode="client")
 
 
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT/SIGTERM set `stop` while inside (main thread only); the old handlers come back after."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        log.info("received %s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def run(args: argparse.Namespace) -> int:
     from shared.keys import validate_fleet
     from shared.maps import MapFormatError
@@ -343,7 +322,7 @@ def run(args: argparse.Namespace) -> int:
         host = CentralController(scenario, transport, fleet=args.fleet, max_robots=args.max_robots)
         try:
             log.info("central controller for fleet %s on %s", args.fleet, scenario.name)
-            with _stop_on_signals(stop):
+            with stop_on_signals(stop):
                 if timer is not None:
                     timer.start()
                 host.serve(stop)

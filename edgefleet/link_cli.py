@@ -10,14 +10,11 @@ import argparse
 import json
 import logging
 import os
-import signal
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
+from edgefleet.signals import stop_on_signals
 from shared.linkemu import Address, LinkEmulator, LinkProfile
 
 log = logging.getLogger(__name__)
@@ -100,25 +97,6 @@ def _write_stats(path: Path, stats: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """Set `stop` on SIGINT/SIGTERM while inside (main thread only); restore the old handlers after."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        log.info("%s received: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def serve_link(
     emu: LinkEmulator, *, stop: threading.Event, stats_file: Path | None = None
 ) -> dict[str, Any] | None:
@@ -150,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", err)
         return 2
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with stop_on_signals(stop):
         final = serve_link(
             LinkEmulator(args.listen, args.upstream, profile), stop=stop, stats_file=args.stats_file
         )

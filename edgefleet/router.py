@@ -11,13 +11,10 @@ import dataclasses
 import json
 import logging
 import os
-import signal
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType
 
+from edgefleet.signals import stop_on_signals
 from shared.transport import (
     DEFAULT_ROUTER_ENDPOINT,
     ConnectionConfig,
@@ -73,25 +70,6 @@ def _write_atomically(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """Set `stop` on SIGINT/SIGTERM while inside (main thread only); restore the old handlers after."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        log.info("%s received: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def serve_router(conn: ConnectionConfig, *, stop: threading.Event, ready_file: Path | None = None) -> int:
     """Run a router until `stop` is set; 0 on a clean stop, 1 if the config is wrong or it cannot open."""
     if conn.mode != "router":
@@ -124,7 +102,7 @@ def serve_router(conn: ConnectionConfig, *, stop: threading.Event, ready_file: P
 def run(args: argparse.Namespace) -> int:
     init_logging()
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with stop_on_signals(stop):
         return serve_router(router_connection(args), stop=stop, ready_file=args.ready_file)
 
 
