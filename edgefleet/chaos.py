@@ -559,13 +559,15 @@ def run(args: argparse.Namespace) -> int:
         **({"log_dir": args.log_dir} if args.log_dir is not None else {}),
     )
     init_logging()
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops the fleet as SIGINT does
+    # explicit for SIGINT too: a process started in the background inherits SIGINT ignored
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     # the emulators' "cannot reach upstream" while the router restarts or stops is expected here
     logging.getLogger("shared.linkemu").setLevel(logging.ERROR)
     try:
         result = run_chaos(settings)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")
     print(format_result(result))

@@ -212,7 +212,8 @@ def run(args: argparse.Namespace) -> int:
             log.error("%s", err)
             return 2
     interrupted = False
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    # explicit for SIGINT too: a process started in the background inherits SIGINT ignored
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     init_logging()
     transport = None
     summary: dict[str, Any] = {}
@@ -291,7 +292,8 @@ def run(args: argparse.Namespace) -> int:
         if transport is not None:
             transport.close()
         codes = children.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if security is not None and security.temporary:
             shutil.rmtree(security.certs, ignore_errors=True)  # no private keys left in /tmp
     summary["exit_codes"] = codes

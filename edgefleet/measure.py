@@ -282,7 +282,8 @@ def run(args: argparse.Namespace) -> int:
     }
     init_logging()
     logging.getLogger("shared.linkemu").setLevel(logging.WARNING)  # one line per emulator per run is noise
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    # explicit for SIGINT too: a process started in the background inherits SIGINT ignored
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     combos = [(m, d) for m in args.modes for d in args.delays_ms]
     raws: list[dict[str, Any]] = []
     bar = tqdm(
@@ -321,7 +322,8 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", err)
     finally:
         bar.close()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if not raws:
         return 130 if interrupted else 1
     report = write_report(out, raws, command=command, settings=settings_doc, plots=not args.no_plots)
