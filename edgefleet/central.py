@@ -28,9 +28,10 @@ from typing import TYPE_CHECKING
 
 from edgefleet.signals import stop_on_signals
 from shared.codec import DecodeError, decode_for_key, encode
-from shared.keys import Keys, RobotTopic, parse_key
+from shared.keys import Keys, RobotTopic
 from shared.messages import Route, Scan, WheelCommand
-from shared.transport import Handle, Inbox, Publisher, Received, Transport, add_connection_flags
+from shared.participant import Declarations, RejectLog
+from shared.transport import Inbox, Publisher, Received, Transport, add_connection_flags
 
 if TYPE_CHECKING:
     from robot_agent.agent import AgentConfig
@@ -99,15 +100,13 @@ class CentralController:
         self.max_robots = max_robots
         self.robots: dict[str, _Robot] = {}
         self.stats = CentralStats()
-        self._logged_causes: set[tuple[str, str]] = set()
         self._scan_inbox: Inbox[Received] = Inbox(scan_inbox_len)
         self._route_inbox: Inbox[Received] = Inbox(1024)
-        self._handles: list[Handle] = [
-            transport.subscribe(self.keys.all_robots(RobotTopic.ROUTE), self._route_inbox),
-            transport.subscribe(self.keys.all_robots(RobotTopic.SCAN), self._scan_inbox),
-        ]
-        self._publishers: list[Publisher] = []
-        self._closed = False
+        self._rejects = RejectLog(log)
+        self.stats.bad_payloads = self._rejects.counts
+        self._declared = Declarations()
+        self._declared.keep(transport.subscribe(self.keys.all_robots(RobotTopic.ROUTE), self._route_inbox))
+        self._declared.keep(transport.subscribe(self.keys.all_robots(RobotTopic.SCAN), self._scan_inbox))
 
     # --- the loop ---------------------------------------------------------------------------------------
 
@@ -129,7 +128,7 @@ class CentralController:
         return self._process(now_ns, [])
 
     def _process(self, now_ns: int, first: list[Received]) -> int:
-        if self._closed:
+        if self._declared.closed:
             return 0
         # routes first, as on board: a scan is decided on the newest route the host has
         for sample in self._route_inbox.drain():
@@ -236,19 +235,10 @@ class CentralController:
 
     def _publisher(self, key: str) -> Publisher:
         # commands and sightings are periodic: a lost one is replaced within a tick; never block the loop
-        pub = self.transport.publisher(key, droppable=True)
-        self._publishers.append(pub)
-        return pub
+        return self._declared.keep_publisher(self.transport.publisher(key, droppable=True))
 
     def _bad(self, key: str, err: DecodeError) -> None:
-        self.stats.bad_payloads[err.reason] += 1
-        try:
-            topic = str(parse_key(key).topic)
-        except ValueError:
-            topic = "?"
-        if (topic, err.reason) not in self._logged_causes:  # once per cause
-            self._logged_causes.add((topic, err.reason))
-            log.warning("dropped a bad payload on %s (%s): %s", key, err.reason, err)
+        self._rejects.add(key, err)
 
     def log_stats(self) -> None:
         s = self.stats
@@ -263,15 +253,7 @@ class CentralController:
 
     def close(self) -> None:
         """Undeclare the subscribers and publishers (the transport stays open)."""
-        if self._closed:
-            return
-        self._closed = True
-        for handle in reversed(self._handles):
-            handle.close()
-        for pub in self._publishers:
-            pub.close()
-        self._handles.clear()
-        self._publishers.clear()
+        self._declared.close()
 
 
 # --- the command -----------------------------------------------------------------------------------------

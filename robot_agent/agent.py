@@ -36,7 +36,8 @@ from shared.geometry import Circle
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
 from shared.messages import FleetView, Message, Pose, RobotMode, Route, Status, WheelCommand
-from shared.transport import Handle, Inbox, Publisher, Received, Transport
+from shared.participant import Declarations, RejectLog
+from shared.transport import Inbox, Publisher, Received, Transport
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +189,8 @@ class RobotAgent:
         self._scan_seq = 0
         self._scan_sent: collections.OrderedDict[int, int] = collections.OrderedDict()  # seq -> stamp
         self._commands_lapsed = False
-        self.bad_payloads: collections.Counter[str] = collections.Counter()
+        self._rejects = RejectLog(log, prefix=robot_id)
+        self.bad_payloads = self._rejects.counts  # by reason
         self.distance_m = 0.0
         self.collisions_obstacle = 0
         self.max_lateral_dev_m = 0.0
@@ -198,7 +200,6 @@ class RobotAgent:
         self._last_tick_ns: int | None = None
         self._pose_seq = 0
         self._status_seq = 0
-        self._logged_causes: set[tuple[str, str]] = set()
         self._pose_every = _Every(cfg.pose_rate_hz)
         self._status_every = _Every(cfg.status_rate_hz)
         self._last_status_mode: RobotMode | None = None
@@ -212,9 +213,7 @@ class RobotAgent:
         self._pose_inbox: Inbox[Received] = Inbox(cfg.pose_inbox_len)
         self._cmd_inbox: Inbox[Received] = Inbox(cfg.cmd_inbox_len)
         self._own_pose_key = self.keys.pose(robot_id)
-        self._handles: list[Handle] = []
-        self._publishers: list[Publisher] = []
-        self._closed = False
+        self._declared = Declarations()
         # Every publisher drops under congestion: a robot's control loop never waits on the network, and
         # pose and status are periodic (a lost one is replaced within a period). Sightings are evidence
         # that is not repeated: their publisher keeps the last `sightings_history` on board, and the
@@ -227,20 +226,20 @@ class RobotAgent:
             self._sightings_pub = transport.reliable_publisher(
                 self.keys.sightings(robot_id), history=cfg.sightings_history
             )
-            self._publishers.append(self._sightings_pub)
+            self._declared.keep_publisher(self._sightings_pub)
         self._scan_pub = self._publisher(transport, self.keys.scan(robot_id)) if self.central else None
-        self._handles.append(transport.subscribe(self.keys.route(robot_id), self._route_inbox))
+        self._declared.keep(transport.subscribe(self.keys.route(robot_id), self._route_inbox))
         others_key = (
             self.keys.fleet_view() if cfg.others_from == "edge" else self.keys.all_robots(RobotTopic.POSE)
         )
-        self._handles.append(transport.subscribe(others_key, self._pose_inbox))
+        self._declared.keep(transport.subscribe(others_key, self._pose_inbox))
         if self.central:
-            self._handles.append(transport.subscribe(self.keys.cmd(robot_id), self._cmd_inbox))
-        self._handles.append(transport.declare_token(self.keys.alive_robot(robot_id)))
+            self._declared.keep(transport.subscribe(self.keys.cmd(robot_id), self._cmd_inbox))
+        self._declared.keep(transport.declare_token(self.keys.alive_robot(robot_id)))
 
     def _publisher(self, transport: Transport, key: str) -> Publisher:
         pub = transport.publisher(key, droppable=True)
-        self._publishers.append(pub)
+        self._declared.keep_publisher(pub)
         return pub
 
     @property
@@ -266,7 +265,7 @@ class RobotAgent:
 
     def tick(self, now_ns: int) -> None:
         """One control step at `now_ns` (wall-clock ns, the stamp of what it publishes); never blocks."""
-        if self._closed:
+        if self._declared.closed:
             return
         if self.brain is None:
             self._tick_central(now_ns)
@@ -388,11 +387,7 @@ class RobotAgent:
     # --- inputs -----------------------------------------------------------------------------------------
 
     def _bad(self, key: str, err: DecodeError) -> None:
-        self.bad_payloads[err.reason] += 1
-        topic = key.rsplit("/", 1)[-1]
-        if (topic, err.reason) not in self._logged_causes:  # once per cause
-            self._logged_causes.add((topic, err.reason))
-            log.warning("%s: dropped a bad payload on %s (%s): %s", self.robot_id, key, err.reason, err)
+        self._rejects.add(key, err)
 
     def _take_routes(self, now_ns: int) -> None:
         for sample in self._route_inbox.drain():
@@ -542,15 +537,7 @@ class RobotAgent:
 
     def close(self) -> None:
         """Undeclare the token, the subscribers and the publishers (the transport stays open)."""
-        if self._closed:
-            return
-        self._closed = True
-        for handle in reversed(self._handles):
-            handle.close()
-        for pub in self._publishers:
-            pub.close()
-        self._handles.clear()
-        self._publishers.clear()
+        self._declared.close()
 
 
 __all__ = ["AgentConfig", "RobotAgent", "build_brain"]
