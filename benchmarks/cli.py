@@ -93,6 +93,19 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="robot processes, each with N/K of the robots (default: one per CPU, at most N)",
     )
+    p.add_argument(
+        "--others-from",
+        choices=["edge", "poses"],
+        default="edge",
+        help="where each robot takes the other robots' positions from: the edge's fleet view, one message "
+        "per period (default), or every robot's pose key (N² pose deliveries)",
+    )
+    p.add_argument(
+        "--sensor-beams",
+        type=_positive_int,
+        default=180,
+        help="each robot's range-sensor beams (default 180)",
+    )
     p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

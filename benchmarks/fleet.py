@@ -182,6 +182,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         watch = PoseWatch(transport, keys)
         common = ["--scenario", str(args.scenario), "--connect", endpoint]
         common += ["--pose-rate-hz", str(args.pose_rate_hz), "--rate-hz", str(rate_hz)]
+        common += ["--others-from", args.others_from, "--sensor-beams", str(args.sensor_beams)]
         groups = robot_groups(scenario, n, args.processes or os.cpu_count() or 1)
         robots = [
             children.start(f"robots-{k + 1}", ["robot", *group, *common]) for k, group in enumerate(groups)
@@ -432,6 +433,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "edgefleet bench fleet --robots "
         + ",".join(map(str, sizes))
         + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}"
+        + f" --others-from {args.others_from} --sensor-beams {args.sensor_beams}"
         + ("" if args.processes is None else f" --processes {args.processes}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
         "processes": f"--processes {args.processes}"
@@ -439,6 +441,8 @@ def run(args: argparse.Namespace) -> int:
         else f"min(N, {os.cpu_count()} CPUs)",
         "rate_hz": rate_hz,
         "pose_rate_hz": args.pose_rate_hz,
+        "others_from": args.others_from,
+        "sensor_beams": args.sensor_beams,
         "duration_s": args.duration,
         "scenario": Path(args.scenario).name,
     }

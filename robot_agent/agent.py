@@ -52,10 +52,11 @@ _POSE_CACHE_MAX = 4096  # decoded poses kept per process (cleared when full: a f
 _pose_cache: dict[tuple[str, bytes], Message] = {}
 
 
-def _decode_pose(key: str, payload: bytes) -> Message:
-    """`decode_for_key` of another robot's pose, memoised per process: every agent of a process receives
-    the same payload of every robot's pose, and decoding is a pure function of (key, payload), so it is
-    decoded once rather than once per agent. A payload that fails raises DecodeError and is not kept."""
+def _decode_shared(key: str, payload: bytes) -> Message:
+    """`decode_for_key` of another robot's pose or of the edge's FleetView, memoised per process: every
+    agent of a process receives the same payloads, and decoding is a pure function of (key, payload), so
+    each is decoded once rather than once per agent. A payload that fails raises DecodeError and is not
+    kept."""
     entry = (key, payload)
     msg = _pose_cache.get(entry)
     if msg is None:
@@ -64,6 +65,22 @@ def _decode_pose(key: str, payload: bytes) -> Message:
             _pose_cache.clear()
         _pose_cache[entry] = msg
     return msg
+
+
+_VIEW_CACHE_MAX = 64  # FleetViews whose entries are kept as poses (a few seconds' worth)
+_view_cache: dict[bytes, list[tuple[str, Pose, float]]] = {}
+
+
+def _view_entries(msg: FleetView, payload: bytes) -> list[tuple[str, Pose, float]]:
+    """(robot_id, pose, radius_m) of every robot of the FleetView decoded from `payload`, made once per
+    process (as `_decode_shared`)."""
+    entries = _view_cache.get(payload)
+    if entries is None:
+        entries = [(rid, Pose(rid, 0, msg.stamp_ns, x, y, h), r) for rid, x, y, h, r in msg.robots]
+        if len(_view_cache) >= _VIEW_CACHE_MAX:
+            _view_cache.clear()
+        _view_cache[payload] = entries
+    return entries
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -279,7 +296,7 @@ class RobotAgent:
 
         self._take_routes(now_ns)
         self._take_poses(now_ns)
-        others = self.other_robots(now_ns)
+        others = self._within_reach(self.other_robots(now_ns))
         self.world.set_dynamic([Circle(x, y, r) for x, y, r in others])
 
         pose = self.robot.pose
@@ -327,7 +344,7 @@ class RobotAgent:
                 self._drive(v_mps, w_radps, dt_s)
         self._take_routes(now_ns)
         self._take_poses(now_ns)
-        self.world.set_dynamic([Circle(x, y, r) for x, y, r in self.other_robots(now_ns)])
+        self.world.set_dynamic([Circle(x, y, r) for x, y, r in self._within_reach(self.other_robots(now_ns))])
 
         pose = self.robot.pose
         _, ranges = self.sensor.scan(self.world, *pose)
@@ -419,7 +436,7 @@ class RobotAgent:
             if sample.key in seen or sample.key == self._own_pose_key:
                 continue
             try:
-                msg = _decode_pose(sample.key, sample.payload)
+                msg = _decode_shared(sample.key, sample.payload)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
@@ -432,16 +449,16 @@ class RobotAgent:
         it stays until `pose_max_age_s` passes without news of it, as with poses."""
         for sample in reversed(samples):
             try:
-                msg = decode_for_key(sample.key, sample.payload)
+                msg = _decode_shared(sample.key, sample.payload)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
             assert isinstance(msg, FleetView)
-            for robot_id, x_m, y_m, heading_rad, radius_m in msg.robots:
+            for robot_id, pose, radius_m in _view_entries(msg, sample.payload):
                 if robot_id == self.robot_id:
                     continue
                 self._radius_by_id[robot_id] = radius_m
-                self.others[robot_id] = (Pose(robot_id, 0, msg.stamp_ns, x_m, y_m, heading_rad), now_ns)
+                self.others[robot_id] = (pose, now_ns)
             return
 
     def _take_commands(self, start_ns: int, now_ns: int) -> None:
@@ -470,6 +487,14 @@ class RobotAgent:
             (p.x_m, p.y_m, self._radius_by_id.get(robot_id, DEFAULT_ROBOT_RADIUS_M))
             for robot_id, (p, _) in self.others.items()
         ]
+
+    def _within_reach(self, robots: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+        """The robots (x_m, y_m, radius_m) that the range sensor can see or that can explain one of its
+        hits: within its range plus their radius plus the evidence filter's robot margin. The others
+        change neither the scan nor the sightings, so they are left out of both."""
+        x0, y0 = self.robot.x, self.robot.y
+        reach_m = self.config.sensor_range_m + self.config.evidence.robot_margin_m
+        return [(x, y, r) for x, y, r in robots if (x - x0) ** 2 + (y - y0) ** 2 <= (reach_m + r) ** 2]
 
     # --- outputs ----------------------------------------------------------------------------------------
 

@@ -278,6 +278,9 @@ def free_heading_rad(percept: Percept, cfg: BehaviourConfig, *, side: int = 0) -
     if candidates.size == 0:
         return None
     length_m = min(percept.goal_distance_m, cfg.lookahead_m)
+    # a point farther than the corridor's far corners lies in no candidate's corridor
+    near = d <= math.hypot(length_m, cfg.corridor_half_width_m)
+    d, phi = d[near], phi[near]
     blocked = _in_corridor(d[None, :], phi[None, :], candidates[:, None], cfg.corridor_half_width_m, length_m)
     free = ~blocked.any(axis=1)
     if not free.any():

@@ -2,8 +2,9 @@
 
 A hit is new evidence when neither the static map nor a known robot explains it (the edge already has
 the map, and robots are tracked from their poses) and its small cell was not reported in the last
-`hit_refresh_s` (a re-report confirms it against the edge's decay). Messages go out at most
-`max_rate_hz`. Free-space
+`hit_refresh_s` (a re-report confirms it against the edge's decay). Scans are examined, and messages
+go out, at most `max_rate_hz` (the scans in between add little: the sensor sees the same surfaces from
+nearly the same place, and skipping them keeps a big fleet's control loops cheap). Free-space
 evidence (what lets the edge clear an obstacle that was removed) goes out when the robot has moved or
 turned enough since the last free-space report, or at a low keep-alive rate. Both are subsampled to
 keep payloads small.
@@ -52,7 +53,7 @@ class EvidenceFilter:
         self._blocked = grid.blocked()
         self.config = config or EvidenceConfig()
         self.seq = 0
-        self._last_sent_ns: int | None = None
+        self._last_examined_ns: int | None = None
         self._last_free: tuple[int, float, float, float] | None = None  # (stamp_ns, x, y, theta)
         self._reported: dict[tuple[int, int], int] = {}  # hit cell -> when it was last reported (ns)
         ring = [(math.cos(a), math.sin(a)) for a in np.arange(8) * (math.pi / 4)]
@@ -60,17 +61,22 @@ class EvidenceFilter:
 
     def explained_by_map(self, points: FloatArray, directions: FloatArray) -> npt.NDArray[np.bool_]:
         """(P,) whether each hit point (P, 2) lies on a map obstacle: probed a little beyond the surface
-        along its beam's unit direction (P, 2), it falls in a blocked cell or outside the map."""
-        out = np.zeros(len(points), dtype=bool)
-        probes = [points + probe_m * directions for probe_m in self.config.map_probe_m]
-        probes += [points + offset for offset in self._ring]
-        for probe in probes:
-            cells = self.grid.world_to_cell(probe)
-            inside = self.grid.in_bounds(cells)
-            blocked = np.ones(len(points), dtype=bool)  # outside the map is solid
-            blocked[inside] = self._blocked[cells[inside, 1], cells[inside, 0]]
-            out |= blocked
-        return out
+        along its beam's unit direction (P, 2), or a little around it (`map_ring_m`), it falls in a
+        blocked cell or outside the map. All probes of all points are looked up in one pass."""
+        if not len(points):
+            return np.zeros(0, dtype=bool)
+        along = np.asarray(self.config.map_probe_m, dtype=np.float64)
+        probes = np.concatenate(
+            [
+                points[None, :, :] + along[:, None, None] * directions[None, :, :],
+                points[None, :, :] + self._ring[:, None, :],
+            ]
+        )  # (probes, P, 2)
+        cells = self.grid.world_to_cell(probes.reshape(-1, 2))
+        inside = self.grid.in_bounds(cells)
+        blocked = np.ones(len(cells), dtype=bool)  # outside the map is solid
+        blocked[inside] = self._blocked[cells[inside, 1], cells[inside, 0]]
+        return np.asarray(blocked.reshape(len(probes), len(points)).any(axis=0), dtype=np.bool_)
 
     def update(
         self,
@@ -84,15 +90,18 @@ class EvidenceFilter:
     ) -> Sightings | None:
         """The sightings to send for this scan, or None. robots: (x_m, y_m, radius_m) of known others."""
         cfg = self.config
-        if self._last_sent_ns is not None and now_ns - self._last_sent_ns < 1e9 / cfg.max_rate_hz:
+        last = self._last_examined_ns
+        if last is not None and now_ns - last < 1e9 / cfg.max_rate_hz:
             return None
+        self._last_examined_ns = now_ns
         x, y, theta = pose
         angles = angles_rel_rad + theta
         dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
         hit = np.isfinite(ranges_m) & (ranges_m < max_range_m)
         r_end = np.where(hit, ranges_m, max_range_m)
         ends = np.array([x, y]) + r_end[:, None] * dirs
-        on_map = hit & self.explained_by_map(ends, dirs)
+        on_map = np.zeros(len(hit), dtype=bool)
+        on_map[hit] = self.explained_by_map(ends[hit], dirs[hit])
         on_robot = hit & _near_robots(ends, robots, cfg.robot_margin_m)
         new_hits = self._unreported(now_ns, ends, np.flatnonzero(hit & ~on_map & ~on_robot))
         if len(new_hits) > cfg.max_hits:
@@ -111,7 +120,6 @@ class EvidenceFilter:
             )
             free_ends = _rounded(free_pts)
             self._last_free = (now_ns, x, y, theta)
-        self._last_sent_ns = now_ns
         self.seq += 1
         return Sightings(
             robot_id=self.robot_id,

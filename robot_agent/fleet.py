@@ -81,6 +81,7 @@ def run_loop(
     overruns = 0
     next_overrun_log = start
     ticks = 0
+    tick_cpu_s = 0.0  # this thread's CPU time in the agents' ticks
     while not stop.is_set():
         now = time.monotonic()
         if now >= deadline:
@@ -89,9 +90,11 @@ def run_loop(
             for agent in agents:
                 _log_agent(agent)
             next_log = now + log_every_s
-        now_ns = time.time_ns()
+        cpu0 = time.thread_time()
         for agent in agents:
-            agent.tick(now_ns)
+            # each robot's tick is stamped when it runs: what it measures and publishes is of that moment
+            agent.tick(time.time_ns())
+        tick_cpu_s += time.thread_time() - cpu0
         ticks += 1
         next_tick += period_s
         after = time.monotonic()
@@ -109,6 +112,13 @@ def run_loop(
                 next_overrun_log = after + 10.0
             next_tick = after
         stop.wait(max(0.0, min(next_tick, deadline) - time.monotonic()))
+    if ticks and agents:
+        log.info(
+            "control loop: %d rounds, %.3f ms CPU per robot tick, %d overruns",
+            ticks,
+            1e3 * tick_cpu_s / (ticks * len(agents)),
+            overruns,
+        )
     return ticks
 
 

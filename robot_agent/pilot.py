@@ -221,7 +221,7 @@ class Pilot:
         samples_s = np.arange(s_m, s_end + 1e-9, cfg.sample_step_m)
         if not len(samples_s):
             return None
-        pts = np.array([self.path.point_at(float(s)) for s in samples_s])
+        pts = self.path.points_at(samples_s)
         d2 = np.sum((pts[:, None, :] - hits[None, :, :]) ** 2, axis=2)
         near = np.flatnonzero(d2.min(axis=1) < cfg.path_clearance_m**2)
         return float(samples_s[near[-1]]) if len(near) else None

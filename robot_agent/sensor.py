@@ -32,6 +32,7 @@ class RangeSensor:
     noise_m: float = 0.01
     seed: int | None = None
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
+    _angles: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.beams < 1:
@@ -43,16 +44,20 @@ class RangeSensor:
         if not (math.isfinite(self.noise_m) and self.noise_m >= 0.0):
             raise ValueError(f"noise_m must be finite and >= 0, got {self.noise_m}")
         object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
+        if self.fov_rad >= 2.0 * math.pi - 1e-12:
+            angles = np.linspace(-math.pi, math.pi, self.beams, endpoint=False)
+        elif self.beams == 1:
+            angles = np.zeros(1)
+        else:
+            angles = np.linspace(-0.5 * self.fov_rad, 0.5 * self.fov_rad, self.beams)
+        angles.flags.writeable = False
+        object.__setattr__(self, "_angles", angles)
 
     @property
     def angles_rel_rad(self) -> FloatArray:
-        """(K,) beam angles relative to the heading, in [-fov/2, fov/2] ([-π, π) for a full circle)."""
-        if self.fov_rad >= 2.0 * math.pi - 1e-12:
-            return np.linspace(-math.pi, math.pi, self.beams, endpoint=False)
-        if self.beams == 1:
-            return np.zeros(1)
-        half = 0.5 * self.fov_rad
-        return np.linspace(-half, half, self.beams)
+        """(K,) beam angles relative to the heading, in [-fov/2, fov/2] ([-π, π) for a full circle);
+        read-only, computed once."""
+        return self._angles
 
     def scan(
         self, world: SimWorld, x_m: float, y_m: float, theta_rad: float

@@ -83,6 +83,8 @@ class SimWorld:
 
     def set_dynamic(self, circles: Sequence[Circle]) -> None:
         """Replace the moving obstacles (other robots' footprints; leave out the robot that asks)."""
+        if not circles and getattr(self, "_dynamic", None) == ():
+            return  # none before, none now: nothing to rebuild (a lone robot's every tick)
         self._dynamic: tuple[Circle, ...] = tuple(circles)
         self._dynamic_set = ObstacleSet(self._dynamic)
         self._dynamic_bounds = _bounds_array(self._dynamic)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import logging
 import threading
@@ -470,8 +471,10 @@ def init_logging() -> None:
         log.debug("zenoh logging: %s", err)
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def key_matches(key_expr: str, key: str) -> bool:
-    """Whether concrete `key` matches `key_expr` (Zenoh's `*` = one chunk, `**` = any number of chunks)."""
+    """Whether concrete `key` matches `key_expr` (Zenoh's `*` = one chunk, `**` = any number of chunks).
+    Memoised: the in-memory bus asks the same (subscription, key) pairs on every delivery."""
     return _match(key_expr.split("/"), key.split("/"))
 
 

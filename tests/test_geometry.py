@@ -392,3 +392,42 @@ def test_diagonal_pinch_corners() -> None:
     assert sorted(map(tuple, diagonal_pinch_corners(b).tolist())) == [(1, 1), (1, 2)]
     b[0, 1] = True  # now (1, 1) has three blocked neighbours: no pinch
     assert sorted(map(tuple, diagonal_pinch_corners(b).tolist())) == [(1, 2)]
+
+
+def test_ray_cast_dense_and_slab_paths_agree_with_the_pairwise_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The dense computation over the obstacles near the origin (slabs for axis-aligned boxes, Cyrus-Beck
+    for other polygons, circles in closed form) gives the distances the per-ray pairing gives, also for
+    origins on a box's edge line and rays along the axes."""
+    import shared.geometry.shapes as shapes
+
+    rng = np.random.default_rng(1)
+    compared = 0
+    for trial in range(150):
+        obstacles: list[Circle | ConvexPolygon] = []
+        for _ in range(int(rng.integers(1, 30))):
+            kind = int(rng.integers(0, 3))
+            x, y = rng.uniform(-10, 10, 2)
+            if kind == 0:
+                w, h = rng.uniform(0.1, 4, 2)
+                obstacles.append(ConvexPolygon.rectangle(x, y, x + w, y + h))
+            elif kind == 1:
+                obstacles.append(Circle(x, y, float(rng.uniform(0.1, 2))))
+            else:
+                turn = np.sort(rng.uniform(0.0, 2.0 * math.pi, 6))  # points on a circle: convex
+                ring = np.stack([np.cos(turn), np.sin(turn)], axis=1) * rng.uniform(0.3, 2.0)
+                obstacles.append(ConvexPolygon(ring + np.array([x, y])))
+        oset = ObstacleSet(obstacles)
+        origin = rng.uniform(-8, 8, 2)
+        if trial % 5 == 0:  # on the line of a box's left edge
+            origin = np.array([obstacles[0].bounds()[0], rng.uniform(-8, 8)])
+        axes = [0.0, math.pi / 2, math.pi, -math.pi / 2]
+        angles = np.concatenate([rng.uniform(-math.pi, math.pi, 100), axes])
+        dense = oset.ray_cast(origin, angles, 5.0)
+        with monkeypatch.context() as m:
+            m.setattr(shapes, "_DENSE_RAYS_MAX", 0)
+            pairwise = oset.ray_cast(origin, angles, 5.0)
+        assert np.array_equal(np.isfinite(dense), np.isfinite(pairwise))
+        hit = np.isfinite(dense)
+        np.testing.assert_allclose(dense[hit], pairwise[hit], atol=1e-12)
+        compared += int(hit.sum())
+    assert compared > 1000  # the rays did hit things

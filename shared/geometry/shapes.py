@@ -27,6 +27,7 @@ DEFAULT_CORNER_STEP_RAD = math.pi / 8
 """Default largest angle one corner segment of `ConvexPolygon.inflated` spans."""
 
 _PAIR_CHUNK = 1 << 16  # segment-polygon pairs per batch: bounds the (pairs, E_max) temporaries
+_DENSE_RAYS_MAX = 1 << 17  # rays × obstacle edges computed densely in one ray cast (bounds temporaries)
 _PAD_ROW = (0.0, 0.0, -1.0)  # 0·x + 0·y - 1 < 0 everywhere: a half-plane that constrains nothing
 
 
@@ -419,6 +420,8 @@ class ObstacleSet:
             hp[k, : len(p.vertices)] = p.halfplanes()
         self._poly_hp = hp
         self._poly_bounds = np.array([p.bounds() for p in polys], dtype=np.float64).reshape(-1, 4)
+        # axis-aligned rectangles (a grid map's merged cells, the border): rays meet them by slabs
+        self._poly_is_box = np.array([_is_box(p) for p in polys], dtype=bool)
         self._circles = np.array(
             [(c.center_x_m, c.center_y_m, c.radius_m) for c in circles], dtype=np.float64
         ).reshape(-1, 3)
@@ -494,22 +497,91 @@ class ObstacleSet:
     ) -> FloatArray:
         """(K,) metres along each ray (angles (K,) rad from `origin` (2,)) to the nearest obstacle point
         (boundaries, and points within `tol_m` of them, count); inf when nothing lies within
-        `max_range_m`; 0 from inside an obstacle."""
+        `max_range_m`; 0 from inside an obstacle.
+
+        Only obstacles whose bounding box lies within reach of the origin are tested. When few are, every
+        ray is tested against every one of them in one dense computation (a range sensor's case: a few
+        hundred beams, a handful of obstacles around the robot); otherwise each ray is paired with the
+        obstacles whose boxes overlap its own."""
         _check_range(max_range_m)
         o = _as_point(origin, "origin")
         d = _directions(angles_rad)
         out = np.full(len(d), np.inf)
+        reach_m = max_range_m + 2.0 * tol_m
+        polys = np.flatnonzero(_box_distance_le(self._poly_bounds, o, reach_m))
+        circles = np.flatnonzero(_box_distance_le(self._circle_bounds, o, reach_m))
+        if len(polys) and len(d) * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
+            boxes = polys[self._poly_is_box[polys]]
+            if len(boxes):
+                out = np.minimum(out, _slab_ray(o, d, self._poly_bounds[boxes], tol_m, max_range_m))
+                polys = polys[~self._poly_is_box[polys]]
+        if len(polys) and len(d) * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
+            hp = self._poly_hp[polys]  # (P, E, 3)
+            f0 = hp[..., :2] @ o + (hp[..., 2] - tol_m)  # (P, E): at the origin
+            g = np.einsum("kj,pej->kpe", d, hp[..., :2])  # (K, P, E): along each ray
+            out = np.minimum(out, _clip_closed_entry(f0[None], g, max_range_m).min(axis=1))
+            polys = polys[:0]
+        if len(circles) and len(d) * len(circles) <= _DENSE_RAYS_MAX:
+            c = self._circles[circles]
+            rel = o - c[:, :2]  # (C, 2)
+            b = d @ rel.T  # (K, C)
+            cc = np.einsum("ij,ij->i", rel, rel) - (c[:, 2] + tol_m) ** 2  # (C,)
+            disc = b * b - cc
+            t = -b - np.sqrt(np.maximum(disc, 0.0))
+            hit = (disc >= 0) & (t >= 0) & (t <= max_range_m)
+            dist = np.where(cc <= 0, 0.0, np.where(hit, t, np.inf))
+            out = np.minimum(out, dist.min(axis=1))
+            circles = circles[:0]
+        if not len(polys) and not len(circles):
+            return out
         end = o + max_range_m * d
         lo, hi = np.minimum(o, end) - tol_m, np.maximum(o, end) + tol_m
-        for qi, oi in self._candidate_pairs(lo, hi, self._poly_bounds, strict=False):
-            hp = self._poly_hp[oi]
+        for qi, oi in self._candidate_pairs(lo, hi, self._poly_bounds[polys], strict=False):
+            hp = self._poly_hp[polys[oi]]
             f0 = hp[..., :2] @ o + (hp[..., 2] - tol_m)
             g = np.einsum("pj,pej->pe", d[qi], hp[..., :2])
             np.minimum.at(out, qi, _clip_closed_entry(f0, g, max_range_m))
-        for qi, oi in self._candidate_pairs(lo, hi, self._circle_bounds, strict=False):
-            c = self._circles[oi]
+        for qi, oi in self._candidate_pairs(lo, hi, self._circle_bounds[circles], strict=False):
+            c = self._circles[circles[oi]]
             np.minimum.at(out, qi, _circle_ray(o - c[:, :2], d[qi], c[:, 2] + tol_m, max_range_m))
         return out
+
+
+def _is_box(polygon: ConvexPolygon) -> bool:
+    """Whether the polygon is an axis-aligned rectangle (its 4 vertices are its bounding box's corners)."""
+    v = polygon.vertices
+    if len(v) != 4:
+        return False
+    x0, y0, x1, y1 = polygon.bounds()
+    return bool(np.all((v[:, 0] == x0) | (v[:, 0] == x1)) and np.all((v[:, 1] == y0) | (v[:, 1] == y1)))
+
+
+def _slab_ray(o: FloatArray, d: FloatArray, bounds: FloatArray, tol_m: float, max_t: float) -> FloatArray:
+    """(K,) distance along each unit direction d (K, 2) from `o` (2,) to the nearest of the closed boxes
+    `bounds` (B, 4), each grown by `tol_m`; 0 from inside one, inf when none lies within `max_t`."""
+    lo = bounds[:, :2] - tol_m  # (B, 2)
+    hi = bounds[:, 2:] + tol_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d  # (K, 2), ±inf along an axis the ray does not move on
+        t1 = (lo - o)[None] * inv[:, None, :]  # (K, B, 2)
+        t2 = (hi - o)[None] * inv[:, None, :]
+    t_in, t_out = np.minimum(t1, t2), np.maximum(t1, t2)
+    flat = d == 0.0
+    if flat.any():  # parallel to an axis: the slab is everything when o lies in it, else nothing
+        within = ((o >= lo) & (o <= hi))[None]  # (1, B, 2)
+        t_in = np.where(flat[:, None, :], np.where(within, -np.inf, np.inf), t_in)
+        t_out = np.where(flat[:, None, :], np.where(within, np.inf, -np.inf), t_out)
+    enter = np.maximum(t_in.max(axis=2), 0.0)  # (K, B)
+    leave = np.minimum(t_out.min(axis=2), max_t)
+    return np.asarray(np.where(enter <= leave, enter, np.inf).min(axis=1), dtype=np.float64)
+
+
+def _box_distance_le(bounds: FloatArray, point: FloatArray, limit_m: float) -> BoolArray:
+    """(O,) whether each box (O, 4) [xmin, ymin, xmax, ymax] lies within `limit_m` of the point."""
+    x, y = float(point[0]), float(point[1])
+    dx = np.maximum(np.maximum(bounds[:, 0] - x, x - bounds[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(bounds[:, 1] - y, y - bounds[:, 3]), 0.0)
+    return np.asarray(dx * dx + dy * dy <= limit_m * limit_m, dtype=np.bool_)
 
 
 def segments_hit_any(
