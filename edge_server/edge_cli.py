@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from edge_server.server import EdgeConfig, EdgeServer
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
-    from shared.transport import connection_from_args, init_logging, open_transport
+    from shared.transport import connection_from_args, init_logging, open_transport, prompt_callbacks
 
     try:
         scenario = load_scenario(args.scenario)
@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         standby=args.standby,
     )
     init_logging()
+    prompt_callbacks()
     if args.planner_threads > 0:
         import torch
 

@@ -231,8 +231,10 @@ class Replanner:
     def send(
         self, plan: RobotPlan, waypoints: np.ndarray, now: int, cause_ns: int, *, sighting: bool = False
     ) -> None:
-        """Publish `waypoints` as `plan`'s next route (the edge's term, the map version, the lease)."""
+        """Publish `waypoints` as `plan`'s next route (the edge's term, the map version, the lease),
+        stamped when it is sent (later than `now`, the loop pass's start, by the work done since)."""
         edge = self.edge
+        now = max(now, edge.clock_ns())
         msg = plan.route_message(
             waypoints,
             now_ns=now,

@@ -277,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
     from shared.keys import validate_fleet
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
-    from shared.transport import connection_from_args, init_logging, open_transport
+    from shared.transport import connection_from_args, init_logging, open_transport, prompt_callbacks
 
     if not (math.isfinite(args.duration_s) and args.duration_s >= 0):
         log.error("--duration-s must be >= 0, got %s", args.duration_s)
@@ -293,6 +293,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", err)
         return 2
     init_logging()
+    prompt_callbacks()
     try:
         transport = open_transport(conn)
     except Exception as err:  # zenoh raises its own ZError (no route to the router, bad config)

@@ -137,7 +137,13 @@ def run(args: argparse.Namespace) -> int:
     from shared.keys import Keys, validate_fleet, validate_robot_id
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
-    from shared.transport import ZenohTransport, connection_from_args, init_logging, open_transport
+    from shared.transport import (
+        ZenohTransport,
+        connection_from_args,
+        init_logging,
+        open_transport,
+        prompt_callbacks,
+    )
 
     problem = _check(args)
     if problem:
@@ -171,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
         log.info("central control: pose and scan every tick, wheel commands from `edgefleet central`")
 
     init_logging()
+    prompt_callbacks()
     stop = threading.Event()
     previous = _install_signal_handlers(stop)
     transports: list[ZenohTransport] = []

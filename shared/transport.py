@@ -24,6 +24,7 @@ import collections
 import functools
 import json
 import logging
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -463,6 +464,20 @@ def open_transport(conn: ConnectionConfig) -> ZenohTransport:
     return ZenohTransport(zenoh.open(conn.to_zenoh()))
 
 
+GIL_SWITCH_INTERVAL_S = 0.001
+
+
+def prompt_callbacks(interval_s: float = GIL_SWITCH_INTERVAL_S) -> None:
+    """Shorten CPython's GIL switch interval (default 5 ms) for a process that receives over Zenoh.
+
+    Zenoh hands every sample to a callback on one of its own threads, which needs the GIL. While the main
+    thread computes (a robot process's control round, the edge's planner), a waiting callback gets the GIL
+    only when the holder is asked to drop it, after the switch interval; and a loop that releases the GIL
+    (a put, a wait) queues behind the computing thread again each time. At 1 ms, receipts are stamped and
+    loop passes finish within about a millisecond of their turn instead of five."""
+    sys.setswitchinterval(interval_s)
+
+
 def init_logging() -> None:
     """Route Zenoh's own Rust logs to warnings only (its default is silent unless RUST_LOG is set)."""
     try:
@@ -508,5 +523,6 @@ __all__ = [
     "init_logging",
     "key_matches",
     "open_transport",
+    "prompt_callbacks",
     "security_json5",
 ]
