@@ -51,15 +51,26 @@ class Replanner:
         if not edge.fusion.update(now):
             return
         version = edge.fusion.version
+        area = edge.fusion.last_blocked_bounds_m
+        if area is None:
+            return  # cells were only cleared: no route can have become blocked
         world = edge.fusion.planning_world(edge.radius_m)
         cause = edge.fusion.last_change_cause_ns
+        # a route the new cells can block passes within a robot radius of them (a cell of slack)
+        reach = edge.radius_m + edge.fusion.resolution_m
+        x0, y0, x1, y1 = area[0] - reach, area[1] - reach, area[2] + reach, area[3] + reach
         blocked: list[str] = []
         for rid, plan in edge.plans.items():
             rec = edge.record(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
                 continue
             rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
-            if len(rest) >= 2 and world.first_invalid_segment(rest) is not None:
+            if len(rest) < 2:
+                continue
+            lo, hi = rest.min(axis=0), rest.max(axis=0)
+            if lo[0] > x1 or hi[0] < x0 or lo[1] > y1 or hi[1] < y0:
+                continue  # the route's box misses the changed area: none of its segments can be blocked
+            if world.first_invalid_segment(rest) is not None:
                 log.info("map v%d blocks the route of %s: replanning", version, rid)
                 plan.request(ReplanReason.MAP, cause)
                 blocked.append(rid)

@@ -96,6 +96,12 @@ def test_hidden_box_is_discovered_in_two_or_three_scans() -> None:
     assert found[20:24, 20].all(), "the face the robot sees (x = 5.0) is discovered"
     np.testing.assert_array_equal(_paint(fm), found)
     assert fm.last_change_cause_ns == scans  # the stamp of the scan that flipped the cells
+    # the bounds of what the change blocked: the discovered cells, and within the box
+    x0, y0, x1, y1 = fm.last_blocked_bounds_m or (math.nan,) * 4
+    rows, cols = np.nonzero(found)
+    assert (x0, y0) == (cols.min() * RES_M, rows.min() * RES_M)
+    assert (x1, y1) == ((cols.max() + 1) * RES_M, (rows.max() + 1) * RES_M)
+    assert 5.0 <= x0 < x1 <= 6.0 and 5.0 <= y0 < y1 <= 6.0
 
 
 def test_removed_obstacle_is_cleared_by_free_rays() -> None:
@@ -114,6 +120,7 @@ def test_removed_obstacle_is_cleared_by_free_rays() -> None:
     assert fm.discovered_obstacles() == ()
     assert fm.version == version + 1
     assert fm.last_change_cause_ns == 100 + k
+    assert fm.last_blocked_bounds_m is None  # a change that only cleared cells blocks nothing
 
 
 def test_unconfirmed_evidence_decays_and_clears_after_the_configured_time() -> None:

@@ -181,6 +181,9 @@ class FusedMap:
         self.last_change_cause_ns = 0
         """stamp_ns of the newest sighting whose evidence flipped a cell in the latest change; 0 when
         that change came from decay alone (or there was none yet)."""
+        self.last_blocked_bounds_m: tuple[float, float, float, float] | None = None
+        """(x0, y0, x1, y1) metres around the cells the latest change newly blocked; None when it only
+        cleared cells (a change that can block no route)."""
         self.last_update_ns = 0
         """now_ns of the latest `update` (the stamp of map updates)."""
         self.last_received_ns = 0
@@ -292,6 +295,16 @@ class FusedMap:
             self._discovered = discovered
             self.version += 1
             self._cell_version[flipped] = self.version
+            rows, cols = np.nonzero(flipped & discovered)
+            self.last_blocked_bounds_m = None
+            if len(rows):
+                res = self.resolution_m
+                self.last_blocked_bounds_m = (
+                    self.origin_x_m + float(cols.min()) * res,
+                    self.origin_y_m + float(rows.min()) * res,
+                    self.origin_x_m + float(cols.max() + 1) * res,
+                    self.origin_y_m + float(rows.max() + 1) * res,
+                )
             self._refresh_tiles(flipped)
             self._worlds = {k: w for k, w in self._worlds.items() if k[0] == self.version}
             log.debug(
