@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from robot_agent.agent_cli import DEFAULT_SCENARIO, robot_ids
@@ -121,3 +122,45 @@ def test_extra_robots_get_deterministic_starts_well_apart() -> None:
     assert all(scenario.grid.is_free_point([s[:2]])[0] for s in starts)
     for x, y, _ in starts:
         assert all(o.signed_distance([(x, y)])[0] >= 1.0 for o in scenario.hidden_obstacles)
+
+
+class _Ticker:
+    """Stands in for a RobotAgent in run_loop: records the stamps it is ticked with, and spins a little."""
+
+    def __init__(self, robot_id: str) -> None:
+        self.robot_id = robot_id
+        self.stamps: list[int] = []
+        self.mode, self.goals_reached, self.distance_m = "idle", 0, 0.0
+
+        class _Robot:
+            pose = (0.0, 0.0, 0.0)
+
+        self.robot = _Robot()
+
+    def tick(self, now_ns: int) -> None:
+        self.stamps.append(now_ns)
+        end = time.perf_counter() + 0.002
+        while time.perf_counter() < end:  # 2 ms of work, so the robots of a round tick at distinct times
+            pass
+
+
+def test_run_loop_keeps_its_rate_and_stamps_each_robot_when_it_ticks(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    import threading
+
+    from robot_agent.fleet import run_loop
+
+    agents = [_Ticker(f"r{k}") for k in range(3)]
+    with caplog.at_level("INFO", logger="robot_agent.fleet"):
+        rounds = run_loop(agents, rate_hz=20.0, stop=threading.Event(), duration_s=0.5)  # type: ignore[arg-type]
+    assert 5 <= rounds <= 11  # 20 Hz for 0.5 s (a loaded machine may overrun a few)
+    assert all(len(a.stamps) == rounds for a in agents)
+    for k in range(rounds):
+        a, b, c = (agent.stamps[k] for agent in agents)
+        assert a < b < c, "a robot's stamp is the time its own tick ran, not the round's start"
+        assert c - a >= 2_000_000  # the first robot's 2 ms of work lie between
+    for agent in agents:
+        gaps_ms = np.diff(agent.stamps) / 1e6
+        assert np.all(gaps_ms > 30) and 40 < np.median(gaps_ms) < 70  # one robot: every 50 ms
+    assert "ms CPU per robot tick" in caplog.text
