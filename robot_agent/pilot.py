@@ -222,7 +222,9 @@ class Pilot:
         if not len(samples_s):
             return None
         pts = self.path.points_at(samples_s)
-        d2 = np.sum((pts[:, None, :] - hits[None, :, :]) ** 2, axis=2)
+        dx = pts[:, 0:1] - hits[None, :, 0]  # (samples, hits), one plane per axis
+        dy = pts[:, 1:2] - hits[None, :, 1]
+        d2 = dx * dx + dy * dy
         near = np.flatnonzero(d2.min(axis=1) < cfg.path_clearance_m**2)
         return float(samples_s[near[-1]]) if len(near) else None
 

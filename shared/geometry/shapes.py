@@ -85,17 +85,18 @@ def _clip_open(f0: FloatArray, g: FloatArray) -> BoolArray:
     return np.asarray(parallel_ok & (lo < hi) & (lo < 1.0) & (hi > 0.0), dtype=np.bool_)
 
 
-def _clip_closed_entry(f0: FloatArray, g: FloatArray, max_t: float) -> FloatArray:
+def _clip_closed_entry(f0: FloatArray, g: FloatArray, max_t: float, *, axis: int = -1) -> FloatArray:
     """Smallest t ∈ [0, max_t] with f0 + t·g <= 0 for every row, or inf (closed half-planes).
 
-    f0: (..., E) half-plane values at the ray origin, g: (..., E) their rate along a unit direction.
+    f0: (..., E) half-plane values at the ray origin, g: (..., E) their rate along a unit direction (the
+    rows along `axis`: a leading axis reduces much faster in numpy than a short trailing one).
     Returns (...,) distances in the units of t.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = -f0 / g
-    enter = np.maximum(np.max(np.where(g < 0, ratio, -np.inf), axis=-1), 0.0)
-    leave = np.minimum(np.min(np.where(g > 0, ratio, np.inf), axis=-1), max_t)
-    parallel_ok = np.all(np.where(g == 0, f0 <= 0, True), axis=-1)
+    enter = np.maximum(np.max(np.where(g < 0, ratio, -np.inf), axis=axis), 0.0)
+    leave = np.minimum(np.min(np.where(g > 0, ratio, np.inf), axis=axis), max_t)
+    parallel_ok = np.all(np.where(g == 0, f0 <= 0, True), axis=axis)
     hit = parallel_ok & (enter <= leave)
     return np.asarray(np.where(hit, enter, np.inf), dtype=np.float64)
 
@@ -517,9 +518,9 @@ class ObstacleSet:
                 polys = polys[~self._poly_is_box[polys]]
         if len(polys) and len(d) * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
             hp = self._poly_hp[polys]  # (P, E, 3)
-            f0 = hp[..., :2] @ o + (hp[..., 2] - tol_m)  # (P, E): at the origin
-            g = np.einsum("kj,pej->kpe", d, hp[..., :2])  # (K, P, E): along each ray
-            out = np.minimum(out, _clip_closed_entry(f0[None], g, max_range_m).min(axis=1))
+            f0 = (hp[..., :2] @ o + (hp[..., 2] - tol_m)).T  # (E, P): at the origin
+            g = np.einsum("kj,pej->ekp", d, hp[..., :2])  # (E, K, P): along each ray
+            out = np.minimum(out, _clip_closed_entry(f0[:, None, :], g, max_range_m, axis=0).min(axis=1))
             polys = polys[:0]
         if len(circles) and len(d) * len(circles) <= _DENSE_RAYS_MAX:
             c = self._circles[circles]
@@ -558,21 +559,23 @@ def _is_box(polygon: ConvexPolygon) -> bool:
 
 def _slab_ray(o: FloatArray, d: FloatArray, bounds: FloatArray, tol_m: float, max_t: float) -> FloatArray:
     """(K,) distance along each unit direction d (K, 2) from `o` (2,) to the nearest of the closed boxes
-    `bounds` (B, 4), each grown by `tol_m`; 0 from inside one, inf when none lies within `max_t`."""
-    lo = bounds[:, :2] - tol_m  # (B, 2)
-    hi = bounds[:, 2:] + tol_m
+    `bounds` (B, 4), each grown by `tol_m`; 0 from inside one, inf when none lies within `max_t`.
+
+    Each axis is a (K, B) plane of its own (a reduction over a trailing axis of 2 is slow in numpy)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d  # (K, 2), ±inf along an axis the ray does not move on
-        t1 = (lo - o)[None] * inv[:, None, :]  # (K, B, 2)
-        t2 = (hi - o)[None] * inv[:, None, :]
-    t_in, t_out = np.minimum(t1, t2), np.maximum(t1, t2)
-    flat = d == 0.0
-    if flat.any():  # parallel to an axis: the slab is everything when o lies in it, else nothing
-        within = ((o >= lo) & (o <= hi))[None]  # (1, B, 2)
-        t_in = np.where(flat[:, None, :], np.where(within, -np.inf, np.inf), t_in)
-        t_out = np.where(flat[:, None, :], np.where(within, np.inf, -np.inf), t_out)
-    enter = np.maximum(t_in.max(axis=2), 0.0)  # (K, B)
-    leave = np.minimum(t_out.min(axis=2), max_t)
+        inv_x = 1.0 / d[:, 0:1]  # (K, 1), ±inf along an axis the ray does not move on
+        inv_y = 1.0 / d[:, 1:2]
+        x_lo = (bounds[:, 0] - tol_m - o[0]) * inv_x  # (K, B): where the ray crosses each slab side
+        x_hi = (bounds[:, 2] + tol_m - o[0]) * inv_x
+        y_lo = (bounds[:, 1] - tol_m - o[1]) * inv_y
+        y_hi = (bounds[:, 3] + tol_m - o[1]) * inv_y
+    if not np.all(d):
+        # a ray parallel to an axis from exactly on a side's line gives 0·inf = nan: on the closed side,
+        # so that side bounds nothing (the slab holds the whole ray along that axis)
+        for side, fill in ((x_lo, -np.inf), (x_hi, np.inf), (y_lo, -np.inf), (y_hi, np.inf)):
+            side[np.isnan(side)] = fill
+    enter = np.maximum(np.maximum(np.minimum(x_lo, x_hi), np.minimum(y_lo, y_hi)), 0.0)
+    leave = np.minimum(np.minimum(np.maximum(x_lo, x_hi), np.maximum(y_lo, y_hi)), max_t)
     return np.asarray(np.where(enter <= leave, enter, np.inf).min(axis=1), dtype=np.float64)
 
 
