@@ -106,6 +106,9 @@ def _failures(results: Sequence[PlanResult]) -> dict[str, int]:
 
 def run(args: argparse.Namespace) -> int:
     torch.manual_seed(0)
+    # the edge server runs its planner on one torch thread (`edge --planner-threads`, default 1); on a
+    # shared machine a second OpenMP thread makes every large op wait for a core at its barrier
+    torch.set_num_threads(1)
     maps_dir: Path = args.maps_dir
     if not (maps_dir / "movingai").is_dir():
         log.error("no MovingAI maps under %s (give --maps-dir)", maps_dir)

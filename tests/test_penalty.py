@@ -132,3 +132,26 @@ def test_per_point_gather_matches_the_bucket_table() -> None:
     assert g is not None and g2 is not None
     assert torch.allclose(z, z2, atol=1e-12) and torch.allclose(g, g2, atol=1e-9)
     assert torch.equal(inside, inside2) and torch.equal(f.inside_any(pts, slack_m=0.01), inside)
+
+
+def test_axis_aligned_rectangles_take_the_box_path_with_the_same_values() -> None:
+    # a field of axis-aligned rectangles only evaluates each (point, obstacle) pair from the four bounds;
+    # the values, gradient and hard test are those of the general half-plane rows
+    rng = np.random.default_rng(5)
+    polys = []
+    for _ in range(30):
+        x, y = rng.uniform(-4.5, 4.0, size=2)
+        polys.append(ConvexPolygon.rectangle(x, y, x + rng.uniform(0.1, 1.0), y + rng.uniform(0.1, 1.0)))
+    f = field(polys)
+    assert f.sparse and f._csr_boxes is not None
+    pts = torch.tensor(rng.uniform(-5, 5, size=(2000, 2)), dtype=torch.float64)
+    for t in (0.5, 0.05, 0.005):
+        z, g, inside = f.evaluate(pts, t, slack_m=0.01)
+        boxes, f._csr_boxes = f._csr_boxes, None
+        z2, g2, inside2 = f.evaluate(pts, t, slack_m=0.01)
+        f._csr_boxes = boxes
+        assert g is not None and g2 is not None
+        assert torch.allclose(z, z2, atol=1e-12) and torch.equal(inside, inside2)
+        assert torch.allclose(g, g2, rtol=1e-9, atol=1e-9 * float(g2.abs().max()))
+    # one polygon that is not an axis-aligned rectangle: the general rows
+    assert field([*polys, ConvexPolygon([[0, 0], [1, 0], [0, 1]])])._csr_boxes is None

@@ -224,3 +224,54 @@ def test_a_batch_of_mixed_path_sizes_anneals_each_with_its_own_points() -> None:
     for r, a in zip(together, alone, strict=True):
         assert r.ok and world.path_valid(r.waypoints) and a.ok
         assert r.length_m <= 1.05 * a.length_m and a.length_m <= 1.05 * r.length_m
+
+
+def test_energy_gradient_of_a_mixed_size_batch_matches_finite_differences() -> None:
+    # a batch of paths of different sizes evaluates its penalty on the compact (unpadded) samples; the
+    # gradient still matches F's finite differences, and the padding's points get none
+    import torch
+
+    world = PlanningWorld(BOX)
+    sa = make_planner("sa", initial=("astar",), min_points=4, chains=2, dtype="float64")
+    problems = [PlanProblem((1.5, 3.5), (3.5, 3.5)), PlanProblem((0.5, 0.5), (9.5, 6.5))]
+    initial = sa._initial_paths(world, problems)  # type: ignore[attr-defined]
+    sizes = [sa._points_for(world, p) for p in initial]  # type: ignore[attr-defined]
+    assert sizes[0] < sizes[1]
+    sa._anneal(world, initial, PlanBudget(max_iterations=1), 0)  # type: ignore[attr-defined]
+    energy = sa._last_energy  # type: ignore[attr-defined]
+    m = max(sizes)
+    gen = torch.Generator().manual_seed(3)
+    x = torch.zeros(2, 2, m, 2, dtype=torch.float64)
+    for b, (p, k) in enumerate(zip(problems, sizes, strict=True)):
+        line = torch.stack(
+            [torch.linspace(p.start[0], p.goal[0], k), torch.linspace(p.start[1], p.goal[1], k)], -1
+        )
+        x[b, :, :k] = line.to(torch.float64)
+        x[b, :, 1 : k - 1] += 0.3 * torch.randn(2, k - 2, 2, generator=gen, dtype=torch.float64)
+        x[b, :, k:] = x[b, :, k - 1 : k]
+    for t_sig in (0.3, 0.05):
+        _, g_len, g_pen = energy(x, t_sig)
+        grad = g_len + g_pen
+        assert not grad[0, :, sizes[0] - 2 :].any()  # the short path's goal and padding are fixed
+        eps = 1e-6
+        for b, k in enumerate(sizes):
+            for i in range(0, k - 2, max(1, (k - 2) // 4)):
+                for d in range(2):
+                    xp, xm = x.clone(), x.clone()
+                    xp[b, 1, i + 1, d] += eps
+                    xm[b, 1, i + 1, d] -= eps
+                    fd = (energy(xp, t_sig)[0][b, 1] - energy(xm, t_sig)[0][b, 1]) / (2 * eps)
+                    assert float(grad[b, 1, i, d]) == pytest.approx(float(fd), rel=1e-5, abs=1e-7)
+
+
+def test_a_batch_is_deterministic_for_its_seed() -> None:
+    world = PlanningWorld(BOX)
+    problems = [
+        PlanProblem((1.5, 3.5), (8.5, 3.5)),
+        PlanProblem((0.5, 0.5), (9.5, 6.5)),
+        PlanProblem((2.5, 0.5), (3.5, 6.5)),
+    ]
+    runs = [make_planner("sa").plan(world, problems, seed=7) for _ in range(2)]
+    for a, b in zip(*runs, strict=True):
+        assert a.ok and b.ok and world.path_valid(a.waypoints)
+        assert np.array_equal(a.waypoints, b.waypoints)

@@ -105,6 +105,12 @@ class ObstacleField:
         csr_ids = torch.as_tensor(np.array([i for v in lists for i in v], dtype=np.int64))
         self._csr_rows = self._rows.index_select(1, csr_ids).contiguous()  # (3E, Σ counts)
         self.sparse = bool(counts.mean() <= SPARSE_FILL * self.per_point)
+        # axis-aligned rectangles (the grid's merged cells at radius 0): each edge's u is one coordinate
+        # minus a bound, so a pair needs 4 numbers instead of 3E, and the gradient is two differences
+        self._csr_boxes: torch.Tensor | None = None
+        boxes_c = _box_offsets(hp[:k]) if k else None
+        if boxes_c is not None:
+            self._csr_boxes = torch.as_tensor(boxes_c, dtype=dtype).t()[:, csr_ids].contiguous()  # (4, nnz)
         size = len(lists) * 3 * self.per_point * e_max * self._rows.element_size()
         self._bucket_rows: torch.Tensor | None = None
         if size <= _BUCKET_TABLE_MAX_BYTES:
@@ -183,6 +189,8 @@ class ObstacleField:
         # a pair's position in the CSR lists: its bucket's start plus its rank among its point's pairs
         shift = self._start.index_select(0, bucket) - (count.cumsum(0) - count)
         pos = torch.arange(pairs).add_(shift.index_select(0, owner))
+        if self._csr_boxes is not None:
+            return self._evaluate_boxes(flat, shape, owner, pos, temperature_m, with_grad, slack_m)
         rows = self._csr_rows.index_select(1, pos).view(3, self.edges, pairs)
         xy = flat.t().contiguous().index_select(1, owner)  # (2, P)
         u = torch.addcmul(rows[2], rows[0], xy[0]).addcmul_(rows[1], xy[1])  # (E, P), < 0 inside edge e
@@ -198,6 +206,41 @@ class ObstacleField:
         grad = flat.new_zeros(2, n).index_add_(1, owner, g)
         return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
 
+    def _evaluate_boxes(
+        self,
+        flat: torch.Tensor,
+        shape: torch.Size,
+        owner: torch.Tensor,
+        pos: torch.Tensor,
+        temperature_m: float,
+        with_grad: bool,
+        slack_m: float,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """`_evaluate_pairs` where every obstacle is an axis-aligned rectangle: rows [−1, 0, c0], [1, 0, c1],
+        [0, −1, c2], [0, 1, c3], so u = (c0 − x, c1 + x, c2 − y, c3 + y) and the normals are ±x, ±y."""
+        assert self._csr_boxes is not None
+        n = flat.shape[0]
+        c = self._csr_boxes.index_select(1, pos)  # (4, P)
+        x = flat[:, 0].index_select(0, owner)
+        y = flat[:, 1].index_select(0, owner)
+        u = torch.empty_like(c)
+        torch.sub(c[0], x, out=u[0])
+        torch.add(c[1], x, out=u[1])
+        torch.sub(c[2], y, out=u[2])
+        torch.add(c[3], y, out=u[3])
+        deep = (u.amax(0) < -slack_m).to(flat.dtype)
+        inside = flat.new_zeros(n).index_add_(0, owner, deep) > 0
+        h = torch.sigmoid(u.mul_(-1.0 / temperature_m))
+        z = torch.sigmoid(h.sum(0).sub_(self.edges - 0.5).mul_(1.0 / OUTPUT_TEMPERATURE))  # (P,)
+        total = flat.new_zeros(n).index_add_(0, owner, z)
+        if not with_grad:
+            return total.view(shape), None, inside.view(shape)
+        w = (h - h * h).mul_(z - z * z)  # (4, P)
+        k = -1.0 / (OUTPUT_TEMPERATURE * temperature_m)
+        g = torch.stack([w[1] - w[0], w[3] - w[2]]).mul_(k)  # (2, P)
+        grad = flat.new_zeros(2, n).index_add_(1, owner, g)
+        return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
+
     def inside_any(self, points: torch.Tensor, *, slack_m: float = 0.0) -> torch.Tensor:
         """(...,) bool: the point lies more than `slack_m` deep inside a nearby obstacle (the hard test
         behind the soft one)."""
@@ -205,3 +248,20 @@ class ObstacleField:
         rows = self._rows_near(flat)
         u = torch.addcmul(rows[2], rows[0], flat[:, 0]).addcmul_(rows[1], flat[:, 1])
         return (u.amax(0).amin(0) < -slack_m).view(points.shape[:-1])
+
+
+def _box_offsets(hp: np.ndarray) -> np.ndarray | None:
+    """(K, 4) offsets [c0, c1, c2, c3] of the rows [−1, 0, c0], [1, 0, c1], [0, −1, c2], [0, 1, c3] where
+    every obstacle of the half-plane table `hp` (K, E, 3) is an axis-aligned rectangle (four edges, unit
+    normals −x, +x, −y, +y in any order, up to rounding); None otherwise."""
+    if hp.shape[1] != 4:
+        return None
+    normals = ((-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
+    out = np.empty((hp.shape[0], 4))
+    for i, rows in enumerate(hp):
+        for j, (a, b) in enumerate(normals):
+            hit = np.nonzero((np.abs(rows[:, 0] - a) < 1e-9) & (np.abs(rows[:, 1] - b) < 1e-9))[0]
+            if len(hit) != 1:
+                return None
+            out[i, j] = rows[hit[0], 2]
+    return out

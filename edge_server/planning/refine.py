@@ -30,6 +30,7 @@ def refine_path(world: PlanningWorld, path: npt.ArrayLike, *, max_repairs: int =
         return None
     w = [w[0], *(p for p, ok in zip(w[1:-1], free[1:-1], strict=True) if ok), w[-1]]
     polys: list[ConvexPolygon] | None = None
+    boxes = np.zeros((0, 4))
     for _ in range(max_repairs):
         arr = np.array(w)
         bad = world.first_invalid_segment(arr)
@@ -39,7 +40,8 @@ def refine_path(world: PlanningWorld, path: npt.ArrayLike, *, max_repairs: int =
             polys = world.convex_obstacles(
                 inflate_m=world.robot_radius_m + WRAP_MARGIN_CELLS * world.resolution_m
             )
-        detour = _detour(w[bad], w[bad + 1], polys)
+            boxes = np.array([p.bounds() for p in polys]).reshape(-1, 4)
+        detour = _detour(w[bad], w[bad + 1], polys, boxes)
         if detour is None:
             return None
         w[bad + 1 : bad + 1] = detour
@@ -47,16 +49,21 @@ def refine_path(world: PlanningWorld, path: npt.ArrayLike, *, max_repairs: int =
     return None
 
 
-def _detour(a: FloatArray, b: FloatArray, polys: list[ConvexPolygon]) -> list[FloatArray] | None:
-    """Corners to insert between a and b to go round the first polygon the segment a-b enters."""
+def _detour(
+    a: FloatArray, b: FloatArray, polys: list[ConvexPolygon], boxes: FloatArray | None = None
+) -> list[FloatArray] | None:
+    """Corners to insert between a and b to go round the first polygon the segment a-b enters.
+    boxes: (len(polys), 4) the polygons' bounds [x0, y0, x1, y1], where the caller has them."""
     lo = np.minimum(a, b)
     hi = np.maximum(a, b)
     first: tuple[float, ConvexPolygon] | None = None
     d = b - a
-    for poly in polys:
-        x0, y0, x1, y1 = poly.bounds()
-        if x1 < lo[0] or x0 > hi[0] or y1 < lo[1] or y0 > hi[1]:
-            continue
+    if boxes is None:
+        boxes = np.array([p.bounds() for p in polys]).reshape(-1, 4)
+    # the polygons whose bounding box meets the segment's, in their order
+    near = (boxes[:, 2] >= lo[0]) & (boxes[:, 0] <= hi[0]) & (boxes[:, 3] >= lo[1]) & (boxes[:, 1] <= hi[1])
+    for i in np.flatnonzero(near):
+        poly = polys[i]
         if not poly.intersects_segment(a, b):
             continue
         # entry parameter along a-b (Cyrus-Beck on the half-planes)

@@ -336,10 +336,59 @@ class SimulatedAnnealingPlanner:
             close[0] = near.flatten(2).sum(-1)
             return pen.sum((-1, -2)), grad
 
+        # the same samples laid out compactly, for the batch's own (B, C) paths without `avoid`: the S real
+        # segments flat over (B, C, M−1), each with its q + 1 samples; the penalty's gradient goes onto the
+        # segment's two ends in one small matrix product, and only then into the padded layout
+        bc = b * c
+        lengths = [torch.zeros(b, c, dtype=dtype)]  # (B, C) true length Σ L_i of the last energy call's paths
+        seg_real = real[:, None, :].expand(b, c, m - 1).flatten().nonzero().squeeze(1)  # (S,)
+        seg_start = seg_real + seg_real // (m - 1)  # the flat (B·C·M) index of each segment's first point
+        first_seg = (seg_real % (m - 1) == 0).nonzero().squeeze(1)  # each chain's first segment, in S
+        t_inner = [float(t) for t in tq[1:]]  # the interior samples' positions along the segment
+
+        def energy_compact(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            """`energy` for the batch's (B, C) paths without `avoid`, on the compact samples."""
+            seg = xs[:, :, 1:] - xs[:, :, :-1]
+            seg_sq = (seg * seg).sum(-1)  # (B, C, M−1)
+            f_l = seg_sq.sum(-1)
+            lengths[0] = seg_sq.sqrt().sum(-1)
+            a = xs.reshape(-1, 2).index_select(0, seg_start)  # (S, 2)
+            d = seg.reshape(-1, 2) if uniform else seg.reshape(-1, 2).index_select(0, seg_real)
+            pts = torch.stack([a, *(torch.add(a, d, alpha=t) for t in t_inner)], 1)  # (S, q+1, 2)
+            z, gz, inside = field.evaluate(pts.view(-1, 2), t_sig, slack_m=slack)
+            assert gz is not None
+            z = z.view(-1, q + 1)
+            z[:, 0].index_fill_(0, first_seg, 0.0)  # the start is fixed
+            bad_seg = inside.view(-1, q + 1).any(1)
+            # onto each segment's end (Σ t·g over its samples) and start (the rest): (4, S) rows
+            # [start x, start y, end x, end y]
+            g3 = gz.t().reshape(2, -1, q + 1)
+            g_end = torch.zeros_like(g3[:, :, 0])
+            for j, t in enumerate(t_inner):
+                g_end.add_(g3[:, :, j + 1], alpha=t)
+            g_seg = torch.cat([g3.sum(-1).sub_(g_end), g_end])
+            if uniform:
+                z_seg, bad_pad, g_pad = z.sum(1), bad_seg, g_seg
+            else:
+                z_seg = z.new_zeros(bc * (m - 1)).index_copy_(0, seg_real, z.sum(1))
+                bad_pad = torch.zeros(bc * (m - 1), dtype=torch.bool).index_copy_(0, seg_real, bad_seg)
+                g_pad = g_seg.new_zeros(4, bc * (m - 1)).index_copy_(1, seg_real, g_seg)
+            infeasible[0] = bad_pad.view(b, c, m - 1).any(-1)
+            f = delta_l * f_l + (1 - cfg.delta) * z_seg.view(b, c, m - 1).sum(-1)
+            g_pad = g_pad.view(4, b, c, m - 1)
+            gzp = (g_pad[:2, :, :, 1:] + g_pad[2:, :, :, :-1]).permute(1, 2, 3, 0)  # interior points
+            g_l = 2 * (seg[:, :, :-1] - seg[:, :, 1:])
+            if not uniform:
+                g_l, gzp = g_l * live_f, gzp * live_f
+            return f, delta_l[..., None, None] * g_l, (1 - cfg.delta) * gzp
+
         def energy(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             """F: (B, C) and dF/dx of the interior points, (B, C, n, 2), split into the length term's and
             the penalty's parts."""
+            if avoid is None and xs.shape[:2] == (b, c):
+                return energy_compact(xs, t_sig)
             seg = xs[:, :, 1:] - xs[:, :, :-1]
+            lengths[0] = torch.linalg.norm(seg, dim=-1).sum(-1)
             f_l = (seg**2).sum((-1, -2))
             pts = samples(xs)
             z, gz, inside = evaluate(pts, t_sig)  # (B, C, M−1, q+1), (..., 2)
@@ -360,16 +409,12 @@ class SimulatedAnnealingPlanner:
 
         t_s0, t_s1 = cfg.sigmoid_t_start_cells * res, cfg.sigmoid_t_end_cells * res
 
-        def feasible_length(xs: torch.Tensor, bad: torch.Tensor) -> torch.Tensor:
-            """(B, C) true length Σ L_i of each chain's path, inf where `bad` (a point inside an obstacle)."""
-            length = torch.linalg.norm(xs[:, :, 1:] - xs[:, :, :-1], dim=-1).sum(-1).double()
-            return torch.where(bad, torch.full_like(length, math.inf), length)
-
-        def score_of(xs: torch.Tensor, bad: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
-            """(B, C) what the best path minimises: the feasible length, and with `avoid` first the
-            number of samples too close to another robot (each counts more than any length)."""
-            length = feasible_length(xs, bad)
-            return length if avoid is None else length + _CONFLICT_M * near.double()
+        def score_of(length: torch.Tensor, bad: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
+            """(B, C) what the best path minimises: the true length (`length`, from the energy call), inf
+            where `bad` (a point inside an obstacle), and with `avoid` first the number of samples too close
+            to another robot (each counts more than any length)."""
+            feasible = torch.where(bad, math.inf, length.double())
+            return feasible if avoid is None else feasible + _CONFLICT_M * near.double()
 
         def energy_grad(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor]:
             """F and the whole dF/dx of the interior points."""
@@ -379,8 +424,8 @@ class SimulatedAnnealingPlanner:
         self._last_energy = energy  # for tests: the energy and gradient of the last run
         t_sig = t_s0
         f, g = energy_grad(x, t_sig)
-        bad, near = infeasible[0], close[0]
-        best = score_of(x, bad, near)
+        bad, near, length = infeasible[0], close[0], lengths[0]
+        best = score_of(length, bad, near)
         best_x = x.clone()
         eta = torch.full((b, c, 1, 1), cfg.step, dtype=dtype)  # per-chain step, adapted to acceptance
         scale = 1.0 / (2 * delta_l[..., None, None])  # the inverse of the Hessian's scale 2δ'
@@ -404,7 +449,7 @@ class SimulatedAnnealingPlanner:
             if t_sig_new != t_sig:  # the landscape changed: re-evaluate the current paths on it
                 t_sig = t_sig_new
                 f, g = energy_grad(x, t_sig)
-                bad, near = infeasible[0], close[0]
+                bad, near, length = infeasible[0], close[0], lengths[0]
             # preconditioned Langevin proposal: step along −A⁻¹∇F (scaled by the Hessian 2δ'A of F_l) plus
             # noise with covariance 2·η·T·(2δ'A)⁻¹, so proposals are as wide as the temperature allows
             step = -eta * scale * precondition(g)
@@ -423,7 +468,7 @@ class SimulatedAnnealingPlanner:
                 noise = torch.zeros_like(step)
                 proposal[:, :, 1:-1] += step
             f_new, g_new = energy_grad(proposal, t_sig)
-            bad_new, near_new = infeasible[0], close[0]
+            bad_new, near_new, length_new = infeasible[0], close[0], lengths[0]
             # Metropolis: accept a worse path with probability exp(−ΔF / T)
             if t_acc > 0:
                 accept = torch.rand(b, c, generator=gen, dtype=dtype) < torch.exp(-(f_new - f) / t_acc)
@@ -447,13 +492,14 @@ class SimulatedAnnealingPlanner:
             )
             x = torch.where(accept[..., None, None], proposal, x)
             bad = torch.where(accept, bad_new, bad)
+            length = torch.where(accept, length_new, length)
             if avoid is not None:
                 near = torch.where(accept, near_new, near)
             f = torch.where(accept, f_new, f)
             g = torch.where(accept[..., None, None], g_new, g)
             # keep the shortest path with every point outside the obstacles (and, with `avoid`, the
             # fewest samples too close to another robot)
-            score = score_of(x, bad, near)
+            score = score_of(length, bad, near)
             better = score < best
             best = torch.where(better, score, best)
             best_x = torch.where(better[..., None, None], x, best_x)
