@@ -163,7 +163,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
     row: dict[str, Any] = {"robots": n}
     try:
         ready = children.log_dir / "router.ready"
-        children.start("router", ["router", "--listen", endpoint, "--ready-file", str(ready)])
+        router = children.start("router", ["router", "--listen", endpoint, "--ready-file", str(ready)])
         _wait(ready.exists, STARTUP_S, "the router", children)
         edge = children.start(
             "edge",
@@ -196,6 +196,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         t0 = time.monotonic()
         load0 = os.getloadavg()[0]
         edge_cpu0, robot_cpu0 = cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
+        router_cpu0 = cpu_s(router.pid)
         batches0 = first["plan_batch"]["count"]
         p50s: list[float] = []
         p99s: list[float] = []
@@ -216,6 +217,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         _progress(n, args.duration, args.duration, args.quiet)
         window_s = time.monotonic() - t0
         edge_cpu = (cpu_s(edge.pid) - edge_cpu0) / window_s
+        router_cpu = (cpu_s(router.pid) - router_cpu0) / window_s
         robot_cpus = [(cpu_s(p.pid) - c0) / window_s for p, c0 in zip(robots, robot_cpu0, strict=True)]
         load1 = os.getloadavg()[0]
         last = _metrics(transport, keys) or first
@@ -253,6 +255,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "plan_time_p50_ms": _ms(final["plan_time_s"]["p50"]),
                 "plan_time_p99_ms": _ms(final["plan_time_s"]["p99"]),
                 "edge_cpu_cores": edge_cpu,
+                "router_cpu_cores": router_cpu,
                 "edge_rss_peak_mib": peak_rss / 2**20,
                 "robot_processes": len(robots),
                 "robot_cpu_cores": sum(robot_cpus),
@@ -320,6 +323,7 @@ COLUMNS = [
     ("plan_time_p50_ms", "plan ms p50", "{:.0f}"),
     ("plan_time_p99_ms", "plan ms p99", "{:.0f}"),
     ("edge_cpu_cores", "edge CPU (cores)", "{:.2f}"),
+    ("router_cpu_cores", "router CPU (cores)", "{:.2f}"),
     ("edge_rss_peak_mib", "edge RSS peak MiB", "{:.0f}"),
     ("robot_cpu_cores", "robots CPU (cores)", "{:.2f}"),
     ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
@@ -390,6 +394,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     ax.legend()
     ax = axes[1][0]
     ax.plot(n, series("edge_cpu_cores"), "o-", label="edge")
+    ax.plot(n, series("router_cpu_cores"), "^-", label="router")
     ax.plot(n, series("robot_cpu_cores"), "s-", label="robot process")
     ax.set_title("CPU (cores)")
     ax.legend()
