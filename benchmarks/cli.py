@@ -111,8 +111,25 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _batching_arguments(p: argparse.ArgumentParser) -> None:
+    root = Path(__file__).resolve().parents[1]
+    p.add_argument(
+        "--maps-dir", type=Path, default=root.parent / "shared" / "maps", help="reference maps folder"
+    )
+    p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
+    p.add_argument("--problems", type=_positive_int, default=64, help="problems (default 64, as bench plan)")
+    p.add_argument("--batch-sizes", type=_int_list, default=[8, 32, 64], help="besides 1 (default 8,32,64)")
+    p.add_argument("--repeats", type=_positive_int, default=3, help="interleaved rounds (default 3)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
+    "batching": (
+        "benchmarks.batching",
+        "sa in batches against one by one, interleaved rounds, best of each",
+        _batching_arguments,
+    ),
     "control": (
         "benchmarks.control",
         "fuzzy controller: decision time against scikit-fuzzy, and their agreement",
