@@ -75,11 +75,13 @@ class Replanner:
                 plan.request(ReplanReason.MAP, cause)
                 blocked.append(rid)
         if blocked and edge.cfg.fast_repair:
-            self.repair(blocked, world, now)
+            self.repair(blocked, world, now, cause)
 
-    def repair(self, robot_ids: list[str], world: PlanningWorld, now: int) -> None:
+    def repair(self, robot_ids: list[str], world: PlanningWorld, now: int, cause_ns: int) -> None:
         """Send the robots whose routes a map change blocked a valid detour at once: A* on the inflated
-        grid, tautened (milliseconds, in this thread); the planning tick then refines it with `sa`."""
+        grid, tautened (milliseconds, in this thread); the planning tick then refines it with `sa`.
+        `cause_ns` is the stamp of the sighting that made the change: the detour answers it, also when a
+        robot had another request pending (a new goal's, whose stamp is older)."""
         edge = self.edge
         todo = []
         for rid in robot_ids:
@@ -99,13 +101,13 @@ class Replanner:
                 continue  # the planning tick will try with `sa`
             path = tauten(world, res.waypoints)
             waypoints = path if np.allclose(path[0], here) else np.vstack([here, path])
-            cause = plan.pending_cause_ns
             plan.waypoints = waypoints
             plan.route_goal_id = plan.goal.goal_id if plan.goal else ""
             plan.route_map_version = edge.fusion.version
             plan.progress_mark = None
-            self.send(plan, waypoints, now, cause, sighting=True)
-            plan.sighting_seqs.add(plan.seq)
+            self.send(plan, waypoints, now, cause_ns, sighting=cause_ns > 0)
+            if cause_ns > 0:
+                plan.sighting_seqs.add(plan.seq)
             plan.pending, plan.pending_cause_ns = ReplanReason.REFINE, 0
         log.debug("repaired %d route(s) in %.1f ms", len(todo), 1e3 * (time.perf_counter() - t0))
 

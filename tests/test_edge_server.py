@@ -156,3 +156,22 @@ def test_lease_release_and_remaining_route_helpers() -> None:
     assert split_at(w, 0.3)[1] == 2  # a waypoint at the horizon is not doubled
     rest = remaining_route(w, (4.0, 0.5))
     assert rest[0].tolist() == [4.0, 0.0] and rest[-1].tolist() == [9.0, 0.0]
+
+
+def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: Fleet) -> None:
+    """The quick A* detour carries the stamp of the sighting that blocked the route, not that of an older
+    request still pending for the robot (a new goal's), and counts as sighting-caused."""
+    from edge_server.routes import ReplanReason
+
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    world = PlanningWorld(crossing.edge.scenario.grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    crossing.step(1.0)
+    assert _routes_of(crossing, "b"), "b got no route"
+    plan = crossing.edge.plans["b"]
+    plan.request(ReplanReason.GOAL, 1)  # an old request, still pending
+    sighting_ns = crossing.now - 20_000_000
+    crossing.edge.replanner.repair(["b"], world, crossing.now, sighting_ns)
+    [route] = _routes_of(crossing, "b")
+    assert route.cause_stamp_ns == sighting_ns
+    assert route.seq in plan.sighting_seqs
+    assert world.path_valid(route.waypoints)  # the detour goes round the crate
