@@ -194,17 +194,26 @@ class ObstacleField:
         rows = self._csr_rows.index_select(1, pos).view(3, self.edges, pairs)
         xy = flat.t().contiguous().index_select(1, owner)  # (2, P)
         u = torch.addcmul(rows[2], rows[0], xy[0]).addcmul_(rows[1], xy[1])  # (E, P), < 0 inside edge e
-        deep = (u.amax(0) < -slack_m).to(flat.dtype)
-        inside = flat.new_zeros(n).index_add_(0, owner, deep) > 0
-        h = torch.sigmoid(u.mul_(-1.0 / temperature_m))
-        z = torch.sigmoid(h.sum(0).sub_(self.edges - 0.5).mul_(1.0 / OUTPUT_TEMPERATURE))  # (P,)
-        total = flat.new_zeros(n).index_add_(0, owner, z)
+        inside, h, z, total = self._network(u, owner, n, temperature_m, slack_m)
         if not with_grad:
             return total.view(shape), None, inside.view(shape)
         w = (h - h * h).mul_(z - z * z)  # (E, P)
         g = (rows[:2] * w).sum(1).mul_(-1.0 / (OUTPUT_TEMPERATURE * temperature_m))  # (2, P)
         grad = flat.new_zeros(2, n).index_add_(1, owner, g)
         return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
+
+    def _network(
+        self, u: torch.Tensor, owner: torch.Tensor, n: int, temperature_m: float, slack_m: float
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The three layers on the edge values u (E, P) of the pairs (`owner`: each pair's point of n):
+        whether each point lies more than `slack_m` deep in some obstacle (n,), the hidden neurons h
+        (E, P), the pairs' outputs z (P,) and each point's total Σ_k Z (n,). Overwrites u."""
+        deep = (u.amax(0) < -slack_m).to(u.dtype)
+        inside = u.new_zeros(n).index_add_(0, owner, deep) > 0
+        h = torch.sigmoid(u.mul_(-1.0 / temperature_m))
+        z = torch.sigmoid(h.sum(0).sub_(self.edges - 0.5).mul_(1.0 / OUTPUT_TEMPERATURE))  # (P,)
+        total = u.new_zeros(n).index_add_(0, owner, z)
+        return inside, h, z, total
 
     def _evaluate_boxes(
         self,
@@ -228,11 +237,7 @@ class ObstacleField:
         torch.add(c[1], x, out=u[1])
         torch.sub(c[2], y, out=u[2])
         torch.add(c[3], y, out=u[3])
-        deep = (u.amax(0) < -slack_m).to(flat.dtype)
-        inside = flat.new_zeros(n).index_add_(0, owner, deep) > 0
-        h = torch.sigmoid(u.mul_(-1.0 / temperature_m))
-        z = torch.sigmoid(h.sum(0).sub_(self.edges - 0.5).mul_(1.0 / OUTPUT_TEMPERATURE))  # (P,)
-        total = flat.new_zeros(n).index_add_(0, owner, z)
+        inside, h, z, total = self._network(u, owner, n, temperature_m, slack_m)
         if not with_grad:
             return total.view(shape), None, inside.view(shape)
         w = (h - h * h).mul_(z - z * z)  # (4, P)
