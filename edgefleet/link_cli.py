@@ -72,7 +72,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--random-cut-duration-s", type=float, default=1.0, metavar="S")
     parser.add_argument("--seed", type=int, default=0, help="seed of jitter and random cuts")
     parser.add_argument(
-        "--stats-file", type=Path, default=None, metavar="FILE", help="stats JSON, every second"
+        "--stats-file", type=Path, default=None, metavar="FILE", help="stats JSON, every --stats-period-s"
+    )
+    parser.add_argument(
+        "--stats-period-s",
+        type=float,
+        default=STATS_PERIOD_S,
+        metavar="S",
+        help=f"how often the stats file is rewritten (default {STATS_PERIOD_S:g})",
     )
 
 
@@ -98,7 +105,11 @@ def _write_stats(path: Path, stats: dict[str, Any]) -> None:
 
 
 def serve_link(
-    emu: LinkEmulator, *, stop: threading.Event, stats_file: Path | None = None
+    emu: LinkEmulator,
+    *,
+    stop: threading.Event,
+    stats_file: Path | None = None,
+    stats_period_s: float = STATS_PERIOD_S,
 ) -> dict[str, Any] | None:
     """Run `emu` until `stop` is set; its final stats, or None if it could not start."""
     try:
@@ -111,7 +122,7 @@ def serve_link(
         while True:
             if stats_file is not None:
                 _write_stats(stats_file, emu.stats())
-            if stop.wait(STATS_PERIOD_S):
+            if stop.wait(stats_period_s):
                 break
     finally:
         emu.stop()
@@ -127,10 +138,16 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as err:
         log.error("%s", err)
         return 2
+    if not 0.01 <= args.stats_period_s <= 3600:
+        log.error("--stats-period-s must be in [0.01, 3600], got %g", args.stats_period_s)
+        return 2
     stop = threading.Event()
     with stop_on_signals(stop):
         final = serve_link(
-            LinkEmulator(args.listen, args.upstream, profile), stop=stop, stats_file=args.stats_file
+            LinkEmulator(args.listen, args.upstream, profile),
+            stop=stop,
+            stats_file=args.stats_file,
+            stats_period_s=args.stats_period_s,
         )
     if final is None:
         return 1

@@ -326,13 +326,15 @@ def test_cli_forwards_and_writes_stats_on_sigint(server_factory: Callable[..., i
     stats_file = tmp_path / "stats.json"
     cmd = [sys.executable, "-m", "edgefleet", "link", "--listen", f"127.0.0.1:{port}"]
     cmd += ["--upstream", f"127.0.0.1:{upstream_port}", "--delay-ms", "5", "--cut", "100:1"]
-    cmd += ["--stats-file", str(stats_file)]
+    cmd += ["--stats-file", str(stats_file), "--stats-period-s", "0.05"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert wait_for(stats_file.exists, timeout_s=20.0), f"link CLI not ready (exit {proc.poll()})"
         with socket.create_connection(("127.0.0.1", port), timeout=SOCK_TIMEOUT_S) as s:
             s.sendall(b"hello")
             assert recv_exactly(s, 5) == b"hello"
+        # rewritten every 50 ms while it runs (the default is every second)
+        assert wait_for(lambda: json.loads(stats_file.read_text())["bytes_up"] == 5, timeout_s=0.8)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=10)
     finally:
@@ -343,6 +345,13 @@ def test_cli_forwards_and_writes_stats_on_sigint(server_factory: Callable[..., i
     final = json.loads(out)
     assert final["bytes_up"] == final["bytes_down"] == 5 and final["connections"] == 1
     assert json.loads(stats_file.read_text())["bytes_up"] == 5
+
+
+def test_cli_refuses_a_bad_stats_period() -> None:
+    cmd = [sys.executable, "-m", "edgefleet", "link", "--stats-period-s", "0"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "--stats-period-s must be in [0.01, 3600], got 0" in proc.stderr
 
 
 # --- real Zenoh through the link ----------------------------------------------------------------------
