@@ -98,32 +98,6 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-LINK_STATS_PERIOD_S = 0.1  # how often a link child rewrites its byte counters (the window's resolution)
-
-
-class _LinkChild:
-    """One `edgefleet link` child process between a robot process and the router. It runs in a process
-    of its own, so relaying never waits on this process's GIL (the fleet monitor decodes every message
-    here); its byte counters come from the stats file it rewrites every `LINK_STATS_PERIOD_S`."""
-
-    def __init__(self, children: Any, name: str, *, upstream_port: int, shape: list[str], port: int) -> None:
-        self.port = port
-        self.stats_file: Path = children.log_dir / f"{name}.stats.json"
-        self.stats_file.unlink(missing_ok=True)
-        argv = ["link", "--listen", f"127.0.0.1:{port}", "--upstream", f"127.0.0.1:{upstream_port}"]
-        argv += ["--stats-file", str(self.stats_file), "--stats-period-s", str(LINK_STATS_PERIOD_S), *shape]
-        children.start(name, argv)
-
-    def ready(self) -> bool:
-        """Whether it listens (it writes its first stats once it does)."""
-        return bool(self.stats_file.exists())
-
-    def stats(self) -> dict[str, Any]:
-        """Its latest counters (`LinkEmulator.stats`), at most `LINK_STATS_PERIOD_S` old."""
-        data: dict[str, Any] = json.loads(self.stats_file.read_text())  # replaced atomically: never torn
-        return data
-
-
 def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -> dict[str, Any]:
     """Start the fleet of one run, measure it for `settings.duration_s`, stop it; returns the raw run
     (edgefleet.measure_report). Every process and emulator is stopped before this returns or raises."""
@@ -131,13 +105,14 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
     from edgefleet.measure_report import RunRecording
     from edgefleet.monitor import FleetMonitor
     from shared.keys import Keys
+    from shared.linkemu import LinkEmulator, LinkProfile
     from shared.transport import ConnectionConfig, Inbox, Received, open_transport
 
     s = settings
     s.log_dir.mkdir(parents=True, exist_ok=True)
     children = Children(log_dir=s.log_dir)
     metrics_file = s.log_dir / "edge-metrics.json"
-    emulators: list[tuple[list[str], _LinkChild]] = []
+    emulators: list[tuple[list[str], LinkEmulator]] = []
     transport = None
     handles: list[Any] = []  # closed before the session: the monitor and the subscription
     ids = list(s.robot_ids)
@@ -170,14 +145,11 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
             children.start("central", ["central", *common, "--connect", endpoint])
         for k in range(0, len(ids), s.robots_per_process):
             group = ids[k : k + s.robots_per_process]
-            shape = ["--delay-ms", str(s.delay_ms), "--jitter-ms", str(s.jitter_ms)]
-            shape += ["--seed", str(s.seed + k)]
-            if s.bandwidth_kbps is not None:
-                shape += ["--bandwidth-kbps", str(s.bandwidth_kbps)]
-            emu = _LinkChild(children, f"link-{k}", upstream_port=port, shape=shape, port=free_port())
-            if not _wait(emu.ready, 30.0, f"link emulator {k} to listen", children):
-                raise RuntimeError(f"link emulator {k} did not start within 30 s (logs in {s.log_dir})")
-            link = f"tcp/127.0.0.1:{emu.port}"
+            profile = LinkProfile(
+                delay_ms=s.delay_ms, jitter_ms=s.jitter_ms, bandwidth_kbps=s.bandwidth_kbps, seed=s.seed + k
+            )
+            emu = LinkEmulator(upstream=("127.0.0.1", port), profile=profile)
+            link = f"tcp/127.0.0.1:{emu.start()}"
             emulators.append((group, emu))
             argv = ["robot", *common, "--connect", link, "--seed", str(s.seed + k)]
             whole = len(group) == len(ids)
@@ -248,7 +220,9 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
             handle.close()
         if transport is not None:
             transport.close()
-        raw["exit_codes"] = children.stop()  # the links too (after the robots, before the edge)
+        raw["exit_codes"] = children.stop()
+        for _, emu in emulators:
+            emu.stop()
     if not raw.get("edge_metrics") and metrics_file.exists():  # the edge did not answer: its last word
         raw["edge_metrics"] = json.loads(metrics_file.read_text())
     return raw
