@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -48,39 +49,24 @@ _SCANS_REMEMBERED = 256  # central: scan stamps kept to time the commands that a
 _MIN_STATUS_GAP_NS = (
     100_000_000  # a stalled loop does not make the simulated robot jump further than this per tick
 )
-_POSE_CACHE_MAX = 4096  # decoded poses kept per process (cleared when full: a few seconds of a big fleet)
-_pose_cache: dict[tuple[str, bytes], Message] = {}
 
 
+@functools.lru_cache(maxsize=4096)  # a few seconds of a big fleet's poses
 def _decode_shared(key: str, payload: bytes) -> Message:
     """`decode_for_key` of another robot's pose or of the edge's FleetView, memoised per process: every
     agent of a process receives the same payloads, and decoding is a pure function of (key, payload), so
     each is decoded once rather than once per agent. A payload that fails raises DecodeError and is not
     kept."""
-    entry = (key, payload)
-    msg = _pose_cache.get(entry)
-    if msg is None:
-        msg = decode_for_key(key, payload)
-        if len(_pose_cache) >= _POSE_CACHE_MAX:
-            _pose_cache.clear()
-        _pose_cache[entry] = msg
-    return msg
+    return decode_for_key(key, payload)
 
 
-_VIEW_CACHE_MAX = 64  # FleetViews whose entries are kept as poses (a few seconds' worth)
-_view_cache: dict[bytes, list[tuple[str, Pose, float]]] = {}
-
-
-def _view_entries(msg: FleetView, payload: bytes) -> list[tuple[str, Pose, float]]:
-    """(robot_id, pose, radius_m) of every robot of the FleetView decoded from `payload`, made once per
-    process (as `_decode_shared`)."""
-    entries = _view_cache.get(payload)
-    if entries is None:
-        entries = [(rid, Pose(rid, 0, msg.stamp_ns, x, y, h), r) for rid, x, y, h, r in msg.robots]
-        if len(_view_cache) >= _VIEW_CACHE_MAX:
-            _view_cache.clear()
-        _view_cache[payload] = entries
-    return entries
+@functools.lru_cache(maxsize=64)  # a few seconds of fleet views
+def _view_entries(key: str, payload: bytes) -> list[tuple[str, Pose, float]]:
+    """(robot_id, pose, radius_m) of every robot of the FleetView `payload` on `key`, made once per
+    process (as `_decode_shared`, which raises DecodeError for a bad one)."""
+    msg = _decode_shared(key, payload)
+    assert isinstance(msg, FleetView)  # decode_for_key checked the message kind against the key
+    return [(rid, Pose(rid, 0, msg.stamp_ns, x, y, h), r) for rid, x, y, h, r in msg.robots]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -295,9 +281,7 @@ class RobotAgent:
             self._drive(self.last_command.v_mps, self.last_command.w_radps, min(dt_s, _MAX_DT_S))
 
         self._take_routes(now_ns)
-        self._take_poses(now_ns)
-        others = self._within_reach(self.other_robots(now_ns))
-        self.world.set_dynamic([Circle(x, y, r) for x, y, r in others])
+        others = self._sense_others(now_ns)
 
         pose = self.robot.pose
         angles, ranges = self.sensor.scan(self.world, *pose)
@@ -343,8 +327,7 @@ class RobotAgent:
             ):
                 self._drive(v_mps, w_radps, dt_s)
         self._take_routes(now_ns)
-        self._take_poses(now_ns)
-        self.world.set_dynamic([Circle(x, y, r) for x, y, r in self._within_reach(self.other_robots(now_ns))])
+        self._sense_others(now_ns)
 
         pose = self.robot.pose
         _, ranges = self.sensor.scan(self.world, *pose)
@@ -449,12 +432,11 @@ class RobotAgent:
         it stays until `pose_max_age_s` passes without news of it, as with poses."""
         for sample in reversed(samples):
             try:
-                msg = _decode_shared(sample.key, sample.payload)
+                entries = _view_entries(sample.key, sample.payload)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
-            assert isinstance(msg, FleetView)
-            for robot_id, pose, radius_m in _view_entries(msg, sample.payload):
+            for robot_id, pose, radius_m in entries:
                 if robot_id == self.robot_id:
                     continue
                 self._radius_by_id[robot_id] = radius_m
@@ -488,13 +470,21 @@ class RobotAgent:
             for robot_id, (p, _) in self.others.items()
         ]
 
-    def _within_reach(self, robots: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
-        """The robots (x_m, y_m, radius_m) that the range sensor can see or that can explain one of its
-        hits: within its range plus their radius plus the evidence filter's robot margin. The others
-        change neither the scan nor the sightings, so they are left out of both."""
+    def _sense_others(self, now_ns: int) -> list[tuple[float, float, float]]:
+        """Take the other robots' news and put those within reach into the simulated world; returns them
+        (x_m, y_m, radius_m). Within reach: the range sensor can see them or they can explain one of its
+        hits (its range plus their radius plus the evidence filter's robot margin). The others change
+        neither the scan nor the sightings, so they are left out of both."""
+        self._take_poses(now_ns)
         x0, y0 = self.robot.x, self.robot.y
         reach_m = self.config.sensor_range_m + self.config.evidence.robot_margin_m
-        return [(x, y, r) for x, y, r in robots if (x - x0) ** 2 + (y - y0) ** 2 <= (reach_m + r) ** 2]
+        near = [
+            (x, y, r)
+            for x, y, r in self.other_robots(now_ns)
+            if (x - x0) ** 2 + (y - y0) ** 2 <= (reach_m + r) ** 2
+        ]
+        self.world.set_dynamic([Circle(x, y, r) for x, y, r in near])
+        return near
 
     # --- outputs ----------------------------------------------------------------------------------------
 

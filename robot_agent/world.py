@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from shared.geometry.shapes import Circle, ConvexPolygon, Obstacle, ObstacleSet
+from shared.geometry.shapes import Circle, ConvexPolygon, Obstacle, ObstacleSet, box_distances
 from shared.maps.grid import OccupancyGrid
 
 FloatArray = npt.NDArray[np.float64]
@@ -23,14 +23,6 @@ FloatArray = npt.NDArray[np.float64]
 def _bounds_array(obstacles: Sequence[Obstacle]) -> FloatArray:
     """(O, 4) rows (xmin, ymin, xmax, ymax)."""
     return np.array([o.bounds() for o in obstacles], dtype=np.float64).reshape(-1, 4)
-
-
-def _box_distance(bounds: FloatArray, x_m: float, y_m: float) -> FloatArray:
-    """(O,) distance from the point to each bounding box (0 inside): a lower bound of the distance to the
-    obstacle it bounds."""
-    dx = np.maximum(np.maximum(bounds[:, 0] - x_m, x_m - bounds[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(bounds[:, 1] - y_m, y_m - bounds[:, 3]), 0.0)
-    return np.asarray(np.hypot(dx, dy), dtype=np.float64)
 
 
 class SimWorld:
@@ -70,7 +62,9 @@ class SimWorld:
         self._static: tuple[Obstacle, ...] = (*self.map_obstacles, *self.hidden_obstacles, *border)
         self._static_set = ObstacleSet(self._static)
         self._static_bounds = _bounds_array(self._static)
-        self.set_dynamic(())
+        self._dynamic: tuple[Circle, ...] = ()
+        self._dynamic_set = ObstacleSet(())
+        self._dynamic_bounds = _bounds_array(())
 
     @property
     def static_obstacles(self) -> tuple[Obstacle, ...]:
@@ -83,9 +77,9 @@ class SimWorld:
 
     def set_dynamic(self, circles: Sequence[Circle]) -> None:
         """Replace the moving obstacles (other robots' footprints; leave out the robot that asks)."""
-        if not circles and getattr(self, "_dynamic", None) == ():
+        if not circles and not self._dynamic:
             return  # none before, none now: nothing to rebuild (a lone robot's every tick)
-        self._dynamic: tuple[Circle, ...] = tuple(circles)
+        self._dynamic = tuple(circles)
         self._dynamic_set = ObstacleSet(self._dynamic)
         self._dynamic_bounds = _bounds_array(self._dynamic)
 
@@ -107,7 +101,7 @@ class SimWorld:
         farther than the best distance found, so only a few exact distances are computed."""
         if not len(obstacles):
             return limit_m
-        box_d = _box_distance(bounds, x_m, y_m)
+        box_d = box_distances(bounds, x_m, y_m)
         near = np.flatnonzero(box_d < limit_m)
         best = limit_m
         point = np.array([[x_m, y_m]])

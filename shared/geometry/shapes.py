@@ -102,10 +102,11 @@ def _clip_closed_entry(f0: FloatArray, g: FloatArray, max_t: float, *, axis: int
 
 
 def _circle_ray(rel: FloatArray, d: FloatArray, radius: FloatArray, max_t: float) -> FloatArray:
-    """Distance along unit directions d (P, 2) from points at `rel` (P, 2) relative to circle centres to
-    the closed discs of `radius` (P,); 0 from inside, inf when the disc lies beyond `max_t` or misses."""
-    b = np.einsum("ij,ij->i", d, rel)
-    cc = np.einsum("ij,ij->i", rel, rel) - radius**2
+    """Distance along unit directions d (..., 2) from points at `rel` (..., 2) relative to circle centres
+    to the closed discs of `radius` (...); 0 from inside, inf when the disc lies beyond `max_t` or
+    misses. The leading shapes broadcast (rays × circles in one call)."""
+    b = d[..., 0] * rel[..., 0] + d[..., 1] * rel[..., 1]
+    cc = rel[..., 0] ** 2 + rel[..., 1] ** 2 - radius**2
     disc = b * b - cc
     t = -b - np.sqrt(np.maximum(disc, 0.0))
     hit = (disc >= 0) & (t >= 0) & (t <= max_t)
@@ -524,13 +525,9 @@ class ObstacleSet:
             polys = polys[:0]
         if len(circles) and len(d) * len(circles) <= _DENSE_RAYS_MAX:
             c = self._circles[circles]
-            rel = o - c[:, :2]  # (C, 2)
-            b = d @ rel.T  # (K, C)
-            cc = np.einsum("ij,ij->i", rel, rel) - (c[:, 2] + tol_m) ** 2  # (C,)
-            disc = b * b - cc
-            t = -b - np.sqrt(np.maximum(disc, 0.0))
-            hit = (disc >= 0) & (t >= 0) & (t <= max_range_m)
-            dist = np.where(cc <= 0, 0.0, np.where(hit, t, np.inf))
+            dist = _circle_ray(
+                (o - c[:, :2])[None], d[:, None], (c[:, 2] + tol_m)[None], max_range_m
+            )  # (K, C)
             out = np.minimum(out, dist.min(axis=1))
             circles = circles[:0]
         if not len(polys) and not len(circles):
@@ -579,12 +576,17 @@ def _slab_ray(o: FloatArray, d: FloatArray, bounds: FloatArray, tol_m: float, ma
     return np.asarray(np.where(enter <= leave, enter, np.inf).min(axis=1), dtype=np.float64)
 
 
+def box_distances(bounds: FloatArray, x_m: float, y_m: float) -> FloatArray:
+    """(O,) distance from the point to each box (O, 4) [xmin, ymin, xmax, ymax] (0 inside): a lower
+    bound of the distance to the obstacle it bounds."""
+    dx = np.maximum(np.maximum(bounds[:, 0] - x_m, x_m - bounds[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(bounds[:, 1] - y_m, y_m - bounds[:, 3]), 0.0)
+    return np.asarray(np.hypot(dx, dy), dtype=np.float64)
+
+
 def _box_distance_le(bounds: FloatArray, point: FloatArray, limit_m: float) -> BoolArray:
-    """(O,) whether each box (O, 4) [xmin, ymin, xmax, ymax] lies within `limit_m` of the point."""
-    x, y = float(point[0]), float(point[1])
-    dx = np.maximum(np.maximum(bounds[:, 0] - x, x - bounds[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(bounds[:, 1] - y, y - bounds[:, 3]), 0.0)
-    return np.asarray(dx * dx + dy * dy <= limit_m * limit_m, dtype=np.bool_)
+    """(O,) whether each box (O, 4) lies within `limit_m` of the point (2,)."""
+    return np.asarray(box_distances(bounds, float(point[0]), float(point[1])) <= limit_m, dtype=np.bool_)
 
 
 def segments_hit_any(
