@@ -155,3 +155,55 @@ def test_axis_aligned_rectangles_take_the_box_path_with_the_same_values() -> Non
         assert torch.allclose(g, g2, rtol=1e-9, atol=1e-9 * float(g2.abs().max()))
     # one polygon that is not an axis-aligned rectangle: the general rows
     assert field([*polys, ConvexPolygon([[0, 0], [1, 0], [0, 1]])])._csr_boxes is None
+
+
+def test_the_temperature_cutoff_skips_only_pairs_it_proves_negligible() -> None:
+    # rectangles and polygons with sharper corners (κ < 1/√2); the cutoff field against the exact one
+    rng = np.random.default_rng(7)
+    polys = []
+    for _ in range(25):
+        x, y = rng.uniform(-4.5, 4.0, size=2)
+        polys.append(ConvexPolygon.rectangle(x, y, x + rng.uniform(0.1, 1.0), y + rng.uniform(0.1, 1.0)))
+    polys += [ConvexPolygon([[0, 0], [1, 0.1], [0.2, 0.9]]), Circle(-2.0, 1.0, 0.5).as_polygon(8)]
+    bounds = (-5.0, -5.0, 5.0, 5.0)
+    cutoff = 2e-4
+    kw = {"bucket_m": 1.0, "reach_m": 2.0, "dtype": torch.float64, "pair_bucket_m": 0.25}
+    exact = ObstacleField(polys, bounds, **kw)
+    cut = ObstacleField(polys, bounds, cutoff_z=cutoff, **kw)
+    pts = torch.tensor(rng.uniform(-5, 5, size=(4000, 2)), dtype=torch.float64)
+    buckets = _pair_buckets(exact, pts)
+    for t in (0.5, 0.1, 0.02, 0.004):
+        # the pairs the cutoff skips at this temperature (the lists are the same, sorted by distance)
+        near = (exact._count.index_select(0, buckets) - cut._counts_for(t).index_select(0, buckets)).double()
+        z0, g0, in0 = exact.evaluate(pts, t, slack_m=0.01)
+        z1, g1, in1 = cut.evaluate(pts, t, slack_m=0.01)
+        assert g0 is not None and g1 is not None
+        assert torch.equal(in0, in1)  # the hard test sees every obstacle that touches the bucket
+        assert torch.all(z0 >= z1 - 1e-12)  # only non-negative terms are dropped ...
+        assert torch.all(z0 - z1 <= near * cutoff + 1e-12)  # ... each at most cutoff_z
+        g_bound = near * cutoff * exact.edges / (4 * OUTPUT_TEMPERATURE * t)
+        assert torch.all((g0 - g1).norm(dim=1) <= g_bound + 1e-9)
+    # the worst case for a skipped pair: in line with a long edge, every other edge deeply satisfied
+    wide = [ConvexPolygon.rectangle(-3.0, 0.0, 3.0, 1.0)]
+    fine = {**kw, "pair_bucket_m": 0.05}
+    exact_w, cut_w = ObstacleField(wide, bounds, **fine), ObstacleField(wide, bounds, cutoff_z=cutoff, **fine)
+    line = torch.stack([torch.zeros(600), 1.0 + torch.linspace(0.0, 1.9, 600)], 1).double()
+    for t in (0.2, 0.1, 0.05):
+        z0, _ = exact_w.penalty(line, t, with_grad=False)
+        z1, _ = cut_w.penalty(line, t, with_grad=False)
+        assert float((z0 - z1).max()) <= cutoff
+        assert bool((z1 == 0).any())  # some of them are skipped
+    # a sharp temperature evaluates far fewer pairs than the softest
+    soft = int(cut._counts_for(0.5).index_select(0, _pair_buckets(cut, pts)).sum())
+    sharp = int(cut._counts_for(0.004).index_select(0, _pair_buckets(cut, pts)).sum())
+    assert sharp < soft / 4
+    with pytest.raises(ValueError, match="cutoff_z"):
+        ObstacleField(polys, bounds, cutoff_z=0.6, **kw)
+    with pytest.raises(ValueError, match="floor"):
+        ObstacleField(polys, bounds, cutoff_z=1e-6, **kw)
+
+
+def _pair_buckets(f: ObstacleField, pts: torch.Tensor) -> torch.Tensor:
+    c = ((pts[:, 0] - f._px0) / f._pb).floor().long().clamp(0, f._pnx - 1)
+    r = ((pts[:, 1] - f._py0) / f._pb).floor().long().clamp(0, f._pny - 1)
+    return r * f._pnx + c

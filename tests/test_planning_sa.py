@@ -196,7 +196,8 @@ def test_pairwise_penalty_matches_the_padded_one() -> None:
     world = PlanningWorld(BOX, robot_radius_m=0.2)
     from edge_server.planning.sa import SimulatedAnnealingPlanner
 
-    field = SimulatedAnnealingPlanner()._field(world)
+    # without the temperature cutoff, which only the pairs apply
+    field = SimulatedAnnealingPlanner(cutoff_z=None)._field(world)
     points = torch.rand(4000, 2, generator=torch.Generator().manual_seed(2)) * torch.tensor([10.0, 7.0])
     for t in (0.5, 0.05, 0.005):
         field.sparse = False

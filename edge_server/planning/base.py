@@ -105,7 +105,12 @@ def path_length(waypoints: npt.ArrayLike) -> float:
 
 
 def finish(
-    world: PlanningWorld, waypoints: npt.ArrayLike | None, *, t0: float, iterations: int, **info: Any
+    world: PlanningWorld,
+    waypoints: npt.ArrayLike | None,
+    *,
+    t0: float,
+    iterations: int,
+    **info: Any,
 ) -> PlanResult:
     """Validate a candidate path segment by segment against the exact geometry and wrap it in a result.
 
@@ -117,6 +122,14 @@ def finish(
     w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
     if len(w) < 2 or not world.path_valid(w):
         return PlanResult.failed(PlanFailure.INVALID_PATH, time_s=elapsed, iterations=iterations, **info)
+    return PlanResult(True, w, path_length(w), iterations, elapsed, PlanFailure.NONE, dict(info))
+
+
+def finish_validated(waypoints: npt.ArrayLike, *, t0: float, iterations: int, **info: Any) -> PlanResult:
+    """`finish` for a path the caller has just validated, as this very array, against the same world (a
+    planner that checks all its batch's paths in one vectorized call): wrapped without a second check."""
+    w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    elapsed = time.perf_counter() - t0
     return PlanResult(True, w, path_length(w), iterations, elapsed, PlanFailure.NONE, dict(info))
 
 

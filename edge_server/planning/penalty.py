@@ -14,6 +14,16 @@ one contiguous row gather (where that table would be large, the rows are gathere
 obstacle ids instead, to the same values); the hot path is a handful of fused element-wise ops. Where
 the buckets hold on average well under Kp obstacles (`SPARSE_FILL`), the penalty runs over the (point,
 nearby obstacle) pairs instead, without the padding, and sums them per point (`index_add_`).
+
+Temperature cutoff (`cutoff_z`): the pairs come from a finer bucket grid of their own, each bucket's
+obstacles sorted by the distance between the bucket and the obstacle's bounding box, with one count per
+reach level. At hidden temperature T a pair is evaluated only where the obstacle may lie within
+r(T) = T·x/κ of the point: beyond, every edge but one is satisfied at best and the one violated by the most
+has u ≥ κ·d (κ = cos(θ/2) for the widest exterior angle θ of any obstacle's corners, 1/√2 for rectangles),
+so h ≤ σ(−x) and Z ≤ σ((σ(−x) − 0.5)/T_o) = `cutoff_z`. The skipped pairs change Σ Z by at most
+`cutoff_z` each; the AND neuron's floor σ(−0.5/T_o) is below it, and the gradient of a skipped pair is below
+cutoff_z·E/(4·T_o·T). As T cools from soft to sharp, a point costs only the few obstacles that can still
+matter, instead of every obstacle within the softest temperature's reach.
 """
 
 from __future__ import annotations
@@ -51,7 +61,14 @@ class ObstacleField:
         bucket_m: float,
         reach_m: float,
         dtype: torch.dtype = torch.float32,
+        cutoff_z: float | None = None,
+        pair_bucket_m: float | None = None,
     ) -> None:
+        """`cutoff_z` (None = evaluate every pair within `reach_m`): skip the pairs whose output is provably
+        at most this (module docstring); `pair_bucket_m`: the bucket of the pairs' grid (default
+        `bucket_m`)."""
+        if cutoff_z is not None and not 0.0 < cutoff_z < 0.5:
+            raise ValueError(f"cutoff_z must lie in (0, 0.5), got {cutoff_z}")
         self.dtype = dtype
         self.bucket_m = float(bucket_m)
         self.reach_m = float(reach_m)
@@ -77,41 +94,59 @@ class ObstacleField:
         self.y0 = y0 - reach_m
         self.nx = max(1, math.ceil((x1 - x0 + 2 * reach_m) / bucket_m))
         self.ny = max(1, math.ceil((y1 - y0 + 2 * reach_m) / bucket_m))
-        lists: list[list[int]] = [[] for _ in range(self.nx * self.ny)]
-        for i in range(k):
-            bx0, by0, bx1, by1 = boxes[i]
-            c0 = int(np.clip(math.floor((bx0 - reach_m - self.x0) / bucket_m), 0, self.nx - 1))
-            c1 = int(np.clip(math.floor((bx1 + reach_m - self.x0) / bucket_m), 0, self.nx - 1))
-            r0 = int(np.clip(math.floor((by0 - reach_m - self.y0) / bucket_m), 0, self.ny - 1))
-            r1 = int(np.clip(math.floor((by1 + reach_m - self.y0) / bucket_m), 0, self.ny - 1))
-            for r in range(r0, r1 + 1):
-                base = r * self.nx
-                for c in range(c0, c1 + 1):
-                    lists[base + c].append(i)
-        self.per_point = max(1, max((len(v) for v in lists), default=1))
-        table = np.full((len(lists), self.per_point), k, dtype=np.int64)
-        for b, ids in enumerate(lists):
-            table[b, : len(ids)] = ids
+        c_bucket, c_id, _ = _bucket_pairs(boxes[:k], reach_m, bucket_m, self.x0, self.y0, self.nx, self.ny)
+        coarse = np.bincount(c_bucket, minlength=self.nx * self.ny)
+        self.per_point = max(1, int(coarse.max(initial=0)))
+        table = np.full((self.nx * self.ny, self.per_point), k, dtype=np.int64)
+        rank = np.arange(len(c_bucket)) - (np.cumsum(coarse) - coarse)[c_bucket]
+        table[c_bucket, rank] = c_id
         self.table = torch.as_tensor(table)
         # Rows laid out coefficient-, edge- and obstacle-major with the point last, (3, E, Kp, N) once
         # gathered: every op of the hot path then runs on contiguous length-N vectors, and the sums over
         # edges and obstacles add whole slices instead of reducing short inner rows.
         self._rows = self.halfplanes.permute(2, 1, 0).reshape(3 * e_max, k + 1).contiguous()  # (3E, K+1)
-        # the same lists without the padding (CSR): a point costs only the obstacles its bucket really has,
-        # which on most maps is about half of Kp; `evaluate` works on (point, obstacle) pairs
-        counts = np.array([len(v) for v in lists], dtype=np.int64)
-        self._count = torch.as_tensor(counts)
+        # the same lists without the padding (CSR), on the pairs' own grid: a point costs only the obstacles
+        # its bucket really has, which on most maps is about half of Kp; `evaluate` works on (point,
+        # obstacle) pairs. Each bucket's obstacles are sorted by distance, with a count per reach level.
+        self.cutoff_z = cutoff_z
+        self._pb = float(pair_bucket_m or bucket_m)
+        self._px0, self._py0 = x0 - reach_m, y0 - reach_m
+        self._pnx = max(1, math.ceil((x1 - x0 + 2 * reach_m) / self._pb))
+        self._pny = max(1, math.ceil((y1 - y0 + 2 * reach_m) / self._pb))
+        p_bucket, p_id, p_dist = _bucket_pairs(
+            boxes[:k], reach_m, self._pb, self._px0, self._py0, self._pnx, self._pny
+        )
+        n_buckets = self._pnx * self._pny
+        # reach levels: reach_m, then down by √2 to a quarter of the pairs' bucket (every level keeps the
+        # obstacles whose box touches the bucket, so the hard test sees the same obstacles at each)
+        levels = [float(reach_m)]
+        while cutoff_z is not None and levels[-1] > self._pb / 4:
+            levels.append(levels[-1] / math.sqrt(2))
+        self._levels = levels
+        self._level_counts = [
+            torch.as_tensor(np.bincount(p_bucket[p_dist <= r], minlength=n_buckets).astype(np.int32))
+            for r in levels
+        ]
+        self._count = self._level_counts[0]
+        counts = np.bincount(p_bucket, minlength=n_buckets)
         self._start = torch.as_tensor(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
-        csr_ids = torch.as_tensor(np.array([i for v in lists for i in v], dtype=np.int64))
+        csr_ids = torch.as_tensor(p_id)
         self._csr_rows = self._rows.index_select(1, csr_ids).contiguous()  # (3E, Σ counts)
-        self.sparse = bool(counts.mean() <= SPARSE_FILL * self.per_point)
+        # x of the cutoff: h ≤ σ(−x) makes Z ≤ cutoff_z; κ of the obstacles' sharpest corner
+        self._cutoff_x = 0.0
+        if cutoff_z is not None:
+            h_max = 0.5 + OUTPUT_TEMPERATURE * math.log(cutoff_z / (1 - cutoff_z))
+            if h_max <= 0:
+                raise ValueError(f"cutoff_z {cutoff_z} is below the AND neuron's floor")
+            self._cutoff_x = math.log(1 / h_max - 1) / _corner_cos(polygons)
+        self.sparse = bool(coarse.mean() <= SPARSE_FILL * self.per_point)
         # axis-aligned rectangles (the grid's merged cells at radius 0): each edge's u is one coordinate
         # minus a bound, so a pair needs 4 numbers instead of 3E, and the gradient is two differences
         self._csr_boxes: torch.Tensor | None = None
         boxes_c = _box_offsets(hp[:k]) if k else None
         if boxes_c is not None:
             self._csr_boxes = torch.as_tensor(boxes_c, dtype=dtype).t()[:, csr_ids].contiguous()  # (4, nnz)
-        size = len(lists) * 3 * self.per_point * e_max * self._rows.element_size()
+        size = self.nx * self.ny * 3 * self.per_point * e_max * self._rows.element_size()
         self._bucket_rows: torch.Tensor | None = None
         if size <= _BUCKET_TABLE_MAX_BYTES:
             # (3E·Kp, buckets): the rows of every bucket's obstacles, gathered once
@@ -174,6 +209,19 @@ class ObstacleField:
         grad = (rows[:2] * w).sum((1, 2)).mul_(-1.0 / (OUTPUT_TEMPERATURE * temperature_m))  # (2, N)
         return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
 
+    def evaluate_xy(
+        self, x: torch.Tensor, y: torch.Tensor, temperature_m: float, *, slack_m: float = 0.0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`evaluate` for points given as two coordinate vectors x, y (N,) (contiguous: every op of the
+        hot path then runs on contiguous vectors): Σ Z (N,), dZ/dx (N,), dZ/dy (N,), the hard test (N,)."""
+        if not self.sparse:
+            z, g, inside = self.evaluate(torch.stack([x, y], -1), temperature_m, slack_m=slack_m)
+            assert g is not None
+            return z, g[:, 0], g[:, 1], inside
+        z, gx, gy, inside = self._pairs(x, y, temperature_m, with_grad=True, slack_m=slack_m)
+        assert gx is not None and gy is not None
+        return z, gx, gy, inside
+
     def _evaluate_pairs(
         self, points: torch.Tensor, temperature_m: float, *, with_grad: bool, slack_m: float
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
@@ -181,26 +229,71 @@ class ObstacleField:
         (up to the order of the sums over obstacles)."""
         shape = points.shape[:-1]
         flat = points.reshape(-1, 2)
-        n = flat.shape[0]
-        bucket = self.bucket(flat)
-        count = self._count.index_select(0, bucket)  # (N,)
-        owner = torch.repeat_interleave(count)  # (P,) the point of each pair
+        z, gx, gy, inside = self._pairs(
+            flat[:, 0], flat[:, 1], temperature_m, with_grad=with_grad, slack_m=slack_m
+        )
+        if gx is None or gy is None:
+            return z.view(shape), None, inside.view(shape)
+        return z.view(shape), torch.stack([gx, gy], -1).view(*shape, 2), inside.view(shape)
+
+    def _pairs(
+        self, px: torch.Tensor, py: torch.Tensor, temperature_m: float, *, with_grad: bool, slack_m: float
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
+        """The pairs' network for the points (px, py) (N,): Σ Z, dZ/dx, dZ/dy (None without the gradient)
+        and the hard test. Only the points with at least one pair take part in the pair arithmetic: at a
+        sharp temperature most points have none."""
+        n = px.shape[0]
+        # the bucket in floating point (exact: far fewer buckets than 2^24), then one conversion
+        c = px.sub(self._px0).mul_(1.0 / self._pb).floor_().clamp_(0, self._pnx - 1)
+        r = py.sub(self._py0).mul_(1.0 / self._pb).floor_().clamp_(0, self._pny - 1)
+        bucket = r.mul_(self._pnx).add_(c).long()
+        count = self._counts_for(temperature_m).index_select(0, bucket)  # (N,)
+        active = count.nonzero().squeeze(1)  # (A,) the points with pairs
+        count = count.index_select(0, active)
+        local = torch.repeat_interleave(count.long())  # (P,) each pair's point among the active ones
+        owner = active.index_select(0, local)  # (P,) ... among all N
         pairs = owner.shape[0]
         # a pair's position in the CSR lists: its bucket's start plus its rank among its point's pairs
-        shift = self._start.index_select(0, bucket) - (count.cumsum(0) - count)
-        pos = torch.arange(pairs).add_(shift.index_select(0, owner))
+        shift = self._start.index_select(0, bucket.index_select(0, active)) - (count.cumsum(0) - count)
+        pos = torch.arange(pairs).add_(shift.index_select(0, local))
+        x, y = px.index_select(0, owner), py.index_select(0, owner)  # (P,) each
         if self._csr_boxes is not None:
-            return self._evaluate_boxes(flat, shape, owner, pos, temperature_m, with_grad, slack_m)
-        rows = self._csr_rows.index_select(1, pos).view(3, self.edges, pairs)
-        xy = flat.t().contiguous().index_select(1, owner)  # (2, P)
-        u = torch.addcmul(rows[2], rows[0], xy[0]).addcmul_(rows[1], xy[1])  # (E, P), < 0 inside edge e
+            c4 = self._csr_boxes.index_select(1, pos)  # (4, P)
+            u = torch.empty_like(c4)
+            torch.sub(c4[0], x, out=u[0])
+            torch.add(c4[1], x, out=u[1])
+            torch.sub(c4[2], y, out=u[2])
+            torch.add(c4[3], y, out=u[3])
+        else:
+            rows = self._csr_rows.index_select(1, pos).view(3, self.edges, pairs)
+            u = torch.addcmul(rows[2], rows[0], x).addcmul_(rows[1], y)  # (E, P), < 0 inside edge e
         inside, h, z, total = self._network(u, owner, n, temperature_m, slack_m)
         if not with_grad:
-            return total.view(shape), None, inside.view(shape)
+            return total, None, None, inside
         w = (h - h * h).mul_(z - z * z)  # (E, P)
-        g = (rows[:2] * w).sum(1).mul_(-1.0 / (OUTPUT_TEMPERATURE * temperature_m))  # (2, P)
-        grad = flat.new_zeros(2, n).index_add_(1, owner, g)
-        return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
+        k = -1.0 / (OUTPUT_TEMPERATURE * temperature_m)
+        if self._csr_boxes is not None:
+            # rows [−1, 0, c0], [1, 0, c1], [0, −1, c2], [0, 1, c3]: the normals are ±x, ±y
+            gx, gy = (w[1] - w[0]).mul_(k), (w[3] - w[2]).mul_(k)
+        else:
+            gx, gy = (rows[0] * w).sum(0).mul_(k), (rows[1] * w).sum(0).mul_(k)
+        return (
+            total,
+            px.new_zeros(n).index_add_(0, owner, gx),
+            px.new_zeros(n).index_add_(0, owner, gy),
+            inside,
+        )
+
+    def _counts_for(self, temperature_m: float) -> torch.Tensor:
+        """Per pairs' bucket, how many of its (distance-sorted) obstacles the temperature needs: those
+        within the smallest reach level that covers r(T) (all within `reach_m` without a cutoff)."""
+        if self.cutoff_z is None:
+            return self._count
+        need = self._cutoff_x * temperature_m
+        level = 0
+        while level + 1 < len(self._levels) and self._levels[level + 1] >= need:
+            level += 1
+        return self._level_counts[level]
 
     def _network(
         self, u: torch.Tensor, owner: torch.Tensor, n: int, temperature_m: float, slack_m: float
@@ -215,37 +308,6 @@ class ObstacleField:
         total = u.new_zeros(n).index_add_(0, owner, z)
         return inside, h, z, total
 
-    def _evaluate_boxes(
-        self,
-        flat: torch.Tensor,
-        shape: torch.Size,
-        owner: torch.Tensor,
-        pos: torch.Tensor,
-        temperature_m: float,
-        with_grad: bool,
-        slack_m: float,
-    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-        """`_evaluate_pairs` where every obstacle is an axis-aligned rectangle: rows [−1, 0, c0], [1, 0, c1],
-        [0, −1, c2], [0, 1, c3], so u = (c0 − x, c1 + x, c2 − y, c3 + y) and the normals are ±x, ±y."""
-        assert self._csr_boxes is not None
-        n = flat.shape[0]
-        c = self._csr_boxes.index_select(1, pos)  # (4, P)
-        x = flat[:, 0].index_select(0, owner)
-        y = flat[:, 1].index_select(0, owner)
-        u = torch.empty_like(c)
-        torch.sub(c[0], x, out=u[0])
-        torch.add(c[1], x, out=u[1])
-        torch.sub(c[2], y, out=u[2])
-        torch.add(c[3], y, out=u[3])
-        inside, h, z, total = self._network(u, owner, n, temperature_m, slack_m)
-        if not with_grad:
-            return total.view(shape), None, inside.view(shape)
-        w = (h - h * h).mul_(z - z * z)  # (4, P)
-        k = -1.0 / (OUTPUT_TEMPERATURE * temperature_m)
-        g = torch.stack([w[1] - w[0], w[3] - w[2]]).mul_(k)  # (2, P)
-        grad = flat.new_zeros(2, n).index_add_(1, owner, g)
-        return total.view(shape), grad.t().reshape(*shape, 2), inside.view(shape)
-
     def inside_any(self, points: torch.Tensor, *, slack_m: float = 0.0) -> torch.Tensor:
         """(...,) bool: the point lies more than `slack_m` deep inside a nearby obstacle (the hard test
         behind the soft one)."""
@@ -253,6 +315,53 @@ class ObstacleField:
         rows = self._rows_near(flat)
         u = torch.addcmul(rows[2], rows[0], flat[:, 0]).addcmul_(rows[1], flat[:, 1])
         return (u.amax(0).amin(0) < -slack_m).view(points.shape[:-1])
+
+
+def _bucket_pairs(
+    boxes: np.ndarray, reach_m: float, bucket_m: float, x0: float, y0: float, nx: int, ny: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (bucket, obstacle) pair of a grid (cells `bucket_m`, origin x0, y0, nx × ny) whose bucket lies
+    within `reach_m` of the obstacle's bounding box (`boxes` (K, 4) [x0, y0, x1, y1]), sorted by bucket,
+    then by that distance: (bucket, obstacle id, distance), each (P,)."""
+    k = len(boxes)
+    if k == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    c0 = np.clip(np.floor((boxes[:, 0] - reach_m - x0) / bucket_m), 0, nx - 1).astype(np.int64)
+    c1 = np.clip(np.floor((boxes[:, 2] + reach_m - x0) / bucket_m), 0, nx - 1).astype(np.int64)
+    r0 = np.clip(np.floor((boxes[:, 1] - reach_m - y0) / bucket_m), 0, ny - 1).astype(np.int64)
+    r1 = np.clip(np.floor((boxes[:, 3] + reach_m - y0) / bucket_m), 0, ny - 1).astype(np.int64)
+    w, h = c1 - c0 + 1, r1 - r0 + 1
+    ids = np.repeat(np.arange(k), w * h)
+    local = np.arange(len(ids)) - np.repeat(np.cumsum(w * h) - w * h, w * h)
+    col = c0[ids] + local % w[ids]
+    row = r0[ids] + local // w[ids]
+    # distance between the bucket's square and the obstacle's box
+    dx = np.maximum(
+        0.0, np.maximum(boxes[ids, 0] - (x0 + (col + 1) * bucket_m), x0 + col * bucket_m - boxes[ids, 2])
+    )
+    dy = np.maximum(
+        0.0, np.maximum(boxes[ids, 1] - (y0 + (row + 1) * bucket_m), y0 + row * bucket_m - boxes[ids, 3])
+    )
+    dist = np.hypot(dx, dy)
+    keep = dist <= reach_m
+    bucket = (row * nx + col)[keep]
+    ids, dist = ids[keep], dist[keep]
+    order = np.lexsort((ids, dist, bucket))
+    return bucket[order], ids[order], dist[order]
+
+
+def _corner_cos(polygons: Sequence[ConvexPolygon]) -> float:
+    """κ = min over the polygons' corners of cos(θ/2), θ the corner's exterior angle: outside a convex
+    polygon at distance d, the edge violated by the most has u ≥ κ·d."""
+    kappa = 1.0
+    for poly in polygons:
+        v = np.asarray(poly.vertices, dtype=np.float64)
+        d = np.roll(v, -1, axis=0) - v  # edge directions
+        a = d / np.linalg.norm(d, axis=1, keepdims=True)
+        b = np.roll(a, -1, axis=0)
+        turn = np.arccos(np.clip((a * b).sum(1), -1.0, 1.0))  # exterior angle at each vertex
+        kappa = min(kappa, float(np.cos(turn.max() / 2)))
+    return max(kappa, 1e-3)
 
 
 def _box_offsets(hp: np.ndarray) -> np.ndarray | None:

@@ -35,7 +35,7 @@ def refine_path(world: PlanningWorld, path: npt.ArrayLike, *, max_repairs: int =
         arr = np.array(w)
         bad = world.first_invalid_segment(arr)
         if bad is None:
-            return _drop_duplicates(arr)
+            return drop_duplicates(arr)
         if polys is None:
             polys = world.convex_obstacles(
                 inflate_m=world.robot_radius_m + WRAP_MARGIN_CELLS * world.resolution_m
@@ -125,7 +125,8 @@ def _convex_hull(pts: FloatArray) -> list[int]:
     return lower[:-1] + upper[:-1]
 
 
-def _drop_duplicates(w: FloatArray) -> FloatArray:
+def drop_duplicates(w: FloatArray) -> FloatArray:
+    """`w` (P, 2) without points that repeat the one before (the last point is always kept)."""
     keep = np.ones(len(w), dtype=bool)
     keep[1:] = np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-9
     keep[-1] = True

@@ -51,13 +51,14 @@ from edge_server.planning.base import (
     PlanResult,
     check_endpoints,
     finish,
+    finish_validated,
     make_planner,
     path_length,
     register,
 )
 from edge_server.planning.gridsearch import grid_paths
 from edge_server.planning.penalty import ObstacleField
-from edge_server.planning.refine import refine_path
+from edge_server.planning.refine import drop_duplicates, refine_path
 from edge_server.planning.separation import AvoidTable, arrival_times_s, conflicts
 from edge_server.planning.world import PlanningWorld
 
@@ -94,6 +95,10 @@ class SAConfig:
     sigmoid_levels: int = 20
     bucket_cells: float = 1.0
     reach_cells: float = 2.0
+    # skip the (point, obstacle) pairs whose penalty is provably at most this at the current sigmoid
+    # temperature (penalty.py); None evaluates every pair within reach
+    cutoff_z: float | None = 2e-4
+    pair_bucket_cells: float = 0.25  # the grid the pairs are binned on
     dtype: str = "float32"
 
 
@@ -125,6 +130,8 @@ class SimulatedAnnealingPlanner:
                     bucket_m=cfg.bucket_cells * res,
                     reach_m=cfg.reach_cells * res + world.robot_radius_m,
                     dtype=getattr(torch, cfg.dtype),
+                    cutoff_z=cfg.cutoff_z,
+                    pair_bucket_m=cfg.pair_bucket_cells * res,
                 )
             }
         return self._fields[key]
@@ -164,13 +171,20 @@ class SimulatedAnnealingPlanner:
                 seed,
                 problems=[problems[i] for i, _ in solvable],
             )
-            for j, (i, paths) in enumerate(solvable):
-                if stop is PlanFailure.CANCELLED:
+            if stop is PlanFailure.CANCELLED:
+                for i, _ in solvable:
                     results[i] = PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
-                else:
-                    results[i] = self._finish(
-                        world, best[j], paths, t0=t0, iterations=iterations, problem=problems[i]
-                    )
+            else:
+                finished = self._finish_batch(
+                    world,
+                    best,
+                    [paths for _, paths in solvable],
+                    [problems[i] for i, _ in solvable],
+                    t0=t0,
+                    iterations=iterations,
+                )
+                for (i, _), result in zip(solvable, finished, strict=True):
+                    results[i] = result
         batch_s = time.perf_counter() - t0
         out = []
         for r in results:
@@ -347,30 +361,33 @@ class SimulatedAnnealingPlanner:
         t_inner = [float(t) for t in tq[1:]]  # the interior samples' positions along the segment
 
         def energy_compact(xs: torch.Tensor, t_sig: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-            """`energy` for the batch's (B, C) paths without `avoid`, on the compact samples."""
+            """`energy` for the batch's (B, C) paths without `avoid`, on the compact samples, laid out
+            coordinate-major ((q+1, S) per coordinate) so that every op runs on contiguous vectors."""
             seg = xs[:, :, 1:] - xs[:, :, :-1]
-            seg_sq = (seg * seg).sum(-1)  # (B, C, M−1)
+            sx, sy = seg[..., 0], seg[..., 1]
+            seg_sq = sx * sx + sy * sy  # (B, C, M−1)
             f_l = seg_sq.sum(-1)
-            lengths[0] = seg_sq.sqrt().sum(-1)
-            a = xs.reshape(-1, 2).index_select(0, seg_start)  # (S, 2)
-            d = seg.reshape(-1, 2) if uniform else seg.reshape(-1, 2).index_select(0, seg_real)
-            pts = torch.stack([a, *(torch.add(a, d, alpha=t) for t in t_inner)], 1)  # (S, q+1, 2)
-            z, gz, inside = field.evaluate(pts.view(-1, 2), t_sig, slack_m=slack)
-            assert gz is not None
-            z = z.view(-1, q + 1)
-            z[:, 0].index_fill_(0, first_seg, 0.0)  # the start is fixed
-            bad_seg = inside.view(-1, q + 1).any(1)
+            lengths[0] = seg_sq.sqrt_().sum(-1)
+            flat_x, flat_y = xs.reshape(-1, 2).unbind(1)
+            ax, ay = flat_x.index_select(0, seg_start), flat_y.index_select(0, seg_start)  # (S,)
+            dx, dy = sx.reshape(-1).index_select(0, seg_real), sy.reshape(-1).index_select(0, seg_real)
+            px = torch.stack([ax, *(torch.add(ax, dx, alpha=t) for t in t_inner)])  # (q+1, S)
+            py = torch.stack([ay, *(torch.add(ay, dy, alpha=t) for t in t_inner)])
+            z, gx, gy, inside = field.evaluate_xy(px.view(-1), py.view(-1), t_sig, slack_m=slack)
+            z, gx, gy = z.view(q + 1, -1), gx.view(q + 1, -1), gy.view(q + 1, -1)
+            z[0].index_fill_(0, first_seg, 0.0)  # the start is fixed
+            bad_seg = inside.view(q + 1, -1).any(0)
             # onto each segment's end (Σ t·g over its samples) and start (the rest): (4, S) rows
             # [start x, start y, end x, end y]
-            g3 = gz.t().reshape(2, -1, q + 1)
-            g_end = torch.zeros_like(g3[:, :, 0])
+            ex, ey = torch.zeros_like(ax), torch.zeros_like(ay)
             for j, t in enumerate(t_inner):
-                g_end.add_(g3[:, :, j + 1], alpha=t)
-            g_seg = torch.cat([g3.sum(-1).sub_(g_end), g_end])
+                ex.add_(gx[j + 1], alpha=t)
+                ey.add_(gy[j + 1], alpha=t)
+            g_seg = torch.stack([gx.sum(0).sub_(ex), gy.sum(0).sub_(ey), ex, ey])
             if uniform:
-                z_seg, bad_pad, g_pad = z.sum(1), bad_seg, g_seg
+                z_seg, bad_pad, g_pad = z.sum(0), bad_seg, g_seg
             else:
-                z_seg = z.new_zeros(bc * (m - 1)).index_copy_(0, seg_real, z.sum(1))
+                z_seg = z.new_zeros(bc * (m - 1)).index_copy_(0, seg_real, z.sum(0))
                 bad_pad = torch.zeros(bc * (m - 1), dtype=torch.bool).index_copy_(0, seg_real, bad_seg)
                 g_pad = g_seg.new_zeros(4, bc * (m - 1)).index_copy_(1, seg_real, g_seg)
             infeasible[0] = bad_pad.view(b, c, m - 1).any(-1)
@@ -457,7 +474,8 @@ class SimulatedAnnealingPlanner:
             # steep gradient overshoots and the proposal is always rejected); the whole step is scaled,
             # which keeps it a descent direction
             limit = min(cfg.max_move_cells * res, cfg.trust_sigmoids * t_sig)
-            longest = torch.linalg.norm(step, dim=-1).amax(-1)[..., None, None].clamp(min=1e-12)
+            sq = step[..., 0] * step[..., 0] + step[..., 1] * step[..., 1]  # (B, C, n)
+            longest = sq.amax(-1).sqrt_()[..., None, None].clamp(min=1e-12)
             step = step * torch.clamp(limit / longest, max=1.0)
             proposal = x.clone()  # the end points stay where x has them
             if t_acc > 0:
@@ -515,37 +533,75 @@ class SimulatedAnnealingPlanner:
                 chosen.append(None)
         return chosen, done, stop
 
-    def _finish(
+    def _finish_batch(
         self,
         world: PlanningWorld,
-        annealed: FloatArray | None,
-        initial: list[FloatArray],
+        annealed: Sequence[FloatArray | None],
+        initial: Sequence[list[FloatArray]],
+        problems: Sequence[PlanProblem],
         *,
         t0: float,
         iterations: int,
-        problem: PlanProblem | None = None,
-    ) -> PlanResult:
-        """Refine and validate the annealed path; keep the best initial path instead where annealing made
-        nothing shorter (the initial paths are valid: they come from searches on the inflated grid).
-        With `avoid` routes, the candidate that comes too close to another robot in the fewest time steps
-        wins first (`conflicts`), the shortest among those."""
-        info: dict[str, Any] = {"initial_length_m": min(path_length(p) for p in initial)}
-        candidates = []
-        if annealed is not None:
-            refined = refine_path(world, annealed)
-            if refined is not None:
-                candidates.append(("annealed", refined))
-        candidates += [("initial", p) for p in initial if world.path_valid(p)]
-        if not candidates:
-            return finish(world, annealed, t0=t0, iterations=iterations, **info)
-        if problem is not None and problem.avoid:
-            near = {id(p): conflicts(p, problem.avoid, speed_mps=problem.speed_mps) for _, p in candidates}
-            source, path = min(candidates, key=lambda kv: (near[id(kv[1])], path_length(kv[1])))
-            info["separation_conflicts"] = near[id(path)]
-        else:
-            source, path = min(candidates, key=lambda kv: path_length(kv[1]))
-        info["source"] = source
-        return finish(world, path, t0=t0, iterations=iterations, **info)
+    ) -> list[PlanResult]:
+        """Per problem, validate the annealed path and refine it where a segment fails; keep the best
+        initial path instead where annealing made nothing shorter. The exact checks of the whole batch's
+        annealed and initial paths are one vectorized call each (`_paths_valid`); only a path that fails
+        goes through `refine_path`, which validates what it returns. With `avoid` routes, the candidate
+        that comes too close to another robot in the fewest time steps wins first (`conflicts`), the
+        shortest among those."""
+        present = [a for a in annealed if a is not None]
+        annealed_ok = iter(_paths_valid(world, present))
+        flat_initial = [p for paths in initial for p in paths]
+        initial_ok = iter(_paths_valid(world, flat_initial))
+        out = []
+        for path_a, paths, problem in zip(annealed, initial, problems, strict=True):
+            info: dict[str, Any] = {"initial_length_m": min(path_length(p) for p in paths)}
+            candidates = []
+            if path_a is not None:
+                refined = drop_duplicates(path_a) if next(annealed_ok) else refine_path(world, path_a)
+                if refined is not None:
+                    candidates.append(("annealed", refined))
+            candidates += [("initial", p) for p in paths if next(initial_ok)]
+            if not candidates:
+                out.append(finish(world, path_a, t0=t0, iterations=iterations, **info))
+                continue
+            if problem.avoid:
+                near = {
+                    id(p): conflicts(p, problem.avoid, speed_mps=problem.speed_mps) for _, p in candidates
+                }
+                source, path = min(candidates, key=lambda kv: (near[id(kv[1])], path_length(kv[1])))
+                info["separation_conflicts"] = near[id(path)]
+            else:
+                source, path = min(candidates, key=lambda kv: path_length(kv[1]))
+            info["source"] = source
+            # every candidate was validated above (or by refine_path): no second check of the same array
+            out.append(finish_validated(path, t0=t0, iterations=iterations, **info))
+        return out
+
+
+def _paths_valid(world: PlanningWorld, paths: Sequence[FloatArray]) -> list[bool]:
+    """`world.path_valid` of every path, from one exact check of all their segments together."""
+    if not paths:
+        return []
+    arrays = [np.asarray(p, dtype=float).reshape(-1, 2) for p in paths]
+    multi = [a for a in arrays if len(a) >= 2]
+    seg_ok = np.zeros(0, dtype=bool)
+    if multi:
+        starts = np.concatenate([a[:-1] for a in multi])
+        ends = np.concatenate([a[1:] for a in multi])
+        finite = np.isfinite(starts).all(1) & np.isfinite(ends).all(1)
+        seg_ok = finite.copy()
+        if finite.any():
+            seg_ok[finite] = world.segments_free(starts[finite], ends[finite])
+    out = []
+    k = 0
+    for a in arrays:
+        if len(a) < 2:
+            out.append(world.path_valid(a))
+            continue
+        out.append(bool(seg_ok[k : k + len(a) - 1].all()))
+        k += len(a) - 1
+    return out
 
 
 def _solve_second_difference(
