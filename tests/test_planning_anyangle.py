@@ -119,3 +119,26 @@ def test_sa_starts_from_anyangle() -> None:
     result = make_planner("sa", iterations=30).plan(world, [problem])[0]
     assert result.ok
     assert result.length_m <= BOX_OPTIMUM_M + 1e-6
+
+
+@pytest.mark.parametrize("radius_m", [0.0, 0.3])
+def test_the_quick_refusal_never_refuses_a_free_segment(radius_m: float) -> None:
+    # random boxes, random free endpoints: a segment refused by the sample test is never free under the
+    # exact test (for any radius), and the combined test equals the exact one segment for segment
+    from edge_server.planning.anyangle import _segments_free, _surely_blocked
+
+    rng = np.random.default_rng(11)
+    boxes = []
+    for _ in range(25):
+        c, r = int(rng.integers(0, 38)), int(rng.integers(0, 28))
+        boxes.append((c, r, c + int(rng.integers(1, 4)), r + int(rng.integers(1, 4))))
+    boxes.append((5, 5, 6, 6))  # a single cell, which a segment can clip at a corner
+    world = make_world(40, 30, boxes, radius_m=radius_m)
+    pts = rng.uniform(0.0, [40.0, 30.0], size=(3000, 2))
+    pts = np.vstack([pts, np.floor(pts[:500])])  # lattice points too: segments along grid lines
+    pts = pts[world.points_free(pts)]
+    a, b = pts[rng.integers(0, len(pts), 4000)], pts[rng.integers(0, len(pts), 4000)]
+    exact = world.segments_free(a, b)
+    refused = _surely_blocked(world, a, b)
+    assert refused.any() and not (refused & exact).any()
+    assert np.array_equal(_segments_free(world, a, b), exact)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -54,7 +54,14 @@ _SOURCES_PER_CALL = 32  # problems sharing one graph with their endpoints added
 _SOURCES_PER_DIJKSTRA = 4  # sources per csgraph call, of similar length: each call settles up to a bound
 _SEGMENTS_PER_CALL = 1 << 18  # segment tests per validator call: bounds its temporaries
 
-__all__ = ["AnyAngleLatticePlanner", "CornerLattice", "anyangle_paths", "corner_lattice", "tauten"]
+__all__ = [
+    "AnyAngleLatticePlanner",
+    "CornerLattice",
+    "anyangle_paths",
+    "corner_lattice",
+    "tauten",
+    "tauten_many",
+]
 
 
 def _offsets(reach: int) -> IntArray:
@@ -69,15 +76,48 @@ def _offsets(reach: int) -> IntArray:
 
 
 def _segments_free(world: PlanningWorld, a: FloatArray, b: FloatArray) -> BoolArray:
-    """(S,) the exact segment test between points the caller knows to be free, in chunks."""
+    """(S,) the exact segment test between points the caller knows to be free, in chunks. A segment with
+    a sample point strictly inside a blocked cell is refused first, without the exact test
+    (`_surely_blocked`): tautening asks about many long vertex pairs, most of them through a shelf."""
     out = np.zeros(len(a), dtype=bool)
+    todo = np.flatnonzero(~_surely_blocked(world, a, b))
+    a, b = a[todo], b[todo]
     exact_grid = world.robot_radius_m == 0 and not world.extra_obstacles
     for lo in range(0, len(a), _SEGMENTS_PER_CALL):
         sa, sb = a[lo : lo + _SEGMENTS_PER_CALL], b[lo : lo + _SEGMENTS_PER_CALL]
+        idx = todo[lo : lo + len(sa)]
         if exact_grid:
-            out[lo : lo + len(sa)] = world.grid_validator.segments_free(sa, sb, endpoints_free=True)
+            out[idx] = world.grid_validator.segments_free(sa, sb, endpoints_free=True)
         else:
-            out[lo : lo + len(sa)] = world.segments_free(sa, sb)
+            out[idx] = world.segments_free(sa, sb)
+    return out
+
+
+def _surely_blocked(world: PlanningWorld, a: FloatArray, b: FloatArray) -> BoolArray:
+    """(S,) segments a-b with a sample point (every half cell along them) strictly inside a blocked cell:
+    blocked for any robot radius, since the robot's centre would sit in an obstacle. False says nothing."""
+    if len(a) == 0:
+        return np.zeros(0, dtype=bool)
+    u0 = (a - world.origin) / world.resolution_m  # cell units
+    d = (b - a) / world.resolution_m
+    n = np.maximum(np.ceil(2.0 * np.abs(d).max(axis=1)), 1).astype(np.int64) - 1  # interior samples
+    out = np.zeros(len(a), dtype=bool)
+    for lo in range(0, len(a), _SEGMENTS_PER_CALL):
+        hi = min(len(a), lo + _SEGMENTS_PER_CALL)
+        counts = n[lo:hi]
+        seg = np.repeat(np.arange(lo, hi), counts)
+        if len(seg) == 0:
+            continue
+        k = np.arange(len(seg)) - np.repeat(np.cumsum(counts) - counts, counts) + 1
+        t = k / (n[seg] + 1.0)
+        x = u0[seg, 0] + t * d[seg, 0]
+        y = u0[seg, 1] + t * d[seg, 1]
+        cx, cy = np.floor(x), np.floor(y)
+        h, w = world.blocked.shape
+        inside = (cx >= 0) & (cy >= 0) & (cx < w) & (cy < h) & (x > cx) & (y > cy)  # not on a grid line
+        hit = np.zeros(len(seg), dtype=bool)
+        hit[inside] = world.blocked[cy[inside].astype(np.int64), cx[inside].astype(np.int64)]
+        out[np.unique(seg[hit])] = True
     return out
 
 
@@ -156,30 +196,51 @@ def _candidates(world: PlanningWorld, lat: CornerLattice, xy: tuple[float, float
 def tauten(world: PlanningWorld, path: FloatArray) -> FloatArray:
     """The shortest chain (Q, 2) of the vertices of `path` (P, 2), first and last kept, whose consecutive
     points see each other (a DP over the visible pairs; the path's own segments are free)."""
-    if len(path) > 2:  # a straight run's inner vertices add nothing: keep the turning points
-        step = np.diff(path, axis=0)
-        cross = step[1:, 0] * step[:-1, 1] - step[1:, 1] * step[:-1, 0]
-        turn = np.abs(cross) > 1e-9 * np.linalg.norm(step[1:], axis=1) * np.linalg.norm(step[:-1], axis=1)
-        path = np.concatenate([path[:1], path[1:-1][turn], path[-1:]])
-    p = len(path)
-    if p <= 2:
+    return tauten_many(world, [path])[0]
+
+
+def tauten_many(world: PlanningWorld, paths: Sequence[FloatArray]) -> list[FloatArray]:
+    """`tauten` of every path, with the visibility tests of all their vertex pairs in one exact check."""
+    turning = [_turning_points(p) for p in paths]
+    pairs = [np.triu_indices(len(p), 2) if len(p) > 2 else None for p in turning]
+    starts = [p[ij[0]] for p, ij in zip(turning, pairs, strict=True) if ij is not None]
+    ends = [p[ij[1]] for p, ij in zip(turning, pairs, strict=True) if ij is not None]
+    seen_all: Iterator[BoolArray] = iter([])
+    if starts:
+        free = _segments_free(world, np.concatenate(starts), np.concatenate(ends))
+        seen_all = iter(np.split(free, np.cumsum([len(a) for a in starts])[:-1]))
+    out = []
+    for path, ij in zip(turning, pairs, strict=True):
+        if ij is None:
+            out.append(path)
+            continue
+        p = len(path)
+        seen = np.zeros((p, p), dtype=bool)
+        seen[ij] = next(seen_all)
+        seen[np.arange(p - 1), np.arange(1, p)] = True
+        dist = np.linalg.norm(path[:, None] - path[None], axis=-1)
+        best = np.full(p, np.inf)
+        prev = np.zeros(p, dtype=np.int64)
+        best[0] = 0.0
+        for q in range(1, p):
+            cand = np.where(seen[:q, q], best[:q] + dist[:q, q], np.inf)
+            prev[q] = int(np.argmin(cand))
+            best[q] = cand[prev[q]]
+        chain = [p - 1]
+        while chain[-1] != 0:
+            chain.append(int(prev[chain[-1]]))
+        out.append(path[chain[::-1]])
+    return out
+
+
+def _turning_points(path: FloatArray) -> FloatArray:
+    """`path` without the inner vertices of its straight runs (they add nothing to tautening)."""
+    if len(path) <= 2:
         return path
-    i, j = np.triu_indices(p, 2)
-    seen = np.zeros((p, p), dtype=bool)
-    seen[i, j] = _segments_free(world, path[i], path[j])
-    seen[np.arange(p - 1), np.arange(1, p)] = True
-    dist = np.linalg.norm(path[:, None] - path[None], axis=-1)
-    best = np.full(p, np.inf)
-    prev = np.zeros(p, dtype=np.int64)
-    best[0] = 0.0
-    for q in range(1, p):
-        cand = np.where(seen[:q, q], best[:q] + dist[:q, q], np.inf)
-        prev[q] = int(np.argmin(cand))
-        best[q] = cand[prev[q]]
-    chain = [p - 1]
-    while chain[-1] != 0:
-        chain.append(int(prev[chain[-1]]))
-    return path[chain[::-1]]
+    step = np.diff(path, axis=0)
+    cross = step[1:, 0] * step[:-1, 1] - step[1:, 1] * step[:-1, 0]
+    turn = np.abs(cross) > 1e-9 * np.linalg.norm(step[1:], axis=1) * np.linalg.norm(step[:-1], axis=1)
+    return np.concatenate([path[:1], path[1:-1][turn], path[-1:]])
 
 
 def _endpoint_edges(
@@ -217,7 +278,7 @@ def _solve(
     not settle the whole map), doubled for the problems it did not reach until the bound is lifted."""
     n = lat.graph.shape[0]
     coo = lat.graph.tocoo()
-    out: list[FloatArray | None] = [None] * len(problems)
+    raw: list[FloatArray | None] = [None] * len(problems)  # the lattice paths, tautened at the end
     straight = np.array([math.dist(p.start, p.goal) for p in problems])
     order = np.argsort(straight, kind="stable")
     slack = 2.0 * lat.reach * world.resolution_m
@@ -246,11 +307,15 @@ def _solve(
                     chain = [n + b + i]
                     while chain[-1] != n + i:
                         chain.append(int(pred[row, chain[-1]]))
-                    out[int(idx[i])] = tauten(world, pts[np.array(chain[::-1])])
+                    raw[int(idx[i])] = pts[np.array(chain[::-1])]
                 if not math.isfinite(limit):
                     break
                 todo = todo[~reached]
                 limit = 2.0 * limit if limit < 8.0 * longest + slack else math.inf
+    found = [(i, p) for i, p in enumerate(raw) if p is not None]
+    out: list[FloatArray | None] = [None] * len(problems)
+    for (i, _), path in zip(found, tauten_many(world, [p for _, p in found]), strict=True):
+        out[i] = path
     return out
 
 

@@ -21,32 +21,46 @@ WRAP_MARGIN_CELLS = 1e-3  # how far outside the robot-inflated obstacle the inse
 
 def refine_path(world: PlanningWorld, path: npt.ArrayLike, *, max_repairs: int = 200) -> FloatArray | None:
     """A valid version of `path` (P, 2), or None. Start and goal are kept; interior points that are not
-    free are dropped; each invalid segment is replaced by a detour round the first obstacle it hits."""
-    w = [np.asarray(p, dtype=float) for p in np.asarray(path, dtype=float).reshape(-1, 2)]
+    free are dropped; each invalid segment is replaced by a detour round the first obstacle it hits.
+    Detours only add points between a segment's own two ends, so every invalid segment of a round is
+    repaired at once, and only the new segments are checked again (one exact check per round)."""
+    w = np.asarray(path, dtype=float).reshape(-1, 2)
     if len(w) < 2:
         return None
-    free = world.points_free(np.array(w))
+    free = world.points_free(w)
     if not (free[0] and free[-1]):
         return None
-    w = [w[0], *(p for p, ok in zip(w[1:-1], free[1:-1], strict=True) if ok), w[-1]]
+    arr = np.concatenate([w[:1], w[1:-1][free[1:-1]], w[-1:]])
+    seg_ok = world.segments_free(arr[:-1], arr[1:])
     polys: list[ConvexPolygon] | None = None
     boxes = np.zeros((0, 4))
-    for _ in range(max_repairs):
-        arr = np.array(w)
-        bad = world.first_invalid_segment(arr)
-        if bad is None:
-            return drop_duplicates(arr)
+    repairs = 0
+    while not seg_ok.all():
         if polys is None:
             polys = world.convex_obstacles(
                 inflate_m=world.robot_radius_m + WRAP_MARGIN_CELLS * world.resolution_m
             )
             boxes = np.array([p.bounds() for p in polys]).reshape(-1, 4)
-        detour = _detour(w[bad], w[bad + 1], polys, boxes)
-        if detour is None:
-            return None
-        w[bad + 1 : bad + 1] = detour
-    log.debug("refine_path gave up after %d repairs", max_repairs)
-    return None
+        pts = [arr[0]]
+        known: list[bool] = []  # segment k of the new path: an old segment already found free
+        for i in np.arange(len(arr) - 1):
+            if not seg_ok[i]:
+                if repairs >= max_repairs:
+                    log.debug("refine_path gave up after %d repairs", max_repairs)
+                    return None
+                detour = _detour(arr[i], arr[i + 1], polys, boxes)
+                if detour is None:
+                    return None
+                repairs += 1
+                pts += detour
+                known += [False] * len(detour)
+            pts.append(arr[i + 1])
+            known.append(bool(seg_ok[i]))
+        arr = np.array(pts)
+        seg_ok = np.array(known)
+        todo = np.flatnonzero(~seg_ok)
+        seg_ok[todo] = world.segments_free(arr[todo], arr[todo + 1])
+    return drop_duplicates(arr)
 
 
 def _detour(
