@@ -2,14 +2,20 @@
 the quick A* repair of routes a map change blocks, and sending and refreshing (leasing) the routes.
 
 `Replanner` works on its `EdgeServer`'s state from the edge's loop thread only; the planner runs on
-one worker thread and its results come back through `collect`.
+one worker thread and its results come back through `collect`. While the loop checks and repairs the
+routes a map change blocks (the latency-critical path from a sighting to a new route), the planner
+gives way: `sa` waits between its iterations (`PlanBudget.give_way`), so the two threads do not share
+the interpreter lock and the cores during the repair.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import logging
+import threading
 import time
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,6 +30,7 @@ if TYPE_CHECKING:
     from edge_server.server import EdgeServer
 
 log = logging.getLogger(__name__)
+GIVE_WAY_MAX_S = 0.5  # the planner never waits longer than this at one step (the loop cannot starve it)
 
 
 class Replanner:
@@ -38,22 +45,50 @@ class Replanner:
         self._inflight_causes: list[tuple[ReplanReason | None, int]] = []
         self._inflight_goals: list[str] = []
         self._inflight_meta: tuple[int, int] = (0, 0)  # (map version, started ns)
+        self._clear = threading.Event()  # set: the planner may run; cleared while the loop repairs
+        self._clear.set()
+
+    def _give_way(self) -> float:
+        """The planner's `PlanBudget.give_way`: wait while the loop does urgent work; the seconds waited."""
+        if self._clear.is_set():
+            return 0.0
+        t0 = time.perf_counter()
+        self._clear.wait(GIVE_WAY_MAX_S)
+        return time.perf_counter() - t0
+
+    @contextlib.contextmanager
+    def _urgent(self) -> Iterator[None]:
+        """Hold the planner at its next step for the duration (it runs on when this ends)."""
+        self._clear.clear()
+        try:
+            yield
+        finally:
+            self._clear.set()
 
     def shutdown(self) -> None:
         """Stop the planner worker (a tick in flight is waited for, queued ones are cancelled)."""
+        self._clear.set()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
     # ---- fusion-triggered replanning ----------------------------------------------------------------
     def on_fusion(self, now: int) -> None:
         """Fuse what came in; when the map changed, request a replan of every route it blocks (and
-        repair those at once with `fast_repair`)."""
+        repair those at once with `fast_repair`). The planner gives way meanwhile."""
         edge = self.edge
         if not edge.fusion.update(now):
             return
-        version = edge.fusion.version
         area = edge.fusion.last_blocked_bounds_m
         if area is None:
             return  # cells were only cleared: no route can have become blocked
+        with self._urgent():
+            self._reroute(now, area)
+
+    def _reroute(self, now: int, area: tuple[float, float, float, float]) -> None:
+        """Check the routes near the newly blocked `area` against the new map; replan (and repair) those
+        it blocks. Only a route's segments near the area are checked: the rest were valid on the map the
+        route was checked against last, and only these cells changed since."""
+        edge = self.edge
+        version = edge.fusion.version
         world = edge.fusion.planning_world(edge.radius_m)
         cause = edge.fusion.last_change_cause_ns
         # a route the new cells can block passes within a robot radius of them (a cell of slack)
@@ -67,10 +102,12 @@ class Replanner:
             rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
             if len(rest) < 2:
                 continue
-            lo, hi = rest.min(axis=0), rest.max(axis=0)
-            if lo[0] > x1 or hi[0] < x0 or lo[1] > y1 or hi[1] < y0:
-                continue  # the route's box misses the changed area: none of its segments can be blocked
-            if world.first_invalid_segment(rest) is not None:
+            a, b = rest[:-1], rest[1:]
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            near = (lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0)
+            if not near.any():
+                continue  # no segment's box meets the changed area: none of them can be blocked
+            if not world.segments_free(a[near], b[near]).all():
                 log.info("map v%d blocks the route of %s: replanning", version, rid)
                 plan.request(ReplanReason.MAP, cause)
                 blocked.append(rid)
@@ -151,7 +188,9 @@ class Replanner:
             plan.pending = None
         self._inflight_meta = (edge.fusion.version, now)
         budget = PlanBudget(
-            max_iterations=edge.cfg.plan_iterations, time_budget_s=edge.cfg.plan_time_budget_s
+            max_iterations=edge.cfg.plan_iterations,
+            time_budget_s=edge.cfg.plan_time_budget_s,
+            give_way=self._give_way,
         )
         self.inflight = self._pool.submit(
             edge.planner.plan, world, problems, budget=budget, seed=edge.cfg.seed

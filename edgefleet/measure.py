@@ -67,6 +67,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="agents per robot process, each process behind its own link (default 1 up to 8 robots, "
         "else the robots spread over one process per CPU)",
     )
+    p.add_argument(
+        "--others-from",
+        choices=("edge", "poses"),
+        default="edge",
+        help="where the robots learn the other robots' positions: the edge's fleet view (default, as in "
+        "the demo), or every robot's pose key (each robot then receives all N - 1 pose streams)",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fleet", default="measure")
@@ -92,6 +99,7 @@ class RunSettings:
     startup_timeout_s: float
     log_dir: Path
     listed_ids: frozenset[str] = frozenset()  # the scenario's own robots (the others get spawned starts)
+    others_from: str = "edge"  # `edgefleet robot --others-from`
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -151,7 +159,16 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
             emu = LinkEmulator(upstream=("127.0.0.1", port), profile=profile)
             link = f"tcp/127.0.0.1:{emu.start()}"
             emulators.append((group, emu))
-            argv = ["robot", *common, "--connect", link, "--seed", str(s.seed + k)]
+            argv = [
+                "robot",
+                *common,
+                "--connect",
+                link,
+                "--seed",
+                str(s.seed + k),
+                "--others-from",
+                s.others_from,
+            ]
             whole = len(group) == len(ids)
             if whole:
                 argv += ["--count", str(len(ids))]
@@ -278,6 +295,7 @@ def run(args: argparse.Namespace) -> int:
         "bandwidth_kbps": args.bandwidth_kbps,
         "scenario": str(args.scenario),
         "robots_per_process": per,
+        "others_from": args.others_from,
         "seed": args.seed,
     }
     init_logging()
@@ -311,6 +329,7 @@ def run(args: argparse.Namespace) -> int:
                 startup_timeout_s=args.startup_timeout_s,
                 log_dir=out / "logs" / run_name(mode, delay),
                 listed_ids=frozenset(r.robot_id for r in scenario.robots),
+                others_from=args.others_from,
             )
             raws.append(measure_run(settings, scenario, progress=bar))
             write_report(out, raws, command=command, settings=settings_doc, plots=False)
@@ -363,6 +382,8 @@ def _argv_of(args: argparse.Namespace, per: int) -> list[str]:
         argv += ["--scenario", str(args.scenario)]
     if args.robots_per_process is not None:
         argv += ["--robots-per-process", str(per)]
+    if args.others_from != "edge":
+        argv += ["--others-from", args.others_from]
     if args.seed:
         argv += ["--seed", str(args.seed)]
     return [*argv, "--out", str(args.out)]

@@ -277,3 +277,39 @@ def test_obstacles_circle_and_polygon() -> None:
     assert points_clear_of_obstacles(obs, p, 0.0).tolist() == [True, False, True, False, True]
     assert points_clear_of_obstacles(obs, p, 0.5).tolist() == [False, False, True, False, True]
     assert points_clear_of_obstacles([], p, 0.5).all()
+
+
+@pytest.mark.parametrize("radius_m", [0.0, 0.35])
+def test_a_world_derived_with_obstacles_equals_one_built_from_scratch(radius_m: float) -> None:
+    # the fused map's worlds share the base grid's tables (`with_obstacles`): every view and every
+    # answer must be those of a world built with the same extra obstacles from scratch
+    from edge_server.planning import PlanProblem, make_planner
+    from edge_server.planning.gridsearch import grid_graph
+
+    rng = np.random.default_rng(3)
+    occ = np.zeros((30, 40), dtype=np.int8)
+    for _ in range(20):
+        c, r = int(rng.integers(0, 37)), int(rng.integers(0, 27))
+        occ[r : r + int(rng.integers(1, 4)), c : c + int(rng.integers(1, 4))] = OCCUPIED
+    grid = OccupancyGrid(occ, resolution_m=0.5)
+    extra = [ConvexPolygon.rectangle(x, y, x + 0.5, y + 1.0) for x, y in rng.uniform(0, 14, size=(6, 2))]
+    plain = PlanningWorld(grid, robot_radius_m=radius_m)
+    plain.search_blocked, grid_graph(plain)  # the base's tables exist before the derived world's
+    derived = plain.with_obstacles(extra)
+    fresh = PlanningWorld(grid, robot_radius_m=radius_m, extra_obstacles=extra)
+    assert np.array_equal(derived.rects_m, fresh.rects_m)
+    assert np.array_equal(derived.search_blocked, fresh.search_blocked)
+    assert np.array_equal(grid_graph(derived).free, grid_graph(fresh).free)
+    assert (grid_graph(derived).graph != grid_graph(fresh).graph).nnz == 0
+    pts = rng.uniform(0, [20, 15], size=(400, 2))
+    assert np.array_equal(derived.points_free(pts), fresh.points_free(pts))
+    assert np.array_equal(
+        derived.segments_free(pts[:200], pts[200:]), fresh.segments_free(pts[:200], pts[200:])
+    )
+    free = pts[fresh.points_free(pts)]
+    problems = [PlanProblem(tuple(free[i]), tuple(free[-1 - i])) for i in range(5)]
+    astar = make_planner("astar")
+    for a, b in zip(astar.plan(derived, problems), astar.plan(fresh, problems), strict=True):
+        assert a.ok == b.ok and (not a.ok or np.allclose(a.waypoints, b.waypoints))
+    with pytest.raises(ValueError, match="without extra obstacles"):
+        derived.with_obstacles(extra)

@@ -175,6 +175,7 @@ class FusedMap:
         self._tile_polys: dict[Tile, tuple[ConvexPolygon, ...]] = {}
         self._obstacles: tuple[ConvexPolygon, ...] = ()
         self._worlds: dict[tuple[int, float], PlanningWorld] = {}
+        self._base_worlds: dict[float, PlanningWorld] = {}  # per radius: the base map without discoveries
         self._clock_ns: int | None = None  # time up to which decay has been applied
         self.version = 1
         """Grows by one on every `update` that changes the discovered cells."""
@@ -348,7 +349,13 @@ class FusedMap:
         key = (self.version, float(robot_radius_m))
         world = self._worlds.get(key)
         if world is None:
-            world = PlanningWorld(self.base, robot_radius_m=robot_radius_m, extra_obstacles=self._obstacles)
+            # the base map's own world per radius, built once: each version's world shares its tables
+            plain = self._base_worlds.get(float(robot_radius_m))
+            if plain is None:
+                plain = self._base_worlds[float(robot_radius_m)] = PlanningWorld(
+                    self.base, robot_radius_m=robot_radius_m
+                )
+            world = plain.with_obstacles(self._obstacles) if self._obstacles else plain
             self._worlds[key] = world
         return world
 

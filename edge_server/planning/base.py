@@ -54,17 +54,26 @@ class PlanProblem:
 
 @dataclass(frozen=True)
 class PlanBudget:
-    """How long a planner may work: iterations and/or wall time, and a cancel check polled between steps."""
+    """How long a planner may work: iterations and/or wall time, and a cancel check polled between steps.
+
+    give_way: called between steps by planners that iterate (`sa`); it may block while the caller has
+    more urgent work (the edge's quick repair of a blocked route) and returns the seconds it waited, which
+    do not count against `time_budget_s`."""
 
     max_iterations: int | None = None
     time_budget_s: float | None = None
     cancel: Callable[[], bool] | None = None
+    give_way: Callable[[], float] | None = None
 
     def deadline(self, t0: float) -> float | None:
         return None if self.time_budget_s is None else t0 + self.time_budget_s
 
     def cancelled(self) -> bool:
         return bool(self.cancel and self.cancel())
+
+    def waited_s(self) -> float:
+        """`give_way()`: the seconds it blocked (0.0 without one)."""
+        return self.give_way() if self.give_way is not None else 0.0
 
 
 @dataclass(frozen=True)

@@ -80,10 +80,17 @@ class GridGraph:
 
 
 def _build_graph(world: PlanningWorld) -> GridGraph:
-    centres = world.cell_centres().reshape(-1, 2)
     h, w = world.search_blocked.shape
-    free = ~world.search_blocked  # and centres that are exactly free points (the search grid is a guess)
-    free[free] = world.points_free(centres[free.ravel()])
+    if world.base is not None:
+        # the base world's free cells, less those the extra obstacles take: the same as the exact test
+        # below (a centre free in the base world is free here when it is clear of the extras)
+        base = grid_graph(world.base)
+        free = base.free & ~world.search_blocked
+        centres = base.centres
+    else:
+        centres = world.cell_centres().reshape(-1, 2)
+        free = ~world.search_blocked  # and centres that are exactly free points (the search grid is a guess)
+        free[free] = world.points_free(centres[free.ravel()])
     fp = np.pad(free, 1)  # outside is not free
     idx = np.arange(h * w).reshape(h, w)
     src, dst, cost = [], [], []

@@ -452,6 +452,9 @@ class SimulatedAnnealingPlanner:
             if budget.cancelled():
                 stop = PlanFailure.CANCELLED
                 break
+            waited = budget.waited_s()  # blocked for the caller's urgent work: not this plan's time
+            if deadline is not None:
+                deadline += waited
             if deadline is not None and time.perf_counter() > deadline:
                 stop = PlanFailure.TIMEOUT
                 break

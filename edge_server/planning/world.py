@@ -50,11 +50,25 @@ class PlanningWorld:
         w, h = grid.size_m
         self.bounds = (grid.origin_x_m, grid.origin_y_m, grid.origin_x_m + w, grid.origin_y_m + h)
         self._convex_cache: dict[tuple[float, float], list[ConvexPolygon]] = {}
+        self.base: PlanningWorld | None = None  # `with_obstacles`: the same grid and radius, no extras
+
+    def with_obstacles(self, extra_obstacles: Sequence[Obstacle]) -> PlanningWorld:
+        """This world (which must have no extra obstacles) plus `extra_obstacles`. The new world shares
+        what depends on the grid and the radius alone (its rectangles, validator, inflated search cells
+        and the graph searches' free cells), computed once here, so a map that changes only by discovered
+        obstacles costs only their share per version."""
+        if self.extra_obstacles:
+            raise ValueError("with_obstacles needs a world without extra obstacles")
+        world = PlanningWorld(self.grid, robot_radius_m=self.robot_radius_m, extra_obstacles=extra_obstacles)
+        world.base = self
+        return world
 
     # ---- derived views -------------------------------------------------------------------------
     @functools.cached_property
     def rects_m(self) -> FloatArray:
         """(R, 4) the blocked cells as disjoint rectangles [x0, y0, x1, y1] in metres."""
+        if self.base is not None:
+            return self.base.rects_m
         rects = decompose_rectangles(self.blocked)
         if not rects:
             return np.zeros((0, 4))
@@ -66,6 +80,8 @@ class PlanningWorld:
     @functools.cached_property
     def grid_validator(self) -> validate.GridValidator:
         """The radius-0 cell-exact validator of this world's grid, built once (planners share it)."""
+        if self.base is not None:
+            return self.base.grid_validator
         return validate.GridValidator(self.blocked, self.resolution_m, self.origin)
 
     @functools.cached_property
@@ -77,6 +93,8 @@ class PlanningWorld:
         (the Euclidean distance transform's nearest cell): exact in straight corridors, an estimate
         near corners; graph-search paths are validated exactly afterwards.
         """
+        if self.base is not None:
+            return self.base.search_blocked | ~self.centres_clear_of_extra()
         out = self.blocked.copy()
         if self.robot_radius_m > 0 and self.blocked.any():
             _, (rows, cols) = ndimage.distance_transform_edt(~self.blocked, return_indices=True)
@@ -86,10 +104,14 @@ class PlanningWorld:
             dx = np.maximum(np.abs(cols - cc) - 0.5, 0.0)
             out |= np.hypot(dx, dy) * self.resolution_m < self.robot_radius_m
         if self.extra_obstacles:
-            centres = self.cell_centres().reshape(-1, 2)
-            free = validate.points_clear_of_obstacles(self.extra_obstacles, centres, self.robot_radius_m)
-            out |= ~free.reshape(self.blocked.shape)
+            out |= ~self.centres_clear_of_extra()
         return out
+
+    def centres_clear_of_extra(self) -> npt.NDArray[np.bool_]:
+        """(H, W) the cell centres at least the robot radius from every extra obstacle."""
+        centres = self.cell_centres().reshape(-1, 2)
+        free = validate.points_clear_of_obstacles(self.extra_obstacles, centres, self.robot_radius_m)
+        return free.reshape(self.blocked.shape)
 
     def cell_centres(self) -> FloatArray:
         """(H, W, 2) the centre of every cell in metres."""
