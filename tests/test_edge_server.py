@@ -175,3 +175,21 @@ def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: Fleet)
     assert route.cause_stamp_ns == sighting_ns
     assert route.seq in plan.sighting_seqs
     assert world.path_valid(route.waypoints)  # the detour goes round the crate
+
+
+def test_the_planner_waits_while_the_loop_reroutes(crossing: Fleet) -> None:
+    """While the loop checks and repairs routes after a map change, a planning tick's `give_way` blocks
+    (the planner does not share the interpreter with the repair), and returns the seconds it waited."""
+    import threading
+    import time
+
+    replanner = crossing.edge.replanner
+    assert replanner._give_way() == 0.0  # nothing urgent: no wait
+    waited: list[float] = []
+    with replanner._urgent():
+        worker = threading.Thread(target=lambda: waited.append(replanner._give_way()))
+        worker.start()
+        time.sleep(0.15)
+        assert worker.is_alive()  # still held
+    worker.join(timeout=5)
+    assert not worker.is_alive() and 0.1 <= waited[0] < 0.5

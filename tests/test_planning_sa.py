@@ -276,3 +276,25 @@ def test_a_batch_is_deterministic_for_its_seed() -> None:
     for a, b in zip(*runs, strict=True):
         assert a.ok and b.ok and world.path_valid(a.waypoints)
         assert np.array_equal(a.waypoints, b.waypoints)
+
+
+def test_sa_gives_way_between_iterations_and_the_wait_is_not_its_time() -> None:
+    # the edge's loop holds the planner while it repairs a blocked route: `give_way` is called once per
+    # iteration, and the seconds it blocks do not count against the time budget
+    import time
+
+    world = PlanningWorld(BOX)
+    calls: list[float] = []
+
+    def give_way() -> float:
+        if len(calls) == 5:  # one long wait, longer than the whole time budget
+            time.sleep(0.3)
+            calls.append(0.3)
+            return 0.3
+        calls.append(0.0)
+        return 0.0
+
+    budget = PlanBudget(max_iterations=40, time_budget_s=0.25, give_way=give_way)
+    [res] = make_planner("sa").plan(world, [PlanProblem((0.5, 0.5), (9.5, 6.5))], budget=budget)
+    assert res.ok and res.iterations == 40  # not cut short by the wait
+    assert len(calls) == 40
