@@ -284,6 +284,7 @@ def test_a_world_derived_with_obstacles_equals_one_built_from_scratch(radius_m: 
     # the fused map's worlds share the base grid's tables (`with_obstacles`): every view and every
     # answer must be those of a world built with the same extra obstacles from scratch
     from edge_server.planning import PlanProblem, make_planner
+    from edge_server.planning.anyangle import corner_lattice
     from edge_server.planning.gridsearch import grid_graph
 
     rng = np.random.default_rng(3)
@@ -301,6 +302,9 @@ def test_a_world_derived_with_obstacles_equals_one_built_from_scratch(radius_m: 
     assert np.array_equal(derived.search_blocked, fresh.search_blocked)
     assert np.array_equal(grid_graph(derived).free, grid_graph(fresh).free)
     assert (grid_graph(derived).graph != grid_graph(fresh).graph).nnz == 0
+    lat_d, lat_f = corner_lattice(derived), corner_lattice(fresh)
+    assert np.array_equal(lat_d.free, lat_f.free) and (lat_d.graph != lat_f.graph).nnz == 0
+    assert lat_d.graph.nnz < corner_lattice(plain).graph.nnz  # the extra obstacles took edges
     pts = rng.uniform(0, [20, 15], size=(400, 2))
     assert np.array_equal(derived.points_free(pts), fresh.points_free(pts))
     assert np.array_equal(

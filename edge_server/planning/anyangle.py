@@ -34,6 +34,7 @@ import numpy.typing as npt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from edge_server.planning import validate
 from edge_server.planning.base import (
     PlanBudget,
     PlanFailure,
@@ -172,12 +173,48 @@ _LATTICES: weakref.WeakKeyDictionary[PlanningWorld, dict[int, CornerLattice]] = 
 
 
 def corner_lattice(world: PlanningWorld, reach: int = DEFAULT_REACH) -> CornerLattice:
-    """The world's `CornerLattice` for `reach`, built once per world object (cached while it lives)."""
+    """The world's `CornerLattice` for `reach`, built once per world object (cached while it lives). A
+    world derived from a base world (`PlanningWorld.with_obstacles`) takes the base's lattice less what
+    its extra obstacles take (`_derive_lattice`)."""
     per_world = _LATTICES.setdefault(world, {})
     lat = per_world.get(reach)
     if lat is None:
-        lat = per_world[reach] = _build_lattice(world, reach)
+        if world.base is not None:
+            lat = _derive_lattice(world, corner_lattice(world.base, reach))
+        else:
+            lat = _build_lattice(world, reach)
+        per_world[reach] = lat
     return lat
+
+
+def _derive_lattice(world: PlanningWorld, base: CornerLattice) -> CornerLattice:
+    """`_build_lattice(world)` from the lattice of `world.base`: the same vertices and edges. A vertex of
+    the world is a base vertex clear of the extra obstacles and next to a free search cell of the world; an
+    edge is a base edge between two such vertices whose segment is clear of the extra obstacles (its
+    segment is free of the grid already)."""
+    h, w = world.blocked.shape
+    near = np.zeros((h + 1, w + 1), dtype=bool)
+    cells = ~world.search_blocked
+    for dm in (0, 1):
+        for dk in (0, 1):
+            near[dm : dm + h, dk : dk + w] |= cells
+    free = base.free & near
+    flat = free.reshape(-1)
+    flat[flat] = validate.points_clear_of_obstacles(
+        world.extra_obstacles, base.points[flat], world.robot_radius_m
+    )
+    coo = base.graph.tocoo()
+    upper = coo.row < coo.col  # each edge once (the graph holds both directions)
+    u, v, c = coo.row[upper], coo.col[upper], coo.data[upper]
+    keep = flat[u] & flat[v]
+    u, v, c = u[keep], v[keep], c[keep]
+    clear = validate.segments_clear_of_obstacles(
+        world.extra_obstacles, base.points[u], base.points[v], world.robot_radius_m
+    )
+    u, v, c = u[clear], v[clear], c[clear]
+    n = len(base.points)
+    graph = csr_matrix((np.concatenate([c, c]), (np.concatenate([u, v]), np.concatenate([v, u]))), (n, n))
+    return CornerLattice(graph, free, base.points, base.reach)
 
 
 def _candidates(world: PlanningWorld, lat: CornerLattice, xy: tuple[float, float]) -> IntArray:
