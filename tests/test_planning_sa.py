@@ -297,4 +297,4 @@ def test_sa_gives_way_between_iterations_and_the_wait_is_not_its_time() -> None:
     budget = PlanBudget(max_iterations=40, time_budget_s=0.25, give_way=give_way)
     [res] = make_planner("sa").plan(world, [PlanProblem((0.5, 0.5), (9.5, 6.5))], budget=budget)
     assert res.ok and res.iterations == 40  # not cut short by the wait
-    assert len(calls) == 40
+    assert len(calls) == 40 + 3  # each iteration, and before the initial paths, the annealing and the finish

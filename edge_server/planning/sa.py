@@ -154,7 +154,9 @@ class SimulatedAnnealingPlanner:
                 results[i] = PlanResult.failed(bad, time_s=time.perf_counter() - t0)
             else:
                 todo.append(i)
+        budget.waited_s()  # the caller's urgent work first (also between the phases below)
         initial = self._initial_paths(world, [problems[i] for i in todo])
+        budget.waited_s()
         solvable = [(i, paths) for i, paths in zip(todo, initial, strict=True) if paths]
         for i, paths in zip(todo, initial, strict=True):
             if not paths:
@@ -175,6 +177,7 @@ class SimulatedAnnealingPlanner:
                 for i, _ in solvable:
                     results[i] = PlanResult.failed(PlanFailure.CANCELLED, time_s=time.perf_counter() - t0)
             else:
+                budget.waited_s()
                 finished = self._finish_batch(
                     world,
                     best,
