@@ -18,6 +18,15 @@ def field(polys: list[ConvexPolygon], *, reach: float = 2.0) -> ObstacleField:
     return ObstacleField(polys, (-5.0, -5.0, 5.0, 5.0), bucket_m=1.0, reach_m=reach, dtype=torch.float64)
 
 
+def random_rectangles(rng: np.random.Generator, n: int) -> list[ConvexPolygon]:
+    """`n` axis-aligned rectangles of 0.1-1 m sides in the square [-4.5, 5]²."""
+    out = []
+    for _ in range(n):
+        x, y = rng.uniform(-4.5, 4.0, size=2)
+        out.append(ConvexPolygon.rectangle(x, y, x + rng.uniform(0.1, 1.0), y + rng.uniform(0.1, 1.0)))
+    return out
+
+
 def sig(u: float) -> float:
     return 1.0 / (1.0 + math.exp(-u))
 
@@ -138,10 +147,7 @@ def test_axis_aligned_rectangles_take_the_box_path_with_the_same_values() -> Non
     # a field of axis-aligned rectangles only evaluates each (point, obstacle) pair from the four bounds;
     # the values, gradient and hard test are those of the general half-plane rows
     rng = np.random.default_rng(5)
-    polys = []
-    for _ in range(30):
-        x, y = rng.uniform(-4.5, 4.0, size=2)
-        polys.append(ConvexPolygon.rectangle(x, y, x + rng.uniform(0.1, 1.0), y + rng.uniform(0.1, 1.0)))
+    polys = random_rectangles(rng, 30)
     f = field(polys)
     assert f.sparse and f._csr_boxes is not None
     pts = torch.tensor(rng.uniform(-5, 5, size=(2000, 2)), dtype=torch.float64)
@@ -160,10 +166,7 @@ def test_axis_aligned_rectangles_take_the_box_path_with_the_same_values() -> Non
 def test_the_temperature_cutoff_skips_only_pairs_it_proves_negligible() -> None:
     # rectangles and polygons with sharper corners (κ < 1/√2); the cutoff field against the exact one
     rng = np.random.default_rng(7)
-    polys = []
-    for _ in range(25):
-        x, y = rng.uniform(-4.5, 4.0, size=2)
-        polys.append(ConvexPolygon.rectangle(x, y, x + rng.uniform(0.1, 1.0), y + rng.uniform(0.1, 1.0)))
+    polys = random_rectangles(rng, 25)
     polys += [ConvexPolygon([[0, 0], [1, 0.1], [0.2, 0.9]]), Circle(-2.0, 1.0, 0.5).as_polygon(8)]
     bounds = (-5.0, -5.0, 5.0, 5.0)
     cutoff = 2e-4
