@@ -84,9 +84,9 @@ class Replanner:
             self._reroute(now, area)
 
     def _reroute(self, now: int, area: tuple[float, float, float, float]) -> None:
-        """Check the routes near the newly blocked `area` against the new map; replan (and repair) those
-        it blocks. Only a route's segments near the area are checked: the rest were valid on the map the
-        route was checked against last, and only these cells changed since."""
+        """Check the routes near the newly blocked `area` against the new map; replan those it blocks, and
+        repair each at once (`fast_repair`). Only a route's segments near the area are checked: the rest
+        were valid on the map the route was checked against last, and only these cells changed since."""
         edge = self.edge
         version = edge.fusion.version
         world = edge.fusion.planning_world(edge.radius_m)
@@ -94,7 +94,6 @@ class Replanner:
         # a route the new cells can block passes within a robot radius of them (a cell of slack)
         reach = edge.radius_m + edge.fusion.resolution_m
         x0, y0, x1, y1 = area[0] - reach, area[1] - reach, area[2] + reach, area[3] + reach
-        blocked: list[str] = []
         for rid, plan in edge.plans.items():
             rec = edge.record(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
@@ -110,9 +109,10 @@ class Replanner:
             if not world.segments_free(a[near], b[near]).all():
                 log.info("map v%d blocks the route of %s: replanning", version, rid)
                 plan.request(ReplanReason.MAP, cause)
-                blocked.append(rid)
-        if blocked and edge.cfg.fast_repair:
-            self.repair(blocked, world, now, cause)
+                if edge.cfg.fast_repair:
+                    # at once: when one change blocks several routes, the first robot's detour does not
+                    # wait for the others' checks and repairs
+                    self.repair([rid], world, now, cause)
 
     def repair(self, robot_ids: list[str], world: PlanningWorld, now: int, cause_ns: int) -> None:
         """Send the robots whose routes a map change blocked a valid detour at once: A* on the inflated
