@@ -102,6 +102,7 @@ def _surely_blocked(world: PlanningWorld, a: FloatArray, b: FloatArray) -> BoolA
     u0 = (a - world.origin) / world.resolution_m  # cell units
     d = (b - a) / world.resolution_m
     n = np.maximum(np.ceil(2.0 * np.abs(d).max(axis=1)), 1).astype(np.int64) - 1  # interior samples
+    h, w = world.blocked.shape
     out = np.zeros(len(a), dtype=bool)
     for lo in range(0, len(a), _SEGMENTS_PER_CALL):
         hi = min(len(a), lo + _SEGMENTS_PER_CALL)
@@ -114,7 +115,6 @@ def _surely_blocked(world: PlanningWorld, a: FloatArray, b: FloatArray) -> BoolA
         x = u0[seg, 0] + t * d[seg, 0]
         y = u0[seg, 1] + t * d[seg, 1]
         cx, cy = np.floor(x), np.floor(y)
-        h, w = world.blocked.shape
         inside = (cx >= 0) & (cy >= 0) & (cx < w) & (cy < h) & (x > cx) & (y > cy)  # not on a grid line
         hit = np.zeros(len(seg), dtype=bool)
         hit[inside] = world.blocked[cy[inside].astype(np.int64), cx[inside].astype(np.int64)]
@@ -141,14 +141,7 @@ def _build_lattice(world: PlanningWorld, reach: int) -> CornerLattice:
     h, w = world.blocked.shape
     ks, ms = np.meshgrid(np.arange(w + 1), np.arange(h + 1))
     points = np.stack([ks, ms], -1).reshape(-1, 2).astype(float) * world.resolution_m + world.origin
-    free = world.points_free(points).reshape(h + 1, w + 1)
-    # a lattice point counts only next to a free search cell: the inflated grid bounds the search
-    near = np.zeros((h + 1, w + 1), dtype=bool)
-    cells = ~world.search_blocked
-    for dm in (0, 1):
-        for dk in (0, 1):
-            near[dm : dm + h, dk : dk + w] |= cells
-    free &= near
+    free = world.points_free(points).reshape(h + 1, w + 1) & _next_to_search_cells(world)
     idx = np.arange((h + 1) * (w + 1)).reshape(h + 1, w + 1)
     src, dst, cost = [], [], []
     for dx, dy in _offsets(reach):
@@ -187,18 +180,24 @@ def corner_lattice(world: PlanningWorld, reach: int = DEFAULT_REACH) -> CornerLa
     return lat
 
 
-def _derive_lattice(world: PlanningWorld, base: CornerLattice) -> CornerLattice:
-    """`_build_lattice(world)` from the lattice of `world.base`: the same vertices and edges. A vertex of
-    the world is a base vertex clear of the extra obstacles and next to a free search cell of the world; an
-    edge is a base edge between two such vertices whose segment is clear of the extra obstacles (its
-    segment is free of the grid already)."""
+def _next_to_search_cells(world: PlanningWorld) -> BoolArray:
+    """(H+1, W+1) the lattice points that touch a free search cell: a lattice point counts only there (the
+    inflated grid bounds the search)."""
     h, w = world.blocked.shape
     near = np.zeros((h + 1, w + 1), dtype=bool)
     cells = ~world.search_blocked
     for dm in (0, 1):
         for dk in (0, 1):
             near[dm : dm + h, dk : dk + w] |= cells
-    free = base.free & near
+    return near
+
+
+def _derive_lattice(world: PlanningWorld, base: CornerLattice) -> CornerLattice:
+    """`_build_lattice(world)` from the lattice of `world.base`: the same vertices and edges. A vertex of
+    the world is a base vertex clear of the extra obstacles and next to a free search cell of the world; an
+    edge is a base edge between two such vertices whose segment is clear of the extra obstacles (its
+    segment is free of the grid already)."""
+    free = base.free & _next_to_search_cells(world)
     flat = free.reshape(-1)
     flat[flat] = validate.points_clear_of_obstacles(
         world.extra_obstacles, base.points[flat], world.robot_radius_m

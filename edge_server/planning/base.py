@@ -131,7 +131,7 @@ def finish(
     w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
     if len(w) < 2 or not world.path_valid(w):
         return PlanResult.failed(PlanFailure.INVALID_PATH, time_s=elapsed, iterations=iterations, **info)
-    return PlanResult(True, w, path_length(w), iterations, elapsed, PlanFailure.NONE, dict(info))
+    return finish_validated(w, t0=t0, iterations=iterations, **info)
 
 
 def finish_validated(waypoints: npt.ArrayLike, *, t0: float, iterations: int, **info: Any) -> PlanResult:
