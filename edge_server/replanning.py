@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult
-from edge_server.planning.anyangle import tauten
+from edge_server.planning.anyangle import tauten_many
+from edge_server.planning.gridsearch import grid_paths
 from edge_server.planning.separation import TimedPath
 from edge_server.routes import ReplanReason, RobotPlan, remaining_route
 from shared.codec import encode
@@ -85,8 +86,10 @@ class Replanner:
 
     def _reroute(self, now: int, area: tuple[float, float, float, float]) -> None:
         """Check the routes near the newly blocked `area` against the new map; replan those it blocks, and
-        repair each at once (`fast_repair`). Only a route's segments near the area are checked: the rest
-        were valid on the map the route was checked against last, and only these cells changed since."""
+        repair them at once (`fast_repair`). Only a route's segments near the area are checked: the rest
+        were valid on the map the route was checked against last, and only these cells changed since.
+        All the routes' segments go into one exact check, and all blocked routes into one repair: the
+        exact tests cost mostly per call, and the last robot of a burst waits for the whole burst."""
         edge = self.edge
         version = edge.fusion.version
         world = edge.fusion.planning_world(edge.radius_m)
@@ -94,6 +97,9 @@ class Replanner:
         # a route the new cells can block passes within a robot radius of them (a cell of slack)
         reach = edge.radius_m + edge.fusion.resolution_m
         x0, y0, x1, y1 = area[0] - reach, area[1] - reach, area[2] + reach, area[3] + reach
+        near_ids: list[str] = []
+        starts: list[np.ndarray] = []
+        ends: list[np.ndarray] = []
         for rid, plan in edge.plans.items():
             rec = edge.record(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
@@ -104,21 +110,29 @@ class Replanner:
             a, b = rest[:-1], rest[1:]
             lo, hi = np.minimum(a, b), np.maximum(a, b)
             near = (lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0)
-            if not near.any():
-                continue  # no segment's box meets the changed area: none of them can be blocked
-            if not world.segments_free(a[near], b[near]).all():
-                log.info("map v%d blocks the route of %s: replanning", version, rid)
-                plan.request(ReplanReason.MAP, cause)
-                if edge.cfg.fast_repair:
-                    # at once: when one change blocks several routes, the first robot's detour does not
-                    # wait for the others' checks and repairs
-                    self.repair([rid], world, now, cause)
+            if near.any():  # else no segment's box meets the changed area: none of them can be blocked
+                near_ids.append(rid)
+                starts.append(a[near])
+                ends.append(b[near])
+        if not near_ids:
+            return
+        free = world.segments_free(np.concatenate(starts), np.concatenate(ends))
+        per_route = np.split(free, np.cumsum([len(a) for a in starts])[:-1])
+        blocked = [rid for rid, ok in zip(near_ids, per_route, strict=True) if not ok.all()]
+        for rid in blocked:
+            log.info("map v%d blocks the route of %s: replanning", version, rid)
+            edge.plans[rid].request(ReplanReason.MAP, cause)
+        if blocked and edge.cfg.fast_repair:
+            self.repair(blocked, world, now, cause)
 
     def repair(self, robot_ids: list[str], world: PlanningWorld, now: int, cause_ns: int) -> None:
-        """Send the robots whose routes a map change blocked a valid detour at once: A* on the inflated
-        grid, tautened (milliseconds, in this thread); the planning tick then refines it with `sa`.
-        `cause_ns` is the stamp of the sighting that made the change: the detour answers it, also when a
-        robot had another request pending (a new goal's, whose stamp is older)."""
+        """Send the robots whose routes a map change blocked a valid detour at once: the grid optimum on
+        the inflated grid (one multi-source search), tautened, and validated (milliseconds, in this
+        thread); the planning tick then refines it with `sa`. The tautened paths are validated, not the
+        grid paths: a tautened path is made of exactly checked shortcuts and grid segments, so checking
+        it covers the grid segments it kept, with far fewer segments. `cause_ns` is the stamp of the
+        sighting that made the change: the detour answers it, also when a robot had another request
+        pending (a new goal's, whose stamp is older)."""
         edge = self.edge
         todo = []
         for rid in robot_ids:
@@ -132,11 +146,15 @@ class Replanner:
         if not todo:
             return
         t0 = time.perf_counter()
-        results = edge.repair_planner.plan(world, [p for *_, p in todo])
-        for (_rid, plan, here, _), res in zip(todo, results, strict=True):
-            if not res.ok:
-                continue  # the planning tick will try with `sa`
-            path = tauten(world, res.waypoints)
+        found = [
+            (item, path)
+            for item, path in zip(todo, grid_paths(world, [p for *_, p in todo]), strict=True)
+            if path is not None  # else the planning tick will try with `sa` (and say why it fails)
+        ]
+        paths = tauten_many(world, [path for _, path in found])
+        for ((_rid, plan, here, _), _), path, ok in zip(found, paths, world.paths_valid(paths), strict=True):
+            if not ok:
+                continue
             waypoints = path if np.allclose(path[0], here) else np.vstack([here, path])
             plan.waypoints = waypoints
             plan.route_goal_id = plan.goal.goal_id if plan.goal else ""

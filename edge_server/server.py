@@ -112,7 +112,6 @@ class EdgeServer:
         self.plans: dict[str, RobotPlan] = {}
         self.view = view
         self.planner = make_planner(self.cfg.planner)
-        self.repair_planner = make_planner("astar")
         self._inbox: Inbox[Received] = Inbox(maxlen=50_000)
         self._presence: Inbox[PresenceEvent] = Inbox(maxlen=10_000)
         self.replanner = Replanner(self)

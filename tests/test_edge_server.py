@@ -193,3 +193,36 @@ def test_the_planner_waits_while_the_loop_reroutes(crossing: Fleet) -> None:
         assert worker.is_alive()  # still held
     worker.join(timeout=5)
     assert not worker.is_alive() and 0.1 <= waited[0] < 0.5
+
+
+def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
+    crossing: Fleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The routes near a newly blocked area are checked in one exact call and every blocked one is
+    repaired in one repair: each robot gets a detour clear of the new obstacle, answering the sighting;
+    a change that no route passes near asks for nothing."""
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    world = PlanningWorld(crossing.edge.scenario.grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    crossing.probe.put(Keys("demo").goal("a"), encode(Goal("a", "g-a", 1, 22.0, 2.0)))
+    crossing.step(1.5)
+    plans = crossing.edge.plans
+    for rid in ("a", "b"):  # both straight routes cross the crate's box (x 19-21, y 0.5-6.5)
+        assert plans[rid].waypoints is not None and not world.path_valid(plans[rid].waypoints), rid
+    _routes_of(crossing, "a")  # drain
+    monkeypatch.setattr(crossing.edge.fusion, "planning_world", lambda radius_m: world)
+    crossing.edge.fusion.last_change_cause_ns = sighting_ns = crossing.now - 30_000_000
+    calls: list[list[str]] = []
+    repair = crossing.edge.replanner.repair
+    monkeypatch.setattr(
+        crossing.edge.replanner, "repair", lambda ids, *a: (calls.append(list(ids)), repair(ids, *a))
+    )
+    crossing.edge.replanner._reroute(crossing.now, (35.0, 9.0, 36.0, 10.0))  # far from both routes
+    assert calls == [] and plans["a"].pending is None and plans["b"].pending is None
+    crossing.edge.replanner._reroute(crossing.now, (19.0, 0.5, 21.0, 6.5))
+    assert calls == [["a", "b"]]
+    routes = [decode(r.payload, expected=Route) for r in crossing.routes.drain()]
+    assert sorted(r.robot_id for r in routes) == ["a", "b"]
+    for route in routes:
+        assert route.cause_stamp_ns == sighting_ns
+        assert route.seq in plans[route.robot_id].sighting_seqs
+        assert world.path_valid(plans[route.robot_id].waypoints)  # the detour goes round the crate

@@ -317,3 +317,22 @@ def test_a_world_derived_with_obstacles_equals_one_built_from_scratch(radius_m: 
         assert a.ok == b.ok and (not a.ok or np.allclose(a.waypoints, b.waypoints))
     with pytest.raises(ValueError, match="without extra obstacles"):
         derived.with_obstacles(extra)
+
+
+def test_paths_valid_is_path_valid_of_each_path() -> None:
+    # one exact check of every path's segments together: the answer per path is `path_valid`'s, also
+    # for single points, non-finite points and paths of one invalid segment among valid ones
+    rng = np.random.default_rng(5)
+    occ = np.zeros((20, 30), dtype=np.int8)
+    occ[5:15, 10:12] = OCCUPIED
+    world = PlanningWorld(
+        OccupancyGrid(occ, resolution_m=0.5),
+        robot_radius_m=0.3,
+        extra_obstacles=[ConvexPolygon.rectangle(10.0, 1.0, 11.0, 2.0)],
+    )
+    paths = [rng.uniform(0.5, [14.5, 9.5], size=(int(rng.integers(1, 6)), 2)) for _ in range(60)]
+    paths += [np.array([[1.0, 1.0], [np.nan, 2.0], [3.0, 3.0]]), np.array([[2.0, 8.0]])]
+    expected = [world.path_valid(p) for p in paths]
+    assert world.paths_valid(paths) == expected
+    assert True in expected and False in expected  # both answers are exercised
+    assert world.paths_valid([]) == []

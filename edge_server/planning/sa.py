@@ -551,14 +551,14 @@ class SimulatedAnnealingPlanner:
     ) -> list[PlanResult]:
         """Per problem, validate the annealed path and refine it where a segment fails; keep the best
         initial path instead where annealing made nothing shorter. The exact checks of the whole batch's
-        annealed and initial paths are one vectorized call each (`_paths_valid`); only a path that fails
-        goes through `refine_path`, which validates what it returns. With `avoid` routes, the candidate
-        that comes too close to another robot in the fewest time steps wins first (`conflicts`), the
-        shortest among those."""
+        annealed and initial paths are one vectorized call each (`PlanningWorld.paths_valid`); only a
+        path that fails goes through `refine_path`, which validates what it returns. With `avoid` routes,
+        the candidate that comes too close to another robot in the fewest time steps wins first
+        (`conflicts`), the shortest among those."""
         present = [a for a in annealed if a is not None]
-        annealed_ok = iter(_paths_valid(world, present))
+        annealed_ok = iter(world.paths_valid(present))
         flat_initial = [p for paths in initial for p in paths]
-        initial_ok = iter(_paths_valid(world, flat_initial))
+        initial_ok = iter(world.paths_valid(flat_initial))
         out = []
         for path_a, paths, problem in zip(annealed, initial, problems, strict=True):
             info: dict[str, Any] = {"initial_length_m": min(path_length(p) for p in paths)}
@@ -583,31 +583,6 @@ class SimulatedAnnealingPlanner:
             # every candidate was validated above (or by refine_path): no second check of the same array
             out.append(finish_validated(path, t0=t0, iterations=iterations, **info))
         return out
-
-
-def _paths_valid(world: PlanningWorld, paths: Sequence[FloatArray]) -> list[bool]:
-    """`world.path_valid` of every path, from one exact check of all their segments together."""
-    if not paths:
-        return []
-    arrays = [np.asarray(p, dtype=float).reshape(-1, 2) for p in paths]
-    multi = [a for a in arrays if len(a) >= 2]
-    seg_ok = np.zeros(0, dtype=bool)
-    if multi:
-        starts = np.concatenate([a[:-1] for a in multi])
-        ends = np.concatenate([a[1:] for a in multi])
-        finite = np.isfinite(starts).all(1) & np.isfinite(ends).all(1)
-        seg_ok = finite.copy()
-        if finite.any():
-            seg_ok[finite] = world.segments_free(starts[finite], ends[finite])
-    out = []
-    k = 0
-    for a in arrays:
-        if len(a) < 2:
-            out.append(world.path_valid(a))
-            continue
-        out.append(bool(seg_ok[k : k + len(a) - 1].all()))
-        k += len(a) - 1
-    return out
 
 
 def _solve_second_difference(

@@ -199,6 +199,29 @@ class PlanningWorld:
             return bool(self.points_free(w)[0])
         return bool(np.all(self.segments_free(w[:-1], w[1:])))
 
+    def paths_valid(self, paths: Sequence[npt.ArrayLike]) -> list[bool]:
+        """`path_valid` of every path, from one exact check of all their segments together (the per-call
+        cost of the exact tests is paid once, not once per path)."""
+        arrays = [np.asarray(p, dtype=float).reshape(-1, 2) for p in paths]
+        multi = [a for a in arrays if len(a) >= 2]
+        seg_ok = np.zeros(0, dtype=bool)
+        if multi:
+            starts = np.concatenate([a[:-1] for a in multi])
+            ends = np.concatenate([a[1:] for a in multi])
+            finite = np.isfinite(starts).all(1) & np.isfinite(ends).all(1)
+            seg_ok = finite.copy()
+            if finite.any():
+                seg_ok[finite] = self.segments_free(starts[finite], ends[finite])
+        out = []
+        k = 0
+        for a in arrays:
+            if len(a) < 2:
+                out.append(self.path_valid(a))
+                continue
+            out.append(bool(seg_ok[k : k + len(a) - 1].all()))
+            k += len(a) - 1
+        return out
+
     def first_invalid_segment(self, waypoints: npt.ArrayLike) -> int | None:
         """Index i of the first segment (w[i], w[i+1]) that fails validation, or None."""
         w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
