@@ -80,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
     from edge_server.routes import RouteConfig
     from edge_server.server import EdgeConfig, EdgeServer
+    from shared.gcpause import freeze_startup_heap, watch_pauses
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
     from shared.transport import connection_from_args, init_logging, open_transport, prompt_callbacks
@@ -122,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     server = EdgeServer(transport, scenario, cfg, view=view)
+    log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
+    watch = watch_pauses()  # the pauses while serving
     try:
         server.start()
         stop.wait(args.duration_s if args.duration_s > 0 else None)
@@ -132,5 +135,6 @@ def run(args: argparse.Namespace) -> int:
         if view is not None:
             view.close()
         transport.close()
-    log.info("edge stopped")
+        watch.close()
+    log.info("edge stopped (longest garbage-collector pause %.1f ms)", 1e3 * watch.max_pause_s)
     return 0

@@ -112,6 +112,7 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
     from edgefleet.demo import Children, free_port
     from edgefleet.measure_report import RunRecording
     from edgefleet.monitor import FleetMonitor
+    from shared.gcpause import freeze_startup_heap
     from shared.keys import Keys
     from shared.linkemu import LinkEmulator, LinkProfile
     from shared.transport import ConnectionConfig, Inbox, Received, open_transport
@@ -200,6 +201,7 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
                 sorted(recording.seen_downlink),
             )
         poll()
+        freeze_startup_heap()  # this process carries the links (its emulators): no long collections
         recording.start_window()
         wire0 = [emu.stats() for _, emu in emulators]
         t0 = last = time.monotonic()

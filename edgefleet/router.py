@@ -15,6 +15,7 @@ import threading
 from pathlib import Path
 
 from edgefleet.signals import stop_on_signals
+from shared.gcpause import freeze_startup_heap
 from shared.transport import (
     DEFAULT_ROUTER_ENDPOINT,
     ConnectionConfig,
@@ -91,6 +92,7 @@ def serve_router(conn: ConnectionConfig, *, stop: threading.Event, ready_file: P
             log.info("router connecting to %s", ", ".join(conn.connect))
         if ready_file is not None:
             _write_atomically(ready_file, "".join(f"{e}\n" for e in endpoints))
+        freeze_startup_heap()
         while not stop.wait(0.5):  # a timed wait keeps signal handlers responsive
             pass
     finally:

@@ -134,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
     # heavy imports here, so `edgefleet --help` stays fast
     from robot_agent.agent import AgentConfig, RobotAgent
     from robot_agent.fleet import run_loop, spawn_starts
+    from shared.gcpause import freeze_startup_heap
     from shared.keys import Keys, validate_fleet, validate_robot_id
     from shared.maps import MapFormatError
     from shared.maps.scenario import load_scenario
@@ -220,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
 
         pinger = ClockPinger(transports[0], Keys(args.fleet).clock(), hand_clock)
         pinger.start()
+        log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
         ticks = run_loop(agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s)
         log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
         return 0
