@@ -1,10 +1,11 @@
 """`edgefleet bench fleet`: the fleet load test (issue 7). For each fleet size N it runs a Zenoh router,
-the edge server (with tasks, so planning runs) and the N robots in `--processes K` robot processes
-(default: one per CPU, at most N; each `edgefleet robot --id ...` with its share of r1..rN, the seeds and
-the start cells `--count N` would give them) as real processes on 127.0.0.1, and measures at the edge: pose
-loss, pose age p50/p99, planning batches per second and plan time (the edge's metrics), edge CPU and peak
-RSS (/proc), the robot processes' CPU and whether their control loops kept their rate (their logs), and
-the machine's load average. Writes `fleet.json`, `fleet.md` and `fleet.png` to `--out`.
+the edge server (with tasks, so planning runs; its CPU and RSS include its planner worker process) and
+the N robots in `--processes K` robot processes (default: one per CPU, at most N; each `edgefleet robot
+--id ...` with its share of r1..rN, the seeds and the start cells `--count N` would give them) as real
+processes on 127.0.0.1, and measures at the edge: pose loss, pose age p50/p99, planning batches per
+second and plan time (the edge's metrics), edge CPU and peak RSS (/proc), the robot processes' CPU and
+whether their control loops kept their rate (their logs), and the machine's load average. Writes
+`fleet.json`, `fleet.md` and `fleet.png` to `--out`.
 
 Pose loss counts, per robot, the poses the edge received against the poses the robot published: the
 robot's pose seq counts from 1 with no gaps, so its last seq (seen by this benchmark's own subscriber,
@@ -65,6 +66,33 @@ def rss_bytes(pid: int, field: str = "VmRSS") -> int:
     except OSError:
         pass
     return 0
+
+
+def process_tree(pid: int) -> list[int]:
+    """`pid` and its descendants (the edge and its planner worker process), from /proc."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue  # gone meanwhile
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += [c for c, pp in parent.items() if pp == p]
+    return out
+
+
+def tree_cpu_s(pid: int) -> dict[int, float]:
+    """`cpu_s` of `pid` and of each of its descendants."""
+    return {p: cpu_s(p) for p in process_tree(pid)}
+
+
+def tree_rss_bytes(pid: int, field: str = "VmRSS") -> int:
+    """`rss_bytes` summed over `pid` and its descendants."""
+    return sum(rss_bytes(p, field) for p in process_tree(pid))
 
 
 # ---- one fleet size -------------------------------------------------------------------------------------
@@ -195,7 +223,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         first = _wait(all_alive, STARTUP_S + n, f"{n} robots alive at the edge", children)
         t0 = time.monotonic()
         load0 = os.getloadavg()[0]
-        edge_cpu0, robot_cpu0 = cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
+        edge_cpu0, robot_cpu0 = tree_cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
         router_cpu0 = cpu_s(router.pid)
         batches0 = first["plan_batch"]["count"]
         p50s: list[float] = []
@@ -203,7 +231,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         peak_rss = 0
         next_poll = t0
         while (elapsed := time.monotonic() - t0) < args.duration:
-            peak_rss = max(peak_rss, rss_bytes(edge.pid))
+            peak_rss = max(peak_rss, tree_rss_bytes(edge.pid))
             if time.monotonic() >= next_poll:
                 snap = _metrics(transport, keys)
                 if snap is not None and snap["pose_age_s"]["p99"] is not None:
@@ -216,13 +244,14 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
             time.sleep(0.5)
         _progress(n, args.duration, args.duration, args.quiet)
         window_s = time.monotonic() - t0
-        edge_cpu = (cpu_s(edge.pid) - edge_cpu0) / window_s
+        edge_cpu1 = tree_cpu_s(edge.pid)  # the edge with its planner worker
+        edge_cpu = sum(c - edge_cpu0.get(p, 0.0) for p, c in edge_cpu1.items()) / window_s
         router_cpu = (cpu_s(router.pid) - router_cpu0) / window_s
         robot_cpus = [(cpu_s(p.pid) - c0) / window_s for p, c0 in zip(robots, robot_cpu0, strict=True)]
         load1 = os.getloadavg()[0]
         last = _metrics(transport, keys) or first
         batches = last["plan_batch"]["count"] - batches0
-        peak_rss = max(peak_rss, rss_bytes(edge.pid, "VmHWM"))
+        peak_rss = max(peak_rss, tree_rss_bytes(edge.pid, "VmHWM"))
         # robots first, so the edge (still running) takes every pose they published
         children.procs = [(name, p) for name, p in children.procs if all(p is not r for r in robots)]
         _stop_robots(robots)
@@ -360,7 +389,7 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "its newest 2048 poses; p50 and p99 are the medians over the polls, 'worst' the largest p99.",
             "- plan batches/s: planning ticks per second; plan time: per tick (the edge's metrics).",
             "- CPU: utime + stime from /proc/PID/stat over the measured window, in cores (1.0 = one core "
-            "busy); RSS peak: VmHWM of the edge process.",
+            "busy); RSS peak: VmHWM of the edge process and its planner worker, summed.",
             "- CPU of the robots: all robot processes together.",
             "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); loop "
             "overruns: rounds that took longer than one period, all processes together.",

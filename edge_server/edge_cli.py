@@ -46,6 +46,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="torch threads for the planner (default 1: the loop and the robots keep a core)",
     )
     p.add_argument(
+        "--planner-worker",
+        choices=["process", "thread"],
+        default="process",
+        help="plan in a child process below the loop's CPU priority (default), or in a thread of the "
+        "edge's own process",
+    )
+    p.add_argument(
+        "--planner-nice",
+        type=int,
+        default=10,
+        choices=range(0, 20),
+        metavar="0-19",
+        help="how much the planner process lowers its CPU priority (default 10)",
+    )
+    p.add_argument(
         "--state",
         type=Path,
         metavar="FILE",
@@ -102,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
         routes=replace(RouteConfig(), lease_s=args.lease_s),
         state_path=args.state,
         standby=args.standby,
+        planner_process=args.planner_worker == "process",
+        planner_nice=args.planner_nice,
+        planner_threads=args.planner_threads,
     )
     init_logging()
     prompt_callbacks()

@@ -1,11 +1,12 @@
-"""The edge's replanning: who needs a route, the batched planning tick on the planner worker thread,
-the quick A* repair of routes a map change blocks, and sending and refreshing (leasing) the routes.
+"""The edge's replanning: who needs a route, the batched planning tick on the planner worker, the
+quick A* repair of routes a map change blocks, and sending and refreshing (leasing) the routes.
 
 `Replanner` works on its `EdgeServer`'s state from the edge's loop thread only; the planner runs on
-one worker thread and its results come back through `collect`. While the loop checks and repairs the
-routes a map change blocks (the latency-critical path from a sighting to a new route), the planner
-gives way: `sa` waits between its iterations (`PlanBudget.give_way`), so the two threads do not share
-the interpreter lock and the cores during the repair.
+one worker (a thread, or with `EdgeConfig.planner_process` a child process below the loop's CPU
+priority: `edge_server.planner_worker`) and its results come back through `collect`. While the loop
+checks and repairs the routes a map change blocks (the latency-critical path from a sighting to a new
+route), the planner gives way: `sa` waits between its iterations (`PlanBudget.give_way`), so the two
+do not share the interpreter lock (a thread) or the cores (either) during the repair.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from edge_server.planner_worker import GIVE_WAY_MAX_S, PlannerWorker
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult
 from edge_server.planning.anyangle import tauten_many
 from edge_server.planning.gridsearch import grid_paths
@@ -31,7 +33,6 @@ if TYPE_CHECKING:
     from edge_server.server import EdgeServer
 
 log = logging.getLogger(__name__)
-GIVE_WAY_MAX_S = 0.5  # the planner never waits longer than this at one step (the loop cannot starve it)
 
 
 class Replanner:
@@ -48,6 +49,12 @@ class Replanner:
         self._inflight_meta: tuple[int, int] = (0, 0)  # (map version, started ns)
         self._clear = threading.Event()  # set: the planner may run; cleared while the loop repairs
         self._clear.set()
+        cfg = edge.cfg
+        self.worker = (
+            PlannerWorker(cfg.planner, edge.scenario.grid, nice=cfg.planner_nice, threads=cfg.planner_threads)
+            if cfg.planner_process
+            else None
+        )
 
     def _give_way(self) -> float:
         """The planner's `PlanBudget.give_way`: wait while the loop does urgent work; the seconds waited."""
@@ -61,15 +68,21 @@ class Replanner:
     def _urgent(self) -> Iterator[None]:
         """Hold the planner at its next step for the duration (it runs on when this ends)."""
         self._clear.clear()
+        if self.worker is not None:
+            self.worker.hold()
         try:
             yield
         finally:
             self._clear.set()
+            if self.worker is not None:
+                self.worker.release()
 
     def shutdown(self) -> None:
         """Stop the planner worker (a tick in flight is waited for, queued ones are cancelled)."""
         self._clear.set()
         self._pool.shutdown(wait=True, cancel_futures=True)
+        if self.worker is not None:
+            self.worker.shutdown()
 
     # ---- fusion-triggered replanning ----------------------------------------------------------------
     def on_fusion(self, now: int) -> None:
@@ -205,6 +218,16 @@ class Replanner:
         for _, plan, _ in ready:
             plan.pending = None
         self._inflight_meta = (edge.fusion.version, now)
+        if self.worker is not None:
+            self.inflight = self.worker.submit(
+                world,
+                edge.fusion.version,
+                problems,
+                max_iterations=edge.cfg.plan_iterations,
+                time_budget_s=edge.cfg.plan_time_budget_s,
+                seed=edge.cfg.seed,
+            )
+            return
         budget = PlanBudget(
             max_iterations=edge.cfg.plan_iterations,
             time_budget_s=edge.cfg.plan_time_budget_s,

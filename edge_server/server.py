@@ -61,6 +61,9 @@ class EdgeConfig:
     fleet: str = "demo"
     edge_id: str = "edge-1"
     planner: str = "sa"
+    planner_process: bool = False  # plan in a child process (edge_server.planner_worker), not a thread
+    planner_nice: int = 10  # ... which lowers its CPU priority by this much (0: as the loop's)
+    planner_threads: int = 0  # torch threads of that process (0: torch's default)
     plan_period_s: float = 0.5  # requests arriving within one period are planned in one batch
     plan_iterations: int = 100
     plan_time_budget_s: float = 1.5
