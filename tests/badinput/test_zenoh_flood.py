@@ -10,6 +10,7 @@ import random
 import time
 
 import pytest
+import zenoh
 
 from shared.codec import MAX_PAYLOAD_BYTES, encode
 from shared.messages import Goal, Pose, Route
@@ -26,16 +27,22 @@ def test_the_edge_counts_a_zenoh_flood_by_reason_and_keeps_serving(fleet: Fleet)
     client = fleet.session()
     fleet.wait_edge(client)
     rng = random.Random(3)
+
+    def put(key: str, payload: bytes) -> None:
+        # blocking, not dropped under congestion: the flood must arrive whole for the exact counts below
+        # (a default put may be dropped by the router while the edge is busy, e.g. as it starts up)
+        client.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
     bad_tokens = [client.declare_token(f"edgefleet/demo/alive/robot/bad{c}id") for c in "+.~"]
     for i in range(300):
         for topic in EDGE_TOPICS:
             key = KEYS.robot(f"x{i}", topic)  # type: ignore[arg-type]
-            client.put(key, b"\xc1" + rng.randbytes(rng.randrange(0, 100)))  # malformed
-        client.put(KEYS.pose("x"), encode(Pose("x", 1, 1, math.nan, 0.0, 0.0))[: rng.randrange(1, 20)])
-    client.put(KEYS.pose("x"), b"\x00" * (MAX_PAYLOAD_BYTES + 1))  # oversize
-    client.put(KEYS.pose("x"), encode(Pose("x", 1, 1, math.nan, 0.0, 0.0)))  # not_finite
-    client.put(KEYS.goal("x"), encode(Goal("y", "g", 1, 5.0, 5.0)))  # id_mismatch
-    client.put(KEYS.status("x"), encode(Route("x", 1, 1, 0, [(1.0, 1.0)], 1, 3.0)))  # wrong_type
+            put(key, b"\xc1" + rng.randbytes(rng.randrange(0, 100)))  # malformed
+        put(KEYS.pose("x"), encode(Pose("x", 1, 1, math.nan, 0.0, 0.0))[: rng.randrange(1, 20)])
+    put(KEYS.pose("x"), b"\x00" * (MAX_PAYLOAD_BYTES + 1))  # oversize
+    put(KEYS.pose("x"), encode(Pose("x", 1, 1, math.nan, 0.0, 0.0)))  # not_finite
+    put(KEYS.goal("x"), encode(Goal("y", "g", 1, 5.0, 5.0)))  # id_mismatch
+    put(KEYS.status("x"), encode(Route("x", 1, 1, 0, [(1.0, 1.0)], 1, 3.0)))  # wrong_type
 
     def counted() -> dict[str, dict[str, int]] | None:
         snap = fleet.metrics(client)
