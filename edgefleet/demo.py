@@ -121,11 +121,14 @@ class Children:
     procs: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
     log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="edgefleet-demo-")))
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+    def start(self, name: str, argv: list[str], *, nice: int = 0) -> subprocess.Popen[bytes]:
+        """Start `edgefleet ARGV` as `name` (its output in `name`.log); `nice` > 0 lowers its CPU
+        priority by that much from its first instruction (`nice -n`)."""
         out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 - closed by the child's exit
         env = {**os.environ, "RERUN_ANALYTICS": "0", "PYTHONUNBUFFERED": "1"}
+        prefix = ["nice", "-n", str(nice)] if nice > 0 else []
         proc = subprocess.Popen(
-            [sys.executable, "-m", "edgefleet", *argv],
+            [*prefix, sys.executable, "-m", "edgefleet", *argv],
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,  # its own process group: a terminal Ctrl-C reaches only the demo

@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
 MODES = ("edge", "central")
+ROBOT_NICE = 5  # the simulated robots' processes yield the shared cores to the router, edge and links
 STARTUP_TIMEOUT_S = 120.0  # cold processes import torch and zenoh: slow on a loaded 2-core machine
 POLL_S = 0.05
 
@@ -74,6 +75,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="where the robots learn the other robots' positions: the edge's fleet view (default, as in "
         "the demo), or every robot's pose key (each robot then receives all N - 1 pose streams)",
     )
+    p.add_argument(
+        "--robot-nice",
+        type=int,
+        default=ROBOT_NICE,
+        choices=range(0, 20),
+        metavar="0-19",
+        help=f"how much the simulated robots' processes lower their CPU priority (default {ROBOT_NICE}): "
+        "on a floor each robot has its own computer, here they share the edge's cores",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fleet", default="measure")
@@ -100,6 +110,7 @@ class RunSettings:
     log_dir: Path
     listed_ids: frozenset[str] = frozenset()  # the scenario's own robots (the others get spawned starts)
     others_from: str = "edge"  # `edgefleet robot --others-from`
+    robot_nice: int = 0  # the robot processes' `nice` (the simulated robots yield the cores to the rest)
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -178,7 +189,7 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
                 argv += ["--spawn-offset", str(sum(1 for r in ids[:k] if r not in s.listed_ids))]
             if s.mode == "central":
                 argv += ["--control", "central"]
-            children.start("robot-" + ("all" if whole else "-".join(group)), argv)
+            children.start("robot-" + ("all" if whole else "-".join(group)), argv, nice=s.robot_nice)
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
         monitor = FleetMonitor(transport, s.fleet, scenario, ids)
         handles.append(monitor)
@@ -298,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
         "scenario": str(args.scenario),
         "robots_per_process": per,
         "others_from": args.others_from,
+        "robot_nice": args.robot_nice,
         "seed": args.seed,
     }
     init_logging()
@@ -332,6 +344,7 @@ def run(args: argparse.Namespace) -> int:
                 log_dir=out / "logs" / run_name(mode, delay),
                 listed_ids=frozenset(r.robot_id for r in scenario.robots),
                 others_from=args.others_from,
+                robot_nice=args.robot_nice,
             )
             raws.append(measure_run(settings, scenario, progress=bar))
             write_report(out, raws, command=command, settings=settings_doc, plots=False)
@@ -386,6 +399,8 @@ def _argv_of(args: argparse.Namespace, per: int) -> list[str]:
         argv += ["--robots-per-process", str(per)]
     if args.others_from != "edge":
         argv += ["--others-from", args.others_from]
+    if args.robot_nice != ROBOT_NICE:
+        argv += ["--robot-nice", str(args.robot_nice)]
     if args.seed:
         argv += ["--seed", str(args.seed)]
     return [*argv, "--out", str(args.out)]

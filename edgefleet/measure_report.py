@@ -398,7 +398,8 @@ def format_markdown(report: dict[str, Any], *, plots: bool = True) -> str:
         "",
         f"{s.get('robots')} robots on `{s.get('scenario')}`, {s.get('duration_s'):g} s measured per run "
         f"after every robot had its first route; link: jitter {s.get('jitter_ms'):g} ms, bandwidth "
-        f"{s.get('bandwidth_kbps') or 'unlimited'} kbit/s, one emulator per robot process. "
+        f"{s.get('bandwidth_kbps') or 'unlimited'} kbit/s, one emulator per robot process; robot "
+        f"processes at nice {s.get('robot_nice', 0)}. "
         "Wire bytes are what the link emulators carried (Zenoh framing included, also the other robots' "
         "poses each robot receives); payload bytes are per-robot key payloads. Latencies are one-way, in "
         "ms. `dev max` is the tracking deviation as `edgefleet sim` and the demo define it: the true pose's "
