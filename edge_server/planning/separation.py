@@ -50,7 +50,9 @@ class TimedPath:
     def knot_times_s(self) -> FloatArray:
         """(P,) the time at which the robot reaches each waypoint."""
         seg = np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
-        return self.start_s + np.concatenate([[0.0], np.cumsum(seg)]) / self.speed_mps
+        return np.asarray(
+            self.start_s + np.concatenate([[0.0], np.cumsum(seg)]) / self.speed_mps, dtype=np.float64
+        )
 
     def position_at(self, times_s: npt.ArrayLike) -> FloatArray:
         """(..., 2) where the robot is at each time of `times_s` (...,)."""

@@ -207,7 +207,7 @@ def _halfplanes_of(vertices: FloatArray) -> FloatArray:
     length = np.linalg.norm(e, axis=1)
     n = np.stack([e[:, 1], -e[:, 0]], axis=1) / length[:, None]
     c = -np.einsum("ij,ij->i", n, vertices)
-    hp = np.concatenate([n, c[:, None]], axis=1) + 0.0  # + 0.0 turns -0.0 into 0.0
+    hp = np.asarray(np.concatenate([n, c[:, None]], axis=1) + 0.0, dtype=np.float64)  # -0.0 becomes 0.0
     hp.setflags(write=False)
     return hp
 
