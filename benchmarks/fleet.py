@@ -34,6 +34,7 @@ from edgefleet.demo import Children, free_port
 from shared.codec import DecodeError, decode
 from shared.keys import Keys, RobotTopic
 from shared.messages import Pose
+from shared.procstat import cpu_s, loop_overruns, tree_cpu_delta_s, tree_cpu_s, tree_rss_bytes
 from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
 
 log = logging.getLogger(__name__)
@@ -42,57 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "warehouse-large.toml"
 FLEET = "demo"
 STARTUP_S = 120.0
-_CLK_TCK = 100  # os.sysconf("SC_CLK_TCK") on Linux
-_OVERRUN_RE = re.compile(r"control loop overran its ([\d.]+) ms period \((\d+) times so far")
 _TICKS_RE = re.compile(r"stopping (\d+) robot\(s\) after (\d+) ticks")
-
-
-# ---- /proc ----------------------------------------------------------------------------------------------
-def cpu_s(pid: int) -> float:
-    """utime + stime of `pid` in seconds (0.0 when it is gone)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
-
-
-def rss_bytes(pid: int, field: str = "VmRSS") -> int:
-    """VmRSS (or VmHWM, the peak) of `pid` in bytes (0 when it is gone)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith(field + ":"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
-
-
-def process_tree(pid: int) -> list[int]:
-    """`pid` and its descendants (the edge and its planner worker process), from /proc."""
-    parent: dict[int, int] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue  # gone meanwhile
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        todo += [c for c, pp in parent.items() if pp == p]
-    return out
-
-
-def tree_cpu_s(pid: int) -> dict[int, float]:
-    """`cpu_s` of `pid` and of each of its descendants."""
-    return {p: cpu_s(p) for p in process_tree(pid)}
-
-
-def tree_rss_bytes(pid: int, field: str = "VmRSS") -> int:
-    """`rss_bytes` summed over `pid` and its descendants."""
-    return sum(rss_bytes(p, field) for p in process_tree(pid))
 
 
 # ---- one fleet size -------------------------------------------------------------------------------------
@@ -245,7 +196,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         _progress(n, args.duration, args.duration, args.quiet)
         window_s = time.monotonic() - t0
         edge_cpu1 = tree_cpu_s(edge.pid)  # the edge with its planner worker
-        edge_cpu = sum(c - edge_cpu0.get(p, 0.0) for p, c in edge_cpu1.items()) / window_s
+        edge_cpu = tree_cpu_delta_s(edge_cpu0, edge_cpu1) / window_s
         router_cpu = (cpu_s(router.pid) - router_cpu0) / window_s
         robot_cpus = [(cpu_s(p.pid) - c0) / window_s for p, c0 in zip(robots, robot_cpu0, strict=True)]
         load1 = os.getloadavg()[0]
@@ -267,7 +218,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         robot_logs = [
             (children.log_dir / f"robots-{k + 1}.log").read_text(errors="replace") for k in range(len(robots))
         ]
-        overruns = [max((int(m.group(2)) for m in _OVERRUN_RE.finditer(t)), default=0) for t in robot_logs]
+        overruns = [loop_overruns(t) for t in robot_logs]
         rates = [_tick_rate_hz(t) for t in robot_logs]
         row.update(
             {

@@ -126,6 +126,7 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
     from shared.gcpause import freeze_startup_heap
     from shared.keys import Keys
     from shared.linkemu import LinkEmulator, LinkProfile
+    from shared.procstat import loop_overruns, loop_summary, tree_cpu_delta_s, tree_cpu_s
     from shared.transport import ConnectionConfig, Inbox, Received, open_transport
 
     s = settings
@@ -215,6 +216,10 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
         freeze_startup_heap()  # this process carries the links (its emulators): no long collections
         recording.start_window()
         wire0 = [emu.stats() for _, emu in emulators]
+        # what each process (with its descendants: the edge's planner worker) and this observer, which
+        # carries the link emulators, take of the cores, and the machine's load: the run's context
+        cpu0 = {name: tree_cpu_s(proc.pid) for name, proc in children.procs}
+        observer0, load0 = time.process_time(), os.getloadavg()[0]
         t0 = last = time.monotonic()
         while (now := time.monotonic()) - t0 < s.duration_s:
             poll()
@@ -231,6 +236,11 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
         poll()
         wire1 = [emu.stats() for _, emu in emulators]
         raw["window_s"] = time.monotonic() - t0
+        raw["cpu_s"] = {
+            name: tree_cpu_delta_s(cpu0.get(name, {}), tree_cpu_s(proc.pid)) for name, proc in children.procs
+        }
+        raw["cpu_s"]["observer"] = time.process_time() - observer0
+        raw["load_avg_1min"] = (load0 + os.getloadavg()[0]) / 2
         if progress is not None:
             progress.update(max(0.0, s.duration_s - (last - t0)))
         raw["wire"] = [
@@ -253,6 +263,17 @@ def measure_run(settings: RunSettings, scenario: Any, *, progress: Any = None) -
         raw["exit_codes"] = children.stop()
         for _, emu in emulators:
             emu.stop()
+        raw["robot_loops"] = {}  # each robot process's control loop over its life (its log's summary)
+        for name, _ in children.procs:
+            path = s.log_dir / f"{name}.log"
+            if name.startswith("robot") and path.exists():
+                text = path.read_text(errors="replace")
+                summary = loop_summary(text)
+                raw["robot_loops"][name] = {
+                    "overruns": loop_overruns(text),
+                    "rounds": summary.rounds if summary else None,
+                    "tick_cpu_ms": summary.tick_cpu_ms if summary else None,
+                }
     if not raw.get("edge_metrics") and metrics_file.exists():  # the edge did not answer: its last word
         raw["edge_metrics"] = json.loads(metrics_file.read_text())
     return raw

@@ -11,7 +11,13 @@ A raw run (what `edgefleet.measure` records over one measurement window of `wind
      "topics": {robot id: {topic: {"messages": int, "bytes": int}}},        # payloads seen, window
      "samples": {"pose_latency_s" | "route_age_s" | "lateral_dev_m": {robot id: [float]}},
      "edge_metrics": the edge's metrics snapshot at the window's end (edge_server.metrics),
-     "monitor": FleetMonitor.summary(), "exit_codes": {process: int | None}}
+     "monitor": FleetMonitor.summary(), "exit_codes": {process: int | None},
+     "cpu_s": {process: float, "observer": float},      # CPU seconds over the window, with descendants
+     "load_avg_1min": float,                            # the machine's, mean of the window's two ends
+     "robot_loops": {process: {"overruns": int, "rounds": int | None, "tick_cpu_ms": float | None}}}
+
+The last three are the run's context, not its result: every process of the fleet shares this machine's
+cores, and a robot tick's CPU time (the same work every run) says how fast the machine was meanwhile.
 """
 
 from __future__ import annotations
@@ -302,7 +308,27 @@ def aggregate_run(raw: dict[str, Any]) -> dict[str, Any]:
         "clock_offset_max_abs_ns": max(offsets) if offsets else None,
         "edge_rejected_total": edge.get("rejected_total"),
         "exit_codes": raw.get("exit_codes", {}),
+        **_load(raw, window_s),
         "per_robot": per_robot,
+    }
+
+
+def _load(raw: dict[str, Any], window_s: float) -> dict[str, Any]:
+    """The run's context (module docstring): cores per role over the window, the load average, the
+    robots' control loops (overruns and rounds summed, tick CPU time averaged over rounds)."""
+    cores: dict[str, float] = {}
+    for name, seconds in (raw.get("cpu_s") or {}).items():
+        role = "robots" if name.startswith("robot") else name
+        cores[role] = cores.get(role, 0.0) + float(seconds) / window_s
+    loops = list((raw.get("robot_loops") or {}).values())
+    timed = [(lp["rounds"], lp["tick_cpu_ms"]) for lp in loops if lp.get("rounds") and lp.get("tick_cpu_ms")]
+    rounds = sum(r for r, _ in timed)
+    return {
+        "cpu_cores": dict(sorted(cores.items())),
+        "load_avg_1min": raw.get("load_avg_1min"),
+        "robot_loop_overruns": sum(int(lp.get("overruns") or 0) for lp in loops) if loops else None,
+        "robot_loop_rounds": rounds if timed else None,
+        "robot_tick_cpu_ms": sum(r * ms for r, ms in timed) / rounds if timed else None,
     }
 
 
@@ -471,6 +497,41 @@ def format_markdown(report: dict[str, Any], *, plots: bool = True) -> str:
             ]
             for r in runs
             for topic, t in r["topics"].items()
+        ),
+    )
+    lines += [
+        "",
+        "## Load (the run's context)",
+        "",
+        "Cores each process took over the window (the edge with its planner worker, the observer with its "
+        "link emulators), the machine's 1-minute load average, and the robot processes' control loops over "
+        "their life: rounds that overran their period, and the CPU time of one robot's tick. That tick is "
+        "the same work in every run, so a longer one means a slower machine meanwhile (this machine is "
+        "shared).",
+        "",
+    ]
+    roles = sorted({role for r in runs for role in r.get("cpu_cores") or {}})
+    lines += _table(
+        [
+            "mode",
+            "delay ms",
+            *(f"{role} cores" for role in roles),
+            "load avg",
+            "robot tick CPU ms",
+            "overruns",
+        ],
+        (
+            [
+                r["mode"],
+                f"{r['delay_ms']:g}",
+                *(_num((r.get("cpu_cores") or {}).get(role), ".2f") for role in roles),
+                _num(r.get("load_avg_1min"), ".2f"),
+                _num(r.get("robot_tick_cpu_ms"), ".3f"),
+                "-"
+                if r.get("robot_loop_overruns") is None
+                else f"{r['robot_loop_overruns']} of {r.get('robot_loop_rounds') or '?'}",
+            ]
+            for r in runs
         ),
     )
     cmp = report["compare"]

@@ -75,6 +75,12 @@ def synthetic_raw(mode: str, delay_ms: float, *, up: int, dev: list[float]) -> d
             "max_lateral_dev_m": max(dev, default=0.0),
         },
         "exit_codes": {"router": 0},
+        "cpu_s": {"router": 0.5, "edge": 3.0, "robot-r1": 2.0, "robot-r2": 4.0, "observer": 1.0},
+        "load_avg_1min": 1.25,
+        "robot_loops": {
+            "robot-r1": {"overruns": 2, "rounds": 100, "tick_cpu_ms": 1.0},
+            "robot-r2": {"overruns": 3, "rounds": 300, "tick_cpu_ms": 2.0},
+        },
     }
 
 
@@ -103,6 +109,39 @@ def test_aggregate_run_rates_latencies_and_deviation() -> None:
     assert entry["clock_offset_max_abs_ns"] == 120_000
     assert entry["per_robot"]["r1"]["clock_rtt_ns"] == 400_000
     assert set(REQUIRED_FIELDS) <= set(entry)
+
+
+def test_aggregate_run_reports_the_runs_load() -> None:
+    entry = aggregate_run(synthetic_raw("edge", 0, up=1000, dev=[0.01]))
+    # CPU seconds over the 10 s window, the robot processes summed under one role
+    assert entry["cpu_cores"] == {
+        "edge": pytest.approx(0.3),
+        "observer": pytest.approx(0.1),
+        "robots": pytest.approx(0.6),
+        "router": pytest.approx(0.05),
+    }
+    assert entry["load_avg_1min"] == 1.25
+    assert entry["robot_loop_overruns"] == 5 and entry["robot_loop_rounds"] == 400
+    assert entry["robot_tick_cpu_ms"] == pytest.approx((100 * 1.0 + 300 * 2.0) / 400)  # per round
+    md = format_markdown(
+        {"command": "c", "settings": _settings(), "runs": [entry], "compare": compare([entry])}
+    )
+    assert "| mode | delay ms | edge cores | observer cores | robots cores | router cores |" in md
+    assert "| edge | 0 | 0.30 | 0.10 | 0.60 | 0.05 | 1.25 | 1.750 | 5 of 400 |" in md
+
+
+def test_a_run_without_load_readings_reports_none() -> None:
+    raw = synthetic_raw("edge", 0, up=1000, dev=[0.01])
+    for key in ("cpu_s", "load_avg_1min", "robot_loops"):
+        del raw[key]
+    entry = aggregate_run(raw)
+    assert entry["cpu_cores"] == {} and entry["load_avg_1min"] is None
+    assert entry["robot_loop_overruns"] is None and entry["robot_tick_cpu_ms"] is None
+    raw["robot_loops"] = {
+        "robot-r1": {"overruns": 4, "rounds": None, "tick_cpu_ms": None}
+    }  # killed: no summary
+    entry = aggregate_run(raw)
+    assert entry["robot_loop_overruns"] == 4 and entry["robot_tick_cpu_ms"] is None
 
 
 def test_central_mode_sightings_do_not_count_as_uplink_payload() -> None:
@@ -234,6 +273,11 @@ def test_short_sweep_writes_a_complete_report_and_leaves_no_process(tmp_path: Pa
         assert (s2r is None and r["sighting_to_route_count"] == 0) or math.isfinite(s2r)
         assert r["ready"]
         assert abs(r["clock_offset_max_abs_ns"]) < 5 * MS  # one host: the offset estimate is about zero
+        # the run's context: every process's share of the cores, the robots' loops from their logs
+        assert {"edge", "router", "robots", "observer"} <= set(r["cpu_cores"])
+        assert all(0 < c < os.cpu_count() + 0.5 for c in r["cpu_cores"].values()), r["cpu_cores"]
+        assert r["robot_loop_rounds"] > 0 and r["robot_tick_cpu_ms"] > 0
+        assert isinstance(r["robot_loop_overruns"], int) and r["load_avg_1min"] >= 0
     by = {(r["mode"], r["delay_ms"]): r for r in runs}
     for mode in modes.split(","):  # the emulator's delay shows in the one-way latencies
         assert by[(mode, 100.0)]["pose_latency_p50_s"] > by[(mode, 0.0)]["pose_latency_p50_s"] + 0.08
