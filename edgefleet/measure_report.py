@@ -505,9 +505,9 @@ def format_markdown(report: dict[str, Any], *, plots: bool = True) -> str:
         "",
         "Cores each process took over the window (the edge with its planner worker, the observer with its "
         "link emulators), the machine's 1-minute load average, and the robot processes' control loops over "
-        "their life: rounds that overran their period, and the CPU time of one robot's tick. That tick is "
-        "the same work in every run, so a longer one means a slower machine meanwhile (this machine is "
-        "shared).",
+        "their life: rounds that overran their period, and the CPU time of one robot's tick. The same robots "
+        "on the same map do about the same work per tick in every run, so a longer tick means the cores "
+        "were slower or more contended meanwhile (by this fleet or by other work on the machine).",
         "",
     ]
     roles = sorted({role for r in runs for role in r.get("cpu_cores") or {}})
