@@ -222,8 +222,14 @@ class RerunView:
         """Clear a robot that left the fleet: its pose, route and sightings."""
         self._at(stamp_ns)
         part = _robot_part(robot_id)
-        for prefix in ("world/robots", "world/routes", "world/sightings"):
-            self.rec.log(f"{prefix}/{part}", rr.Clear(recursive=True))
+        # a flat clear on each entity this view logs for a robot (recursive clears are deprecated)
+        for path in (
+            f"world/robots/{part}",
+            f"world/robots/{part}/heading",
+            f"world/routes/{part}",
+            f"world/sightings/{part}",
+        ):
+            self.rec.log(path, rr.Clear(recursive=False))
 
     def log_metrics(
         self, metrics: Mapping[str, float], *, stamp_ns: int, map_version: int | None = None

@@ -138,7 +138,8 @@ def test_several_views_coexist_and_forget_robot_clears(tmp_path: Path) -> None:
     in_a, in_b = read_rrd(a_path), read_rrd(b_path)
     assert "/world/robots/r1" in in_a and "/metrics/only_in_b" not in in_a
     assert "/metrics/only_in_b" in in_b and "/world/robots/r1" not in in_b
-    assert any(k.startswith("Clear") for k in in_a["/world/robots/r1"])
+    for entity in ("/world/robots/r1", "/world/robots/r1/heading", "/world/routes/r1", "/world/sightings/r1"):
+        assert any(k.startswith("Clear") for k in in_a[entity]), entity
 
 
 def test_occupancy_picture_and_helpers() -> None:
