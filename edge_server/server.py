@@ -116,6 +116,10 @@ class EdgeServer:
         self.view = view
         self.planner = make_planner(self.cfg.planner)
         self._inbox: Inbox[Received] = Inbox(maxlen=50_000)
+        # sightings wake the loop at once (a pass between two periods): the path from a sighting to a
+        # rerouted robot does not wait out the loop's period; the rest is drained once per pass
+        self._wake = threading.Event()
+        self._sightings: Inbox[Received] = _WakingInbox(self._wake, maxlen=50_000)
         self._presence: Inbox[PresenceEvent] = Inbox(maxlen=10_000)
         self.replanner = Replanner(self)
         self.outputs = EdgeOutputs(self)
@@ -128,7 +132,8 @@ class EdgeServer:
             transport.subscribe(self.keys.all_robots(t), self._inbox) for t in _SUBSCRIBED
         ]
         self._handles += [
-            transport.subscribe_reliable(self.keys.all_robots(t), self._inbox) for t in _SUBSCRIBED_RELIABLE
+            transport.subscribe_reliable(self.keys.all_robots(t), self._sightings)
+            for t in _SUBSCRIBED_RELIABLE
         ]
         self._handles.append(transport.watch_presence(self.keys.alive_robots(), self._presence))
         self.durable = StateKeeper(self)
@@ -165,6 +170,7 @@ class EdgeServer:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
         self.replanner.shutdown()
@@ -177,11 +183,12 @@ class EdgeServer:
     def _run(self) -> None:
         while not self._stop.is_set():
             t0 = time.perf_counter()
+            self._wake.clear()  # before the pass: a sighting that arrives during it wakes the next one
             try:
                 self.step()
             except Exception:  # the edge keeps serving; the cause is in the log
                 log.exception("edge loop step failed")
-            self._stop.wait(max(0.0, self.cfg.loop_period_s - (time.perf_counter() - t0)))
+            self._wake.wait(max(0.0, self.cfg.loop_period_s - (time.perf_counter() - t0)))
 
     def step(self) -> None:
         """One pass of the loop: ingest, fuse, plan, publish."""
@@ -257,6 +264,8 @@ class EdgeServer:
         if len(self.plans) > self.registry.max_records:
             self._forget_evicted()
         for sample in self._inbox.drain():
+            self._handle(sample, now)
+        for sample in self._sightings.drain():  # after the poses: the robots' latest positions are known
             self._handle(sample, now)
 
     def _handle(self, sample: Received, now: int) -> None:
@@ -376,6 +385,18 @@ class EdgeServer:
             elif robot is not None and robot.goal is not None:
                 plan.set_goal(Goal(robot_id, f"{robot_id}-g0", self.clock_ns(), *robot.goal))
         return plan
+
+
+class _WakingInbox(Inbox[Received]):
+    """An `Inbox` that sets `wake` on every push."""
+
+    def __init__(self, wake: threading.Event, maxlen: int) -> None:
+        super().__init__(maxlen=maxlen)
+        self._wake = wake
+
+    def push(self, item: Received) -> None:
+        super().push(item)
+        self._wake.set()
 
 
 def _position(msg: Pose | Sightings) -> tuple[float, float]:

@@ -4,6 +4,7 @@ tested in the e2e tests."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -246,3 +247,29 @@ def test_the_planner_worker_process_plans_the_fleets_routes() -> None:
         assert fleet.agents["b"].robot.pose[0] > start[0] + 0.3  # driving east along it
     finally:
         fleet.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_sighting_wakes_the_loop_before_its_period_ends() -> None:
+    # the loop's period is 30 s here: a sighting handled within a few seconds was handled because it woke
+    # the loop, not because the period ran out (the path from a sighting to a reroute does not wait it out)
+    bus = MemoryBus()
+    edge = EdgeServer(
+        bus.transport(),
+        load_scenario(DATA / "crossing.toml"),
+        EdgeConfig(plan_iterations=60, tasks=False, loop_period_s=30.0),
+    )
+    probe = bus.transport()
+    edge.start()
+    try:
+        time.sleep(1.0)  # the first pass ran; the loop now waits out its period
+        scans = edge.fusion.scans_integrated
+        sighting = Sightings("a", 1, time.time_ns(), 17.0, 8.5, hits=[(19.5, 6.0)])
+        probe.put(Keys("demo").sightings("a"), encode(sighting))
+        deadline = time.monotonic() + 5.0
+        while edge.fusion.scans_integrated == scans and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert edge.fusion.scans_integrated == scans + 1
+    finally:
+        edge.stop()
+        probe.close()
