@@ -12,6 +12,7 @@ import logging
 import os
 import zlib
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 from urllib.parse import quote
@@ -83,8 +84,23 @@ def metric_path(name: str) -> str:
     return "metrics/" + "/".join(rr.escape_entity_path_part(p) for p in name.split("/") if p)
 
 
-def _robot_part(robot_id: str) -> str:
-    return rr.escape_entity_path_part(robot_id)
+@dataclass(frozen=True)
+class _RobotPaths:
+    """The entity paths this view logs for one robot (`forget_robot` clears each of them)."""
+
+    pose: str
+    heading: str
+    route: str
+    sightings: str
+
+    @classmethod
+    def of(cls, robot_id: str) -> _RobotPaths:
+        part = rr.escape_entity_path_part(robot_id)
+        pose = f"world/robots/{part}"
+        return cls(pose, f"{pose}/heading", f"world/routes/{part}", f"world/sightings/{part}")
+
+    def all(self) -> tuple[str, ...]:
+        return (self.pose, self.heading, self.route, self.sightings)
 
 
 def default_blueprint() -> rrb.Blueprint:
@@ -181,9 +197,9 @@ class RerunView:
         self._at(stamp_ns, map_version)
         for robot_id, (x_m, y_m, heading_rad, radius_m) in poses.items():
             color = robot_color(robot_id)
-            path = f"world/robots/{_robot_part(robot_id)}"
+            paths = _RobotPaths.of(robot_id)
             self.rec.log(
-                path,
+                paths.pose,
                 rr.Points2D(
                     [[x_m, y_m]], radii=[radius_m], colors=[color], labels=[robot_id], show_labels=True
                 ),
@@ -191,7 +207,7 @@ class RerunView:
             length_m = max(1.5 * radius_m, 0.2)
             vector = [length_m * np.cos(heading_rad), length_m * np.sin(heading_rad)]
             self.rec.log(
-                f"{path}/heading",
+                paths.heading,
                 rr.Arrows2D(origins=[[x_m, y_m]], vectors=[vector], colors=[color], radii=0.03),
             )
 
@@ -203,7 +219,7 @@ class RerunView:
         for robot_id, waypoints in routes.items():
             pts = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
             self.rec.log(
-                f"world/routes/{_robot_part(robot_id)}",
+                _RobotPaths.of(robot_id).route,
                 rr.LineStrips2D([pts], radii=0.04, colors=[robot_color(robot_id)], draw_order=5.0),
             )
 
@@ -214,21 +230,14 @@ class RerunView:
         self._at(stamp_ns, map_version)
         pts = np.asarray(hits, dtype=np.float64).reshape(-1, 2)
         self.rec.log(
-            f"world/sightings/{_robot_part(robot_id)}",
+            _RobotPaths.of(robot_id).sightings,
             rr.Points2D(pts, radii=0.05, colors=[robot_color(robot_id)]),
         )
 
     def forget_robot(self, robot_id: str, *, stamp_ns: int) -> None:
         """Clear a robot that left the fleet: its pose, route and sightings."""
         self._at(stamp_ns)
-        part = _robot_part(robot_id)
-        # a flat clear on each entity this view logs for a robot (recursive clears are deprecated)
-        for path in (
-            f"world/robots/{part}",
-            f"world/robots/{part}/heading",
-            f"world/routes/{part}",
-            f"world/sightings/{part}",
-        ):
+        for path in _RobotPaths.of(robot_id).all():  # a flat clear on each (recursive ones are deprecated)
             self.rec.log(path, rr.Clear(recursive=False))
 
     def log_metrics(
