@@ -123,6 +123,22 @@ def _batching_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
+def _busy_fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (exclusive), got {text}")
+    return value
+
+
+def _callback_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--subscribers", type=_positive_int, default=20, help="callback subscribers (default 20)")
+    p.add_argument(
+        "--busy", type=_busy_fraction, default=0.6, help="share of the time the main thread computes (0.6)"
+    )
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of puts per configuration (10)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the results to FILE as JSON")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
     "batching": (
@@ -139,6 +155,11 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]
         "benchmarks.plan",
         "planners: optimality on MovingAI maps, the method's Table 1, batching",
         _plan_arguments,
+    ),
+    "callbacks": (
+        "benchmarks.callbacks",
+        "Zenoh put to Python callback latency while the receiver's main thread computes",
+        _callback_arguments,
     ),
     "fleet": (
         "benchmarks.fleet",
