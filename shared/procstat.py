@@ -19,10 +19,15 @@ _SUMMARY_RE = re.compile(r"control loop: (\d+) rounds, ([\d.]+) ms CPU per robot
 
 def cpu_s(pid: int) -> float:
     """utime + stime of `pid` in seconds (0.0 when it is gone)."""
+    seconds = _cpu_s_or_none(pid)
+    return 0.0 if seconds is None else seconds
+
+
+def _cpu_s_or_none(pid: int) -> float | None:
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
-        return 0.0
+        return None
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
 
 
@@ -55,8 +60,10 @@ def process_tree(pid: int) -> list[int]:
 
 
 def tree_cpu_s(pid: int) -> dict[int, float]:
-    """`cpu_s` of `pid` and of each of its descendants."""
-    return {p: cpu_s(p) for p in process_tree(pid)}
+    """`cpu_s` of `pid` and of each of its descendants that is still there (a gone one is left out, so a
+    reading after it ended never counts its CPU as negative)."""
+    readings = {p: _cpu_s_or_none(p) for p in process_tree(pid)}
+    return {p: c for p, c in readings.items() if c is not None}
 
 
 def tree_cpu_delta_s(before: dict[int, float], after: dict[int, float]) -> float:

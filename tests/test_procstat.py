@@ -72,3 +72,15 @@ def test_cpu_and_memory_of_a_process_tree() -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(grandchild, signal.SIGKILL)
     assert rss_bytes(2**22 + 12345) == 0 and cpu_s(2**22 + 12345) == 0.0
+
+
+def test_a_process_that_ended_in_the_window_never_counts_negative() -> None:
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        before = tree_cpu_s(proc.pid)
+        assert proc.pid in before
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    after = tree_cpu_s(proc.pid)  # gone (reaped): left out of the tree's readings
+    assert after == {} and tree_cpu_delta_s(before, after) == 0.0
