@@ -1,10 +1,11 @@
 """One robot agent: the on-board stack in its simulated world, talking to the fleet through a `Transport`.
 
-Every `tick` is one control step that never waits on the network: it integrates the last command,
-drains its inboxes without blocking (its route, every robot's pose), senses, decides (`Pilot` on the
-leased route part, `RouteBook` for the lease) and publishes pose, sightings and status fire-and-forget
-at their own rates. Other robots are physical obstacles: their latest poses become moving discs in the
-simulated world, so the range sensor sees them and the behaviours avoid them.
+Every `tick` is one control step that never waits on the network: it integrates the last command and
+publishes the pose reached (at the pose rate), drains its inboxes without blocking (its route, the other
+robots' positions), senses, decides (`Pilot` on the leased route part, `RouteBook` for the lease) and
+publishes sightings and status; every publication is fire-and-forget at its own rate. Other robots are
+physical obstacles: their latest positions become moving discs in the simulated world, so the range
+sensor sees them and the behaviours avoid them.
 
 In central control mode (`AgentConfig.control`) the decision (`Brain`) runs on the edge instead
 (edgefleet.central): every tick the robot publishes its pose and its raw scan and drives the newest wheel
@@ -28,12 +29,12 @@ import numpy.typing as npt
 from robot_agent.brain import Brain, CommandFollower, TrackingMeter, scan_message
 from robot_agent.evidence import EvidenceConfig, EvidenceFilter
 from robot_agent.kinematics import DiffDriveParams, DiffDriveRobot, Perturbation
+from robot_agent.others import FleetSnapshot, OtherRobots
 from robot_agent.pilot import Pilot, PilotCommand, PilotConfig
 from robot_agent.route import RouteBook
 from robot_agent.sensor import RangeSensor
 from robot_agent.world import SimWorld
 from shared.codec import DecodeError, decode_for_key, encode
-from shared.geometry import Circle
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
 from shared.messages import FleetView, Message, Pose, RobotMode, Route, Status, WheelCommand
@@ -61,12 +62,12 @@ def _decode_shared(key: str, payload: bytes) -> Message:
 
 
 @functools.lru_cache(maxsize=64)  # a few seconds of fleet views
-def _view_entries(key: str, payload: bytes) -> list[tuple[str, Pose, float]]:
-    """(robot_id, pose, radius_m) of every robot of the FleetView `payload` on `key`, made once per
-    process (as `_decode_shared`, which raises DecodeError for a bad one)."""
+def _view_snapshot(key: str, payload: bytes) -> FleetSnapshot:
+    """The robots of the FleetView `payload` on `key` as arrays, made once per process (as
+    `_decode_shared`, which raises DecodeError for a bad one)."""
     msg = _decode_shared(key, payload)
     assert isinstance(msg, FleetView)  # decode_for_key checked the message kind against the key
-    return [(rid, Pose(rid, 0, msg.stamp_ns, x, y, h), r) for rid, x, y, h, r in msg.robots]
+    return FleetSnapshot.of([(rid, x, y, r) for rid, x, y, _, r in msg.robots])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -197,7 +198,8 @@ class RobotAgent:
         self.distance_m = 0.0
         self.collisions_obstacle = 0
         self.max_lateral_dev_m = 0.0
-        self.others: dict[str, tuple[Pose, int]] = {}  # robot id -> (latest pose, tick time seen, ns)
+        # the other robots: their latest positions, forgotten `pose_max_age_s` after the last news of them
+        self.others = OtherRobots(robot_id, max_age_ns=int(cfg.pose_max_age_s * 1e9))
         self.last_command: PilotCommand | None = None
         self._in_contact = self._ground.collides(self.robot.x, self.robot.y, params.radius_m)
         self._last_tick_ns: int | None = None
@@ -279,6 +281,8 @@ class RobotAgent:
         self._last_tick_ns = now_ns
         if self.last_command is not None and dt_s > 0.0:
             self._drive(self.last_command.v_mps, self.last_command.w_radps, min(dt_s, _MAX_DT_S))
+        if self._pose_every.due(now_ns):
+            self._publish_pose(now_ns)  # the pose of now, sent before the work of sensing and deciding
 
         self._take_routes(now_ns)
         others = self._sense_others(now_ns)
@@ -289,8 +293,6 @@ class RobotAgent:
         self.last_command = cmd
         self._account(now_ns, cmd)
 
-        if self._pose_every.due(now_ns):
-            self._publish_pose(now_ns)
         sightings = brain.sightings(
             now_ns, pose, angles, ranges, max_range_m=cfg.sensor_range_m, robots=others
         )
@@ -409,12 +411,13 @@ class RobotAgent:
                 log.debug("%s: accepted route %d (term %d)", self.robot_id, msg.seq, msg.term)
 
     def _take_poses(self, now_ns: int) -> None:
-        """Keep the newest pose of every other robot; only the newest sample per key is decoded."""
-        seen: set[str] = set()
+        """Take the other robots' newest positions; only the newest sample per key is decoded."""
         samples = self._pose_inbox.drain()
         if self.config.others_from == "edge":
             self._take_fleet_view(samples, now_ns)
             return
+        poses: dict[str, tuple[float, float, float]] = {}
+        seen: set[str] = set()
         for sample in reversed(samples):
             if sample.key in seen or sample.key == self._own_pose_key:
                 continue
@@ -425,22 +428,20 @@ class RobotAgent:
                 continue
             seen.add(sample.key)
             assert isinstance(msg, Pose)
-            self.others[msg.robot_id] = (msg, now_ns)
+            radius_m = self._radius_by_id.get(msg.robot_id, DEFAULT_ROBOT_RADIUS_M)
+            poses[msg.robot_id] = (msg.x_m, msg.y_m, radius_m)
+        self.others.take_poses(poses, now_ns)
 
     def _take_fleet_view(self, samples: list[Received], now_ns: int) -> None:
         """Take the other robots from the newest valid FleetView (own entry skipped); a robot missing from
         it stays until `pose_max_age_s` passes without news of it, as with poses."""
         for sample in reversed(samples):
             try:
-                entries = _view_entries(sample.key, sample.payload)
+                view = _view_snapshot(sample.key, sample.payload)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
-            for robot_id, pose, radius_m in entries:
-                if robot_id == self.robot_id:
-                    continue
-                self._radius_by_id[robot_id] = radius_m
-                self.others[robot_id] = (pose, now_ns)
+            self.others.take_view(view, now_ns)
             return
 
     def _take_commands(self, start_ns: int, now_ns: int) -> None:
@@ -462,28 +463,17 @@ class RobotAgent:
 
     def other_robots(self, now_ns: int) -> list[tuple[float, float, float]]:
         """(x_m, y_m, radius_m) of every other robot whose pose is fresh; stale ones are forgotten."""
-        max_age_ns = self.config.pose_max_age_s * 1e9
-        for robot_id in [r for r, (_, seen_ns) in self.others.items() if now_ns - seen_ns > max_age_ns]:
-            del self.others[robot_id]
-        return [
-            (p.x_m, p.y_m, self._radius_by_id.get(robot_id, DEFAULT_ROBOT_RADIUS_M))
-            for robot_id, (p, _) in self.others.items()
-        ]
+        return [(float(x), float(y), float(r)) for x, y, r in self.others.rows(now_ns)]
 
-    def _sense_others(self, now_ns: int) -> list[tuple[float, float, float]]:
-        """Take the other robots' news and put those within reach into the simulated world; returns them
-        (x_m, y_m, radius_m). Within reach: the range sensor can see them or they can explain one of its
-        hits (its range plus their radius plus the evidence filter's robot margin). The others change
-        neither the scan nor the sightings, so they are left out of both."""
+    def _sense_others(self, now_ns: int) -> FloatArray:
+        """Take the other robots' news and put those within reach into the simulated world; returns them,
+        (K, 3) rows (x_m, y_m, radius_m). Within reach: the range sensor can see them or they can explain
+        one of its hits (its range plus their radius plus the evidence filter's robot margin). The others
+        change neither the scan nor the sightings, so they are left out of both."""
         self._take_poses(now_ns)
-        x0, y0 = self.robot.x, self.robot.y
         reach_m = self.config.sensor_range_m + self.config.evidence.robot_margin_m
-        near = [
-            (x, y, r)
-            for x, y, r in self.other_robots(now_ns)
-            if (x - x0) ** 2 + (y - y0) ** 2 <= (reach_m + r) ** 2
-        ]
-        self.world.set_dynamic([Circle(x, y, r) for x, y, r in near])
+        near = self.others.within(self.robot.x, self.robot.y, reach_m, now_ns)
+        self.world.set_dynamic_discs(near)
         return near
 
     # --- outputs ----------------------------------------------------------------------------------------

@@ -114,10 +114,10 @@ class Brain:
         ranges_m: FloatArray,
         *,
         max_range_m: float,
-        robots: list[tuple[float, float, float]],
+        robots: npt.ArrayLike,
     ) -> Sightings | None:
         """The sightings to send for this scan, or None (`EvidenceFilter.update`); robots: (x_m, y_m,
-        radius_m) of the other robots known now."""
+        radius_m) of the other robots known now, (R, 3) rows or a list of triples."""
         return self.evidence.update(
             now_ns, pose, angles_rel_rad, ranges_m, max_range_m=max_range_m, robots=robots
         )

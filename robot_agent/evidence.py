@@ -86,9 +86,10 @@ class EvidenceFilter:
         ranges_m: FloatArray,
         *,
         max_range_m: float,
-        robots: list[tuple[float, float, float]],
+        robots: npt.ArrayLike,
     ) -> Sightings | None:
-        """The sightings to send for this scan, or None. robots: (x_m, y_m, radius_m) of known others."""
+        """The sightings to send for this scan, or None. robots: (x_m, y_m, radius_m) of known others,
+        (R, 3) rows or a list of triples."""
         cfg = self.config
         last = self._last_examined_ns
         if last is not None and now_ns - last < 1e9 / cfg.max_rate_hz:
@@ -166,13 +167,11 @@ class EvidenceFilter:
         )
 
 
-def _near_robots(
-    points: FloatArray, robots: list[tuple[float, float, float]], margin_m: float
-) -> npt.NDArray[np.bool_]:
-    """(P,) whether each point (P, 2) lies within radius + margin of one of the robots."""
-    if not robots or not len(points):
-        return np.zeros(len(points), dtype=bool)
+def _near_robots(points: FloatArray, robots: npt.ArrayLike, margin_m: float) -> npt.NDArray[np.bool_]:
+    """(P,) whether each point (P, 2) lies within radius + margin of one of the robots (R, 3)."""
     r = np.asarray(robots, dtype=np.float64).reshape(-1, 3)
+    if not len(r) or not len(points):
+        return np.zeros(len(points), dtype=bool)
     d = np.hypot(points[:, None, 0] - r[None, :, 0], points[:, None, 1] - r[None, :, 1])
     return np.asarray((d <= r[None, :, 2] + margin_m).any(axis=1), dtype=bool)
 

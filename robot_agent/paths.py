@@ -6,6 +6,7 @@ projects the robot onto the path to get its centre (lateral) and heading deviati
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from dataclasses import dataclass
@@ -67,10 +68,15 @@ class ReferencePath:
             span = 0.5 * (self._seg_len[:-1] + self._seg_len[1:])
             vertex_k[1:-1] = dh / span
         self._seg_curv = 0.5 * (vertex_k[:-1] + vertex_k[1:])
+        # the same numbers as Python lists: a lookup of one point is cheaper in plain Python than in numpy
+        self._s_list: list[float] = self.s.tolist()
+        self._points_list: list[list[float]] = pts.tolist()
+        self._dir_list: list[list[float]] = self._seg_dir.tolist()
+        self._length_m = float(self.s[-1])
 
     @property
     def length_m(self) -> float:
-        return float(self.s[-1])
+        return self._length_m
 
     @property
     def start_pose(self) -> tuple[float, float, float]:
@@ -78,10 +84,11 @@ class ReferencePath:
 
     def point_at(self, s_m: float) -> tuple[float, float]:
         """The point at arc length s (clamped to the path)."""
-        s = min(max(s_m, 0.0), self.length_m)
-        i = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self._seg_len) - 1))
-        p = self.points[i] + self._seg_dir[i] * (s - self.s[i])
-        return float(p[0]), float(p[1])
+        s = min(max(float(s_m), 0.0), self._length_m)
+        i = min(max(bisect.bisect_right(self._s_list, s) - 1, 0), len(self._dir_list) - 1)
+        (px, py), (dx, dy) = self._points_list[i], self._dir_list[i]
+        ds = s - self._s_list[i]
+        return px + dx * ds, py + dy * ds
 
     def points_at(self, s_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """(N, 2) the points at arc lengths `s_m` (N,), each clamped to the path (`point_at` for many)."""
@@ -98,18 +105,19 @@ class ReferencePath:
         if hint is None:
             lo, hi = 0, len(self._seg_len)
         else:
-            s0 = self.s[hint]
-            lo = int(np.searchsorted(self.s, s0 - window_m, side="left"))
-            hi = int(np.searchsorted(self.s, s0 + window_m, side="right"))
+            s0 = self._s_list[hint]
+            lo = bisect.bisect_left(self._s_list, s0 - window_m)
+            hi = bisect.bisect_right(self._s_list, s0 + window_m)
             lo = max(0, min(lo, hint))
             hi = min(len(self._seg_len), max(hi, hint + 1))
         a = self.points[lo:hi]
         d = self._seg_dir[lo:hi]
         ln = self._seg_len[lo:hi]
-        rel = np.array([x, y]) - a
-        t = np.clip(np.einsum("ij,ij->i", rel, d), 0.0, ln)
-        foot = a + d * t[:, None]
-        dist2 = np.sum((np.array([x, y]) - foot) ** 2, axis=1)
+        xy = np.array([x, y])
+        rel = xy - a
+        t = np.minimum(np.maximum(np.einsum("ij,ij->i", rel, d), 0.0), ln)  # clamped to the segment
+        off = xy - (a + d * t[:, None])
+        dist2 = off[:, 0] ** 2 + off[:, 1] ** 2
         k = int(np.argmin(dist2))
         i = lo + k
         cross = float(d[k, 0] * rel[k, 1] - d[k, 1] * rel[k, 0])

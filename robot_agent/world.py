@@ -14,7 +14,15 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from shared.geometry.shapes import Circle, ConvexPolygon, Obstacle, ObstacleSet, box_distances
+from shared.geometry.shapes import (
+    TOL_M,
+    Circle,
+    ConvexPolygon,
+    Obstacle,
+    ObstacleSet,
+    box_distances,
+    discs_ray_cast,
+)
 from shared.maps.grid import OccupancyGrid
 
 FloatArray = npt.NDArray[np.float64]
@@ -27,7 +35,8 @@ def _bounds_array(obstacles: Sequence[Obstacle]) -> FloatArray:
 
 class SimWorld:
     """Static obstacles (the grid's blocked cells merged into rectangles, plus `obstacles` the map does not
-    show), dynamic circles set each tick with `set_dynamic`, and, when a grid is given, its border.
+    show), dynamic discs set each tick with `set_dynamic` (or `set_dynamic_discs`), and, when a grid is
+    given, its border.
 
     Cells that are occupied or unknown count as blocked. Outside the grid's rectangle is solid.
     """
@@ -62,9 +71,7 @@ class SimWorld:
         self._static: tuple[Obstacle, ...] = (*self.map_obstacles, *self.hidden_obstacles, *border)
         self._static_set = ObstacleSet(self._static)
         self._static_bounds = _bounds_array(self._static)
-        self._dynamic: tuple[Circle, ...] = ()
-        self._dynamic_set = ObstacleSet(())
-        self._dynamic_bounds = _bounds_array(())
+        self._discs: FloatArray = np.zeros((0, 3))  # moving discs: rows (x_m, y_m, radius_m)
 
     @property
     def static_obstacles(self) -> tuple[Obstacle, ...]:
@@ -73,15 +80,26 @@ class SimWorld:
 
     @property
     def dynamic_obstacles(self) -> tuple[Circle, ...]:
-        return self._dynamic
+        return tuple(Circle(float(x), float(y), float(r)) for x, y, r in self._discs)
 
     def set_dynamic(self, circles: Sequence[Circle]) -> None:
         """Replace the moving obstacles (other robots' footprints; leave out the robot that asks)."""
-        if not circles and not self._dynamic:
-            return  # none before, none now: nothing to rebuild (a lone robot's every tick)
-        self._dynamic = tuple(circles)
-        self._dynamic_set = ObstacleSet(self._dynamic)
-        self._dynamic_bounds = _bounds_array(self._dynamic)
+        self.set_dynamic_discs(np.array([(c.center_x_m, c.center_y_m, c.radius_m) for c in circles]))
+
+    def set_dynamic_discs(self, discs: npt.ArrayLike) -> None:
+        """Replace the moving obstacles by discs (D, 3) rows (x_m, y_m, radius_m), radii > 0 (as
+        `set_dynamic`, without a `Circle` per disc: a robot in a big fleet sets them every tick)."""
+        arr = np.array(discs, dtype=np.float64).reshape(-1, 3)
+        if len(arr) and not (np.isfinite(arr).all() and (arr[:, 2] > 0).all()):
+            raise ValueError("moving discs need finite centres and radii > 0")
+        self._discs = arr
+
+    def _nearest_disc(self, x_m: float, y_m: float, limit_m: float) -> float:
+        """Smallest signed distance from the point to the moving discs, or `limit_m` if none is nearer."""
+        if not len(self._discs):
+            return limit_m
+        c = self._discs
+        return min(limit_m, float((np.hypot(c[:, 0] - x_m, c[:, 1] - y_m) - c[:, 2]).min()))
 
     def _outside_map_m(self, x_m: float, y_m: float) -> float:
         """How far the point lies outside the map rectangle (0 inside, or when there is no map)."""
@@ -118,7 +136,7 @@ class SimWorld:
         if outside_m > 0.0:
             return -outside_m
         best = self._nearest(self._static, self._static_bounds, x_m, y_m, math.inf)
-        return self._nearest(self._dynamic, self._dynamic_bounds, x_m, y_m, best)
+        return self._nearest_disc(x_m, y_m, best)
 
     def collides(self, x_m: float, y_m: float, radius_m: float) -> bool:
         """Whether a disc footprint of `radius_m` at the point overlaps an obstacle's interior or leaves
@@ -128,7 +146,7 @@ class SimWorld:
         best = self._nearest(self._static, self._static_bounds, x_m, y_m, radius_m)
         if best < radius_m:
             return True
-        return self._nearest(self._dynamic, self._dynamic_bounds, x_m, y_m, radius_m) < radius_m
+        return self._nearest_disc(x_m, y_m, radius_m) < radius_m
 
     def ray_cast(self, origin: npt.ArrayLike, angles_rad: npt.ArrayLike, max_range_m: float) -> FloatArray:
         """(K,) metres along each ray from `origin` (2,) at map-frame `angles_rad` (K,) to the nearest
@@ -140,9 +158,10 @@ class SimWorld:
         angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
         if self._outside_map_m(float(o[0]), float(o[1])) > 0.0:
             return np.zeros(len(angles))
-        out = self._static_set.ray_cast(o, angles, max_range_m)
-        if len(self._dynamic):
-            out = np.minimum(out, self._dynamic_set.ray_cast(o, angles, max_range_m))
+        dir_x, dir_y = np.cos(angles), np.sin(angles)
+        out = self._static_set.ray_cast_unit(o, dir_x, dir_y, max_range_m)
+        if len(self._discs):
+            out = np.minimum(out, discs_ray_cast(self._discs, o, dir_x, dir_y, max_range_m, tol_m=TOL_M))
         return out
 
 

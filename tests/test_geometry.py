@@ -21,6 +21,7 @@ from shared.geometry import (
     ObstacleSet,
     decompose_rectangles,
     diagonal_pinch_corners,
+    discs_ray_cast,
     rectangles_to_polygons,
     segment_hits_any,
     segments_hit_any,
@@ -294,6 +295,14 @@ def test_obstacle_set_agrees_with_single_shapes(seed: int) -> None:
     angles = np.linspace(-np.pi, np.pi, 73)
     ray = np.min([o.ray_cast(origin, angles, 6.0) for o in obstacles], axis=0)
     assert np.allclose(oset.ray_cast(origin, angles, 6.0), ray, equal_nan=False)
+    unit = oset.ray_cast_unit(origin, np.cos(angles), np.sin(angles), 6.0)
+    assert np.array_equal(unit, oset.ray_cast(origin, angles, 6.0))
+    circles = [o for o in obstacles if isinstance(o, Circle)]
+    discs = [(c.center_x_m, c.center_y_m, c.radius_m) for c in circles]
+    assert np.array_equal(
+        discs_ray_cast(discs, origin, np.cos(angles), np.sin(angles), 6.0),
+        ObstacleSet(circles).ray_cast(origin, angles, 6.0),
+    )
 
 
 def test_padded_halfplanes_mark_the_same_interiors() -> None:

@@ -235,10 +235,9 @@ def test_a_full_pose_inbox_is_drained_without_waiting(rig: Rig) -> None:
         other.put(KEYS.pose("r3"), b"junk")
         assert len(rig.agent._pose_inbox) == 10_000
         rig.tick()
-        # drained: what is left is the pose the agent published itself during the tick
-        assert [r.key for r in rig.agent._pose_inbox.drain()] == [KEYS.pose("r1")]
-        pose, _ = rig.agent.others["r2"]
-        assert pose.seq == 10_000  # the newest one wins
+        # drained, with the pose the agent published itself at the start of the tick (skipped)
+        assert len(rig.agent._pose_inbox) == 0
+        assert rig.agent.others["r2"].y_m == pytest.approx(2.0 + 10_000 * 1e-4)  # the newest one wins
         assert sum(rig.agent.bad_payloads.values()) == 1  # r3's junk, counted and dropped
     finally:
         other.close()

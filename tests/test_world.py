@@ -174,3 +174,25 @@ def test_behaviours_step_around_a_hidden_obstacle_with_the_sensor() -> None:
         assert not world.collides(robot.x, robot.y, robot.params.radius_m)
     assert cmd.name == "arrived", names
     assert "turn" in names or "avoid" in names
+
+
+def test_moving_discs_are_the_same_obstacles_as_circles() -> None:
+    rng = np.random.default_rng(4)
+    as_discs, as_circles = SimWorld(None, [BOX]), SimWorld(None, [BOX])
+    for _ in range(20):
+        discs = np.column_stack([rng.uniform(-4, 4, (5, 2)), rng.uniform(0.1, 0.6, 5)])
+        as_discs.set_dynamic_discs(discs)
+        as_circles.set_dynamic([Circle(*map(float, row)) for row in discs])
+        origin = rng.uniform(-4, 4, 2)
+        angles = np.linspace(-math.pi, math.pi, 181)
+        assert np.array_equal(
+            as_discs.ray_cast(origin, angles, 5.0), as_circles.ray_cast(origin, angles, 5.0)
+        )
+        x, y = map(float, origin)
+        assert as_discs.clearance(x, y) == as_circles.clearance(x, y)
+        assert as_discs.collides(x, y, 0.3) == as_circles.collides(x, y, 0.3)
+    assert as_discs.dynamic_obstacles == as_circles.dynamic_obstacles
+    with pytest.raises(ValueError, match="radii > 0"):
+        as_discs.set_dynamic_discs([(0.0, 0.0, 0.0)])
+    as_discs.set_dynamic_discs(np.zeros((0, 3)))
+    assert not as_discs.dynamic_obstacles

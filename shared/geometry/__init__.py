@@ -13,6 +13,7 @@ from shared.geometry.shapes import (
     ConvexPolygon,
     Obstacle,
     ObstacleSet,
+    discs_ray_cast,
     segment_hits_any,
     segments_hit_any,
 )
@@ -27,6 +28,7 @@ __all__ = [
     "Rect",
     "decompose_rectangles",
     "diagonal_pinch_corners",
+    "discs_ray_cast",
     "rectangles_to_polygons",
     "segment_hits_any",
     "segments_hit_any",

@@ -105,8 +105,21 @@ def _circle_ray(rel: FloatArray, d: FloatArray, radius: FloatArray, max_t: float
     """Distance along unit directions d (..., 2) from points at `rel` (..., 2) relative to circle centres
     to the closed discs of `radius` (...); 0 from inside, inf when the disc lies beyond `max_t` or
     misses. The leading shapes broadcast (rays × circles in one call)."""
-    b = d[..., 0] * rel[..., 0] + d[..., 1] * rel[..., 1]
-    cc = rel[..., 0] ** 2 + rel[..., 1] ** 2 - radius**2
+    return _circle_ray_xy(rel[..., 0], rel[..., 1], d[..., 0], d[..., 1], radius, max_t)
+
+
+def _circle_ray_xy(
+    rel_x: FloatArray,
+    rel_y: FloatArray,
+    dir_x: FloatArray,
+    dir_y: FloatArray,
+    radius: FloatArray,
+    max_t: float,
+) -> FloatArray:
+    """`_circle_ray` with the coordinates as separate arrays, which broadcast: (C, 1) centres against
+    (K,) directions give a (C, K) plane that reduces fast over its leading axis."""
+    b = dir_x * rel_x + dir_y * rel_y
+    cc = rel_x**2 + rel_y**2 - radius**2
     disc = b * b - cc
     t = -b - np.sqrt(np.maximum(disc, 0.0))
     hit = (disc >= 0) & (t >= 0) & (t <= max_t)
@@ -505,33 +518,55 @@ class ObstacleSet:
         ray is tested against every one of them in one dense computation (a range sensor's case: a few
         hundred beams, a handful of obstacles around the robot); otherwise each ray is paired with the
         obstacles whose boxes overlap its own."""
+        ang = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
+        return self.ray_cast_unit(origin, np.cos(ang), np.sin(ang), max_range_m, tol_m=tol_m)
+
+    def ray_cast_unit(
+        self,
+        origin: npt.ArrayLike,
+        dir_x: FloatArray,
+        dir_y: FloatArray,
+        max_range_m: float,
+        *,
+        tol_m: float = TOL_M,
+    ) -> FloatArray:
+        """`ray_cast` along the unit directions (dir_x, dir_y), (K,) each (the cosines and sines of the
+        angles), for a caller that casts the same rays into more than one set."""
         _check_range(max_range_m)
         o = _as_point(origin, "origin")
-        d = _directions(angles_rad)
-        out = np.full(len(d), np.inf)
+        k = len(dir_x)
+        out = np.full(k, np.inf)
         reach_m = max_range_m + 2.0 * tol_m
-        polys = np.flatnonzero(_box_distance_le(self._poly_bounds, o, reach_m))
-        circles = np.flatnonzero(_box_distance_le(self._circle_bounds, o, reach_m))
-        if len(polys) and len(d) * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
+        none = np.zeros(0, dtype=np.intp)
+        polys = (
+            np.flatnonzero(_box_distance_le(self._poly_bounds, o, reach_m))
+            if len(self._poly_bounds)
+            else none
+        )
+        circles = (
+            np.flatnonzero(_box_distance_le(self._circle_bounds, o, reach_m))
+            if len(self._circle_bounds)
+            else none
+        )
+        if len(polys) and k * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
             boxes = polys[self._poly_is_box[polys]]
             if len(boxes):
-                out = np.minimum(out, _slab_ray(o, d, self._poly_bounds[boxes], tol_m, max_range_m))
+                out = np.minimum(
+                    out, _slab_ray(o, dir_x, dir_y, self._poly_bounds[boxes], tol_m, max_range_m)
+                )
                 polys = polys[~self._poly_is_box[polys]]
-        if len(polys) and len(d) * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
+        if len(circles) and k * len(circles) <= _DENSE_RAYS_MAX:
+            out = np.minimum(out, _discs_ray(o, dir_x, dir_y, self._circles[circles], tol_m, max_range_m))
+            circles = circles[:0]
+        if not len(polys) and not len(circles):
+            return out
+        d = np.stack([dir_x, dir_y], axis=1)  # (K, 2)
+        if len(polys) and k * len(polys) * self._poly_hp.shape[1] <= _DENSE_RAYS_MAX:
             hp = self._poly_hp[polys]  # (P, E, 3)
             f0 = (hp[..., :2] @ o + (hp[..., 2] - tol_m)).T  # (E, P): at the origin
             g = np.einsum("kj,pej->ekp", d, hp[..., :2])  # (E, K, P): along each ray
             out = np.minimum(out, _clip_closed_entry(f0[:, None, :], g, max_range_m, axis=0).min(axis=1))
             polys = polys[:0]
-        if len(circles) and len(d) * len(circles) <= _DENSE_RAYS_MAX:
-            c = self._circles[circles]
-            dist = _circle_ray(
-                (o - c[:, :2])[None], d[:, None], (c[:, 2] + tol_m)[None], max_range_m
-            )  # (K, C)
-            out = np.minimum(out, dist.min(axis=1))
-            circles = circles[:0]
-        if not len(polys) and not len(circles):
-            return out
         end = o + max_range_m * d
         lo, hi = np.minimum(o, end) - tol_m, np.maximum(o, end) + tol_m
         for qi, oi in self._candidate_pairs(lo, hi, self._poly_bounds[polys], strict=False):
@@ -554,26 +589,66 @@ def _is_box(polygon: ConvexPolygon) -> bool:
     return bool(np.all((v[:, 0] == x0) | (v[:, 0] == x1)) and np.all((v[:, 1] == y0) | (v[:, 1] == y1)))
 
 
-def _slab_ray(o: FloatArray, d: FloatArray, bounds: FloatArray, tol_m: float, max_t: float) -> FloatArray:
-    """(K,) distance along each unit direction d (K, 2) from `o` (2,) to the nearest of the closed boxes
-    `bounds` (B, 4), each grown by `tol_m`; 0 from inside one, inf when none lies within `max_t`.
+def _slab_ray(
+    o: FloatArray, dir_x: FloatArray, dir_y: FloatArray, bounds: FloatArray, tol_m: float, max_t: float
+) -> FloatArray:
+    """(K,) distance along each unit direction (dir_x, dir_y) (K,) from `o` (2,) to the nearest of the
+    closed boxes `bounds` (B, 4), each grown by `tol_m`; 0 from inside one, inf when none lies within
+    `max_t`.
 
-    Each axis is a (K, B) plane of its own (a reduction over a trailing axis of 2 is slow in numpy)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_x = 1.0 / d[:, 0:1]  # (K, 1), ±inf along an axis the ray does not move on
-        inv_y = 1.0 / d[:, 1:2]
-        x_lo = (bounds[:, 0] - tol_m - o[0]) * inv_x  # (K, B): where the ray crosses each slab side
-        x_hi = (bounds[:, 2] + tol_m - o[0]) * inv_x
-        y_lo = (bounds[:, 1] - tol_m - o[1]) * inv_y
-        y_hi = (bounds[:, 3] + tol_m - o[1]) * inv_y
-    if not np.all(d):
+    Each slab side is a (B, K) plane of its own, reduced over its leading axis (numpy reduces a short
+    trailing axis slowly)."""
+    # the box sides relative to the origin, (B, 4): [x_lo, y_lo, x_hi, y_hi] − [o_x, o_y, o_x, o_y]
+    rel = (bounds + np.array([-tol_m, -tol_m, tol_m, tol_m])) - np.tile(o, 2)
+    if np.count_nonzero(dir_x) == len(dir_x) and np.count_nonzero(dir_y) == len(dir_y):
+        inv_x, inv_y = 1.0 / dir_x, 1.0 / dir_y  # (K,)
+        x_lo, x_hi = rel[:, 0:1] * inv_x, rel[:, 2:3] * inv_x  # (B, K): where the ray crosses each side
+        y_lo, y_hi = rel[:, 1:2] * inv_y, rel[:, 3:4] * inv_y
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_x, inv_y = 1.0 / dir_x, 1.0 / dir_y  # ±inf along an axis the ray does not move on
+            x_lo, x_hi = rel[:, 0:1] * inv_x, rel[:, 2:3] * inv_x
+            y_lo, y_hi = rel[:, 1:2] * inv_y, rel[:, 3:4] * inv_y
         # a ray parallel to an axis from exactly on a side's line gives 0·inf = nan: on the closed side,
         # so that side bounds nothing (the slab holds the whole ray along that axis)
         for side, fill in ((x_lo, -np.inf), (x_hi, np.inf), (y_lo, -np.inf), (y_hi, np.inf)):
             side[np.isnan(side)] = fill
     enter = np.maximum(np.maximum(np.minimum(x_lo, x_hi), np.minimum(y_lo, y_hi)), 0.0)
     leave = np.minimum(np.minimum(np.maximum(x_lo, x_hi), np.maximum(y_lo, y_hi)), max_t)
-    return np.asarray(np.where(enter <= leave, enter, np.inf).min(axis=1), dtype=np.float64)
+    return np.asarray(np.where(enter <= leave, enter, np.inf).min(axis=0), dtype=np.float64)
+
+
+def _discs_ray(
+    o: FloatArray, dir_x: FloatArray, dir_y: FloatArray, discs: FloatArray, tol_m: float, max_t: float
+) -> FloatArray:
+    """(K,) distance along each unit direction (K,) from `o` (2,) to the nearest of the closed discs
+    `discs` (C, 3) rows (x, y, r), each grown by `tol_m`: one (C, K) plane per block of discs."""
+    out = np.full(len(dir_x), np.inf)
+    block = max(1, _DENSE_RAYS_MAX // max(1, len(dir_x)))
+    for c0 in range(0, len(discs), block):
+        c = discs[c0 : c0 + block]
+        rel = o - c[:, :2]  # (C, 2)
+        dist = _circle_ray_xy(rel[:, 0:1], rel[:, 1:2], dir_x, dir_y, c[:, 2:3] + tol_m, max_t)  # (C, K)
+        out = np.minimum(out, dist.min(axis=0))
+    return out
+
+
+def discs_ray_cast(
+    discs: npt.ArrayLike,
+    origin: npt.ArrayLike,
+    dir_x: FloatArray,
+    dir_y: FloatArray,
+    max_range_m: float,
+    *,
+    tol_m: float = TOL_M,
+) -> FloatArray:
+    """(K,) metres along each ray from `origin` (2,) along the unit directions (dir_x, dir_y) (K,) each,
+    to the nearest of the closed discs `discs` (C, 3) rows (x_m, y_m, radius_m); inf when none lies
+    within `max_range_m`, 0 from inside one. The result of `ObstacleSet.ray_cast_unit` on the same
+    `Circle`s, without building the set: for moving discs (other robots) that change every tick."""
+    _check_range(max_range_m)
+    c = np.asarray(discs, dtype=np.float64).reshape(-1, 3)
+    return _discs_ray(_as_point(origin, "origin"), dir_x, dir_y, c, tol_m, max_range_m)
 
 
 def box_distances(bounds: FloatArray, x_m: float, y_m: float) -> FloatArray:

@@ -88,7 +88,7 @@ def test_bad_poses_of_other_robots_do_not_enter_the_robots_world() -> None:
     # newest first, each key decoded until one is good: here none is
     assert sum(agent.bad_payloads.values()) == len(bad) + 1
     assert agent.bad_payloads["bad_key"] == 1
-    assert agent.others == {}
+    assert len(agent.others) == 0
     peer.put(KEYS.pose("b"), encode(Pose("b", 4, now, 20.0, 8.5, 0.0)))
     agent.tick(now + TICK_NS)
     assert set(agent.others) == {"b"}  # a good pose is still taken
