@@ -21,7 +21,6 @@ import json
 import logging
 import os
 import re
-import statistics
 import sys
 import threading
 import time
@@ -30,6 +29,7 @@ from typing import Any
 
 import msgpack
 
+from edge_server.metrics import Histogram, counts_between
 from edgefleet.demo import Children, free_port
 from shared.codec import DecodeError, decode
 from shared.keys import Keys, RobotTopic
@@ -177,8 +177,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         edge_cpu0, robot_cpu0 = tree_cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
         router_cpu0 = cpu_s(router.pid)
         batches0 = first["plan_batch"]["count"]
-        p50s: list[float] = []
-        p99s: list[float] = []
+        p99s: list[float] = []  # of the newest 2048 poses at each poll (about 2 s of a 100-robot fleet)
         peak_rss = 0
         next_poll = t0
         while (elapsed := time.monotonic() - t0) < args.duration:
@@ -186,7 +185,6 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
             if time.monotonic() >= next_poll:
                 snap = _metrics(transport, keys)
                 if snap is not None and snap["pose_age_s"]["p99"] is not None:
-                    p50s.append(snap["pose_age_s"]["p50"])
                     p99s.append(snap["pose_age_s"]["p99"])
                 next_poll += 2.0
             if children.failed():
@@ -202,6 +200,9 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         load1 = os.getloadavg()[0]
         last = _metrics(transport, keys) or first
         batches = last["plan_batch"]["count"] - batches0
+        # every pose the edge took in the window: the difference of its pose-age histogram's counts
+        ages = counts_between(first["pose_age_hist"]["counts"], last["pose_age_hist"]["counts"])
+        bin_s = last["pose_age_hist"]["bin_s"]
         peak_rss = max(peak_rss, tree_rss_bytes(edge.pid, "VmHWM"))
         # robots first, so the edge (still running) takes every pose they published
         children.procs = [(name, p) for name, p in children.procs if all(p is not r for r in robots)]
@@ -227,8 +228,10 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "poses_received": sum(min(received.get(r, 0), s) for r, s in published.items()),
                 "pose_loss": sum(lost.values()) / max(1, sum(published.values())),
                 "robots_with_loss": sum(1 for v in lost.values() if v),
-                "pose_age_p50_ms": 1e3 * statistics.median(p50s) if p50s else None,
-                "pose_age_p99_ms": 1e3 * statistics.median(p99s) if p99s else None,
+                "poses_aged": sum(n for _, n in ages),
+                "pose_age_p50_ms": _ms(Histogram.percentile_of(ages, 50, bin_s)),
+                "pose_age_p99_ms": _ms(Histogram.percentile_of(ages, 99, bin_s)),
+                "pose_age_p999_ms": _ms(Histogram.percentile_of(ages, 99.9, bin_s)),
                 "pose_age_p99_worst_ms": 1e3 * max(p99s) if p99s else None,
                 "plan_batches_per_s": batches / window_s,
                 "plan_batch_p50": final["plan_batch"]["p50"],
@@ -298,6 +301,7 @@ COLUMNS = [
     ("pose_loss", "pose loss", "{:.3%}"),
     ("pose_age_p50_ms", "pose age p50 ms", "{:.1f}"),
     ("pose_age_p99_ms", "pose age p99 ms", "{:.1f}"),
+    ("pose_age_p999_ms", "pose age p99.9 ms", "{:.1f}"),
     ("pose_age_p99_worst_ms", "p99 worst 2 s ms", "{:.1f}"),
     ("plan_batches_per_s", "plan batches/s", "{:.2f}"),
     ("plan_time_p50_ms", "plan ms p50", "{:.0f}"),
@@ -336,8 +340,9 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "",
             "- pose loss: 1 − received / published over all robots; published = each robot's last pose seq "
             "(seqs count from 1 without gaps), received = the edge's pose count per robot.",
-            "- pose age: the edge's metrics (receipt − stamp, clock-offset corrected), polled every 2 s over "
-            "its newest 2048 poses; p50 and p99 are the medians over the polls, 'worst' the largest p99.",
+            "- pose age: receipt − stamp at the edge (clock-offset corrected), of every pose it took in the "
+            "window (its pose-age histogram, 0.5 ms bins, upper edges); 'p99 worst 2 s': the largest p99 "
+            "of its newest 2048 poses (about 2 s at 100 robots) over polls every 2 s.",
             "- plan batches/s: planning ticks per second; plan time: per tick (the edge's metrics).",
             "- CPU: utime + stime from /proc/PID/stat over the measured window, in cores (1.0 = one core "
             "busy); RSS peak: VmHWM of the edge process and its planner worker, summed.",

@@ -16,7 +16,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,6 +63,50 @@ class SampleWindow:
         return out
 
 
+class Histogram:
+    """Every sample ever added, counted in bins of `bin_s` from 0 (a negative sample counts in the first
+    bin, one of `max_s` or more in the last): bounded memory, and the percentiles of any interval from
+    the difference of its counts at the interval's two ends (`percentile_of`), where a `SampleWindow`
+    only holds its newest samples."""
+
+    def __init__(self, *, bin_s: float = 0.0005, max_s: float = 10.0) -> None:
+        if not (math.isfinite(bin_s) and math.isfinite(max_s) and 0 < bin_s < max_s):
+            raise ValueError(f"need 0 < bin_s < max_s, got {bin_s}, {max_s}")
+        self.bin_s = float(bin_s)
+        self.last_bin = math.ceil(max_s / bin_s)
+        self._counts: dict[int, int] = {}
+
+    def add(self, value_s: float) -> None:
+        b = min(max(int(value_s / self.bin_s), 0), self.last_bin) if math.isfinite(value_s) else self.last_bin
+        self._counts[b] = self._counts.get(b, 0) + 1
+
+    def counts(self) -> list[list[int]]:
+        """[bin, count] of every non-empty bin, by bin (bin b holds [b·bin_s, (b + 1)·bin_s))."""
+        return [[b, n] for b, n in sorted(self._counts.items())]
+
+    @staticmethod
+    def percentile_of(counts: Iterable[Sequence[int]], p: float, bin_s: float) -> float | None:
+        """The p-th percentile (0-100) of the samples `counts` ([bin, count] pairs) hold, as the upper
+        edge of its bin (at most `bin_s` above the sample); None when they hold none."""
+        pairs = sorted((int(b), int(n)) for b, n in counts if n > 0)
+        total = sum(n for _, n in pairs)
+        if not total:
+            return None
+        rank = max(1, math.ceil(p / 100.0 * total))  # the rank-th smallest sample
+        seen = 0
+        for b, n in pairs:
+            seen += n
+            if seen >= rank:
+                return (b + 1) * bin_s
+        return (pairs[-1][0] + 1) * bin_s
+
+
+def counts_between(before: Iterable[Sequence[int]], after: Iterable[Sequence[int]]) -> list[list[int]]:
+    """The [bin, count] pairs of the samples a `Histogram` gained from snapshot `before` to `after`."""
+    old = {int(b): int(n) for b, n in before}
+    return [[int(b), int(n) - old.get(int(b), 0)] for b, n in after if int(n) > old.get(int(b), 0)]
+
+
 @dataclass
 class _Traffic:
     """Totals and windowed buckets [bucket index, messages, bytes] of one (robot, key kind)."""
@@ -101,6 +145,7 @@ class EdgeMetrics:
         self._traffic: dict[tuple[str, str], _Traffic] = {}
         self._pose_age: dict[str, SampleWindow] = {}
         self._pose_age_all = SampleWindow(max_samples)
+        self._pose_age_hist = Histogram()  # every pose ever, for the percentiles of a whole run
         self._plan_time = SampleWindow(max_samples)
         self._plan_batch = SampleWindow(max_samples)
         self._latency_robot = SampleWindow(max_samples)
@@ -156,6 +201,7 @@ class EdgeMetrics:
                 window = self._pose_age[robot_id] = SampleWindow(self.max_samples)
             window.add(age_ns / _NS_PER_S)
         self._pose_age_all.add(age_ns / _NS_PER_S)
+        self._pose_age_hist.add(age_ns / _NS_PER_S)
 
     def on_pose(self, pose: Pose, received_ns: int) -> None:
         """The age of an accepted pose at the edge."""
@@ -242,6 +288,7 @@ class EdgeMetrics:
               "keys": {key_kind: {same four fields, summed over robots}},
               "total": {same four fields, summed over everything},
               "pose_age_s": STATS,                     # all robots together
+              "pose_age_hist": {"bin_s": float, "counts": [[bin, count], ...]},  # every pose ever
               "plan_time_s": STATS, "plan_batch": STATS,   # per planning tick
               "sighting_to_route_s": {"robot": STATS,  # cause stamp -> route received (robot clock)
                                       "edge": STATS},  # cause stamp -> route published (edge clock)
@@ -272,6 +319,7 @@ class EdgeMetrics:
             "keys": {k: self._sum_traffic(rows) for k, rows in keys.items()},
             "total": self._sum_traffic(row for rows in keys.values() for row in rows),
             "pose_age_s": self._pose_age_all.stats(),
+            "pose_age_hist": {"bin_s": self._pose_age_hist.bin_s, "counts": self._pose_age_hist.counts()},
             "plan_time_s": self._plan_time.stats(),
             "plan_batch": self._plan_batch.stats(),
             "sighting_to_route_s": {"robot": self._latency_robot.stats(), "edge": self._latency_edge.stats()},

@@ -25,6 +25,7 @@ price is that one pose delayed across a transition may be accepted out of order.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import logging
 from dataclasses import dataclass
@@ -171,7 +172,15 @@ class FleetRegistry:
 
     def record(self, robot_id: str) -> RobotRecord:
         """A copy of the robot's record; KeyError if the edge never heard of it."""
-        return dataclasses.replace(self._robots[robot_id])
+        return copy.copy(self._robots[robot_id])  # shallow, as dataclasses.replace, and a few times faster
+
+    def alive_positions(self) -> list[tuple[str, float, float]]:
+        """(robot_id, x_m, y_m) of every robot whose token is present and whose pose is known, by id."""
+        return [
+            (rid, rec.pose.x_m, rec.pose.y_m)
+            for rid, rec in sorted(self._robots.items())
+            if rec.alive and rec.pose is not None
+        ]
 
     def drain_events(self) -> list[PresenceEvent]:
         """The presence events since the last call (at most `max_events`, the newest), oldest first."""

@@ -108,6 +108,9 @@ class EdgeServer:
         self.clock_ns = clock_ns
         self.term = clock_ns() // 1_000_000  # a restarted edge outranks its predecessor's routes
         self.radius_m = self.cfg.robot_radius_m or max((r.radius_m for r in scenario.robots), default=0.25)
+        self._scenario_radius_m = {r.robot_id: r.radius_m for r in scenario.robots}
+        # (robot_id, x_m, y_m, radius_m) of the alive robots as of this pass's poses, for its sightings
+        self._robots_now: list[tuple[str, float, float, float]] = []
         self.fusion = FusedMap(scenario.grid, self.cfg.fusion)
         self.registry = FleetRegistry()
         self.metrics = EdgeMetrics()
@@ -265,7 +268,10 @@ class EdgeServer:
             self._forget_evicted()
         for sample in self._inbox.drain():
             self._handle(sample, now)
-        for sample in self._sightings.drain():  # after the poses: the robots' latest positions are known
+        sightings = self._sightings.drain()  # after the poses: the robots' latest positions are known
+        if sightings:
+            self._robots_now = [(r, x, y, self.radius(r)) for r, x, y in self.registry.alive_positions()]
+        for sample in sightings:
             self._handle(sample, now)
 
     def _handle(self, sample: Received, now: int) -> None:
@@ -297,11 +303,7 @@ class EdgeServer:
                 if not self.metrics.sightings.admit(rid, msg.seq, msg.stamp_ns, age_ns=age_ns):
                     return  # a copy: a replayed history, or a robot that sent it twice
                 # A late one (recovered after an outage) counts as fresh evidence: its decay starts now.
-                others = [
-                    (rec.pose.x_m, rec.pose.y_m, self.radius(r))
-                    for r in self.registry.alive_ids()
-                    if r != rid and (rec := self.record(r)) is not None and rec.pose is not None
-                ]
+                others = [(x, y, r_m) for r, x, y, r_m in self._robots_now if r != rid]
                 with np.errstate(invalid="ignore", over="ignore"):  # far-off beam ends: cast, then dropped
                     self.fusion.integrate(msg, received_ns=sample.received_ns, ignore_hits_near=others)
                 if self.view is not None:
@@ -347,7 +349,7 @@ class EdgeServer:
 
     def radius(self, robot_id: str) -> float:
         """The robot's radius (m): the scenario's, else `radius_m`."""
-        return next((r.radius_m for r in self.scenario.robots if r.robot_id == robot_id), self.radius_m)
+        return self._scenario_radius_m.get(robot_id, self.radius_m)
 
     def _on_map(self, x_m: float, y_m: float) -> bool:
         grid = self.scenario.grid

@@ -8,7 +8,7 @@ import logging
 import msgpack
 import pytest
 
-from edge_server.metrics import EdgeMetrics, SampleWindow
+from edge_server.metrics import EdgeMetrics, Histogram, SampleWindow, counts_between
 from shared.messages import Pose, Status
 
 S_NS = 1_000_000_000
@@ -71,6 +71,42 @@ def test_sample_windows_are_bounded() -> None:
     assert stats["max"] == 99 and stats["p50"] == pytest.approx(94.5)
     empty = SampleWindow().stats()
     assert empty["p50"] is None and empty["count"] == 0
+
+
+def test_the_pose_age_histogram_keeps_every_pose_and_gives_any_intervals_percentiles() -> None:
+    m = EdgeMetrics(max_samples=10)  # the sample windows forget; the histogram does not
+    for k in range(1, 101):
+        m.on_pose_age("r1", k * MS_NS)  # ages 1..100 ms
+    before = m.snapshot(0)["pose_age_hist"]
+    for k in range(1, 1001):
+        m.on_pose_age("r1", 200 * MS_NS + k * MS_NS // 10)  # 200.1..300 ms
+    after = m.snapshot(0)["pose_age_hist"]
+    bin_s = after["bin_s"]
+    assert bin_s == 0.0005
+    everything = after["counts"]
+    assert sum(n for _, n in everything) == 1100
+
+    def near(value: float | None, sample_s: float) -> bool:  # the upper edge of the sample's bin
+        return value is not None and sample_s - 1e-12 <= value <= sample_s + bin_s + 1e-12
+
+    # p99 of all 1100: the 1089th smallest, 200 + 989 · 0.1 = 298.9 ms
+    assert near(Histogram.percentile_of(everything, 99, bin_s), 0.2989)
+    assert near(Histogram.percentile_of(everything, 50, bin_s), 0.245)  # the 550th
+    window = counts_between(before["counts"], everything)
+    assert sum(n for _, n in window) == 1000
+    assert near(Histogram.percentile_of(window, 0, bin_s), 0.2001)  # the smallest of the window
+    assert near(Histogram.percentile_of(window, 100, bin_s), 0.3)
+    assert near(Histogram.percentile_of(window, 50, bin_s), 0.25)
+    assert Histogram.percentile_of([], 99, bin_s) is None
+
+
+def test_histogram_bins_clamp_at_both_ends() -> None:
+    h = Histogram(bin_s=0.001, max_s=1.0)
+    for v in (-0.5, 0.0, 0.0015, 5.0, float("inf"), float("nan")):
+        h.add(v)
+    assert h.counts() == [[0, 2], [1, 1], [1000, 3]]
+    with pytest.raises(ValueError):
+        Histogram(bin_s=0.0)
 
 
 def test_plan_time_and_sighting_to_route_latency_from_both_ends() -> None:
@@ -136,6 +172,7 @@ def test_snapshot_is_plain_json_and_msgpack() -> None:
         "keys",
         "total",
         "pose_age_s",
+        "pose_age_hist",
         "plan_time_s",
         "plan_batch",
         "sighting_to_route_s",

@@ -109,6 +109,19 @@ def test_records_are_copies() -> None:
     rec = reg.record("r1")
     rec.alive = False
     assert reg.alive_ids() == ["r1"]
+    assert reg.record("r1").alive
+
+
+def test_alive_positions_are_the_alive_robots_with_a_pose_by_id() -> None:
+    reg = FleetRegistry()
+    for rid in ("r3", "r1", "r2", "r4"):
+        reg.on_presence(rid, True, 0)
+    reg.on_pose(_pose("r3", 1, x_m=3.0), 10)
+    reg.on_pose(_pose("r1", 1, x_m=1.0), 10)
+    reg.on_pose(_pose("r4", 1, x_m=4.0), 10)
+    reg.on_pose(_pose("r9", 1, x_m=9.0), 10)  # no token: pending, not alive
+    reg.on_presence("r4", False, 20)
+    assert reg.alive_positions() == [("r1", 1.0, 2.0), ("r3", 3.0, 2.0)]  # r2: no pose yet; r4 gone
 
 
 def test_unknown_robots_beyond_the_bound_are_rejected_but_tokens_still_count() -> None:
