@@ -45,21 +45,36 @@ class RouteConfig:
     goal_dwell_s: float = 1.0  # wait at a reached goal before the next task
 
 
+class Polyline:
+    """A polyline's segments, computed once for many projections (a route is checked against every pose
+    its robot sends). waypoints: (P, 2), P >= 1."""
+
+    def __init__(self, waypoints: FloatArray) -> None:
+        w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+        if not len(w):
+            raise ValueError("a polyline needs at least one point")
+        self.waypoints = w
+        self._a = w[:-1]
+        self._d = w[1:] - self._a
+        self._seg_len2 = np.maximum(np.einsum("ij,ij->i", self._d, self._d), 1e-18)
+        self._seg_len = np.sqrt(self._seg_len2)
+        self._cum = np.concatenate([[0.0], np.cumsum(self._seg_len)])
+
+    def project(self, xy: tuple[float, float]) -> tuple[float, float, int]:
+        """(distance to the polyline, arc length of the nearest point, index of its segment)."""
+        p = np.asarray(xy, dtype=float)
+        if len(self.waypoints) == 1:
+            return float(np.hypot(*(p - self.waypoints[0]))), 0.0, 0
+        t = np.clip(np.einsum("ij,ij->i", p - self._a, self._d) / self._seg_len2, 0.0, 1.0)
+        off = self._a + t[:, None] * self._d - p
+        dist = np.hypot(off[:, 0], off[:, 1])
+        i = int(np.argmin(dist))
+        return float(dist[i]), float(self._cum[i] + t[i] * math.sqrt(self._seg_len2[i])), i
+
+
 def polyline_project(waypoints: FloatArray, xy: tuple[float, float]) -> tuple[float, float, int]:
     """(distance to the polyline, arc length of the nearest point, index of its segment). waypoints (P, 2)."""
-    w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
-    p = np.asarray(xy, dtype=float)
-    if len(w) == 1:
-        return float(np.hypot(*(p - w[0]))), 0.0, 0
-    a, b = w[:-1], w[1:]
-    d = b - a
-    seg_len2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    t = np.clip(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0, 1.0)
-    nearest = a + t[:, None] * d
-    dist = np.hypot(*(nearest - p).T)
-    i = int(np.argmin(dist))
-    cum = np.concatenate([[0.0], np.cumsum(np.sqrt(seg_len2))])
-    return float(dist[i]), float(cum[i] + t[i] * math.sqrt(seg_len2[i])), i
+    return Polyline(waypoints).project(xy)
 
 
 def remaining_route(waypoints: FloatArray, xy: tuple[float, float]) -> FloatArray:
@@ -117,6 +132,16 @@ class RobotPlan:
     goals_reached: int = 0
     progress_mark: tuple[int, float, float] | None = None  # (ns, x, y) for the blocked test
     sighting_seqs: set[int] = field(default_factory=set)  # routes caused by a sighting, awaiting receipt
+    _polyline: Polyline | None = field(default=None, init=False, repr=False, compare=False)
+
+    def polyline(self) -> Polyline | None:
+        """The current route as a `Polyline` (made once per route), or None without one."""
+        if self.waypoints is None:
+            return None
+        if self._polyline is None or self._polyline.waypoints is not self.waypoints:
+            self._polyline = Polyline(self.waypoints)
+            self._polyline.waypoints = self.waypoints  # the identity the cache is keyed on
+        return self._polyline
 
     def request(self, reason: ReplanReason, cause_ns: int = 0) -> None:
         """Ask for a plan; a higher-priority reason (earlier in ReplanReason) wins over a pending one."""
@@ -151,7 +176,9 @@ class RobotPlan:
     def check_off_route(self, pose: Pose, cfg: RouteConfig) -> None:
         if self.waypoints is None or self.goal is None or self.goal_reached_ns:
             return
-        dist, _, _ = polyline_project(self.waypoints, (pose.x_m, pose.y_m))
+        line = self.polyline()
+        assert line is not None
+        dist, _, _ = line.project((pose.x_m, pose.y_m))
         if dist > cfg.off_route_m:
             self.request(ReplanReason.OFF_ROUTE, pose.stamp_ns)
 
@@ -209,6 +236,7 @@ class RobotPlan:
 
 
 __all__ = [
+    "Polyline",
     "ReplanReason",
     "RobotPlan",
     "RouteConfig",

@@ -71,7 +71,9 @@ class RangeSensor:
         true_m = world.ray_cast((x_m, y_m), theta_rad + angles_rel, self.max_range_m)
         hit = np.isfinite(true_m)
         noise = self.noise_m * self._rng.standard_normal(len(true_m)) if self.noise_m > 0.0 else 0.0
-        ranges = np.where(hit, np.clip(true_m + noise, 0.0, self.max_range_m), self.max_range_m)
+        # clipped to [0, max_range_m] (np.clip's own overhead is several times that of the two ufuncs)
+        noisy = np.minimum(np.maximum(true_m + noise, 0.0), self.max_range_m)
+        ranges = np.where(hit, noisy, self.max_range_m)
         return angles_rel, ranges
 
     def to_sightings(

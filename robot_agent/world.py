@@ -33,6 +33,31 @@ def _bounds_array(obstacles: Sequence[Obstacle]) -> FloatArray:
     return np.array([o.bounds() for o in obstacles], dtype=np.float64).reshape(-1, 4)
 
 
+_LB_CELL_M = 0.5
+
+
+def _cell_lower_bounds(
+    bounds: FloatArray, area: tuple[float, float, float, float], cell_m: float
+) -> FloatArray:
+    """(I, J) for the cells of `cell_m` over `area` (x0, y0, x1, y1): the smallest distance from the
+    cell's rectangle to any of the boxes `bounds` (O, 4) (0 where one overlaps it)."""
+    x0, y0, x1, y1 = area
+    ni, nj = max(1, math.ceil((x1 - x0) / cell_m)), max(1, math.ceil((y1 - y0) / cell_m))
+    cx0 = x0 + cell_m * np.arange(ni)
+    cy0 = y0 + cell_m * np.arange(nj)
+    # per axis, the gap between each cell column (row) and each box: (I, O) and (J, O)
+    gx = np.maximum(
+        np.maximum(bounds[None, :, 0] - (cx0[:, None] + cell_m), cx0[:, None] - bounds[None, :, 2]), 0.0
+    )
+    gy = np.maximum(
+        np.maximum(bounds[None, :, 1] - (cy0[:, None] + cell_m), cy0[:, None] - bounds[None, :, 3]), 0.0
+    )
+    out = np.full((ni, nj), np.inf)
+    for o in range(len(bounds)):  # (I, J) per box: memory stays at one plane
+        np.minimum(out, np.hypot(gx[:, o, None], gy[None, :, o]), out=out)
+    return out
+
+
 class SimWorld:
     """Static obstacles (the grid's blocked cells merged into rectangles, plus `obstacles` the map does not
     show), dynamic discs set each tick with `set_dynamic` (or `set_dynamic_discs`), and, when a grid is
@@ -72,6 +97,11 @@ class SimWorld:
         self._static_set = ObstacleSet(self._static)
         self._static_bounds = _bounds_array(self._static)
         self._discs: FloatArray = np.zeros((0, 3))  # moving discs: rows (x_m, y_m, radius_m)
+        # per cell of _LB_CELL_M over the map: a lower bound of the distance from any point of the cell
+        # to the static obstacles (their boxes' distance to the cell), so most collision checks end at once
+        self._static_lb: FloatArray | None = None
+        if self.bounds_m is not None and len(self._static):
+            self._static_lb = _cell_lower_bounds(self._static_bounds, self.bounds_m, _LB_CELL_M)
 
     @property
     def static_obstacles(self) -> tuple[Obstacle, ...]:
@@ -129,6 +159,15 @@ class SimWorld:
             best = min(best, float(obstacles[i].signed_distance(point)[0]))
         return best
 
+    def _static_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
+        """Whether the static obstacles are known to lie `radius_m` or more from the point (inside the
+        map) by the cell bounds alone; False means: look."""
+        if self._static_lb is None or self.bounds_m is None:
+            return False
+        i = min(int((x_m - self.bounds_m[0]) / _LB_CELL_M), self._static_lb.shape[0] - 1)
+        j = min(int((y_m - self.bounds_m[1]) / _LB_CELL_M), self._static_lb.shape[1] - 1)
+        return bool(self._static_lb[i, j] >= radius_m)
+
     def clearance(self, x_m: float, y_m: float) -> float:
         """Signed distance in metres from the point to the nearest obstacle surface or map edge (negative
         inside an obstacle or outside the map); inf in an empty unbounded world."""
@@ -143,9 +182,10 @@ class SimWorld:
         the map (touching is no collision)."""
         if self._outside_map_m(x_m, y_m) > 0.0:
             return True
-        best = self._nearest(self._static, self._static_bounds, x_m, y_m, radius_m)
-        if best < radius_m:
-            return True
+        if not self._static_clear(x_m, y_m, radius_m):
+            best = self._nearest(self._static, self._static_bounds, x_m, y_m, radius_m)
+            if best < radius_m:
+                return True
         return self._nearest_disc(x_m, y_m, radius_m) < radius_m
 
     def ray_cast(self, origin: npt.ArrayLike, angles_rad: npt.ArrayLike, max_range_m: float) -> FloatArray:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from edge_server.planning import PlanningWorld
-from edge_server.routes import remaining_route, split_at
+from edge_server.routes import Polyline, RobotPlan, polyline_project, remaining_route, split_at
 from edge_server.server import EdgeConfig, EdgeServer
 from robot_agent.agent import RobotAgent
 from shared.codec import decode, encode
@@ -157,6 +157,25 @@ def test_lease_release_and_remaining_route_helpers() -> None:
     assert split_at(w, 0.3)[1] == 2  # a waypoint at the horizon is not doubled
     rest = remaining_route(w, (4.0, 0.5))
     assert rest[0].tolist() == [4.0, 0.0] and rest[-1].tolist() == [9.0, 0.0]
+
+
+def test_a_route_is_projected_on_from_its_cached_polyline() -> None:
+    w = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]])
+    line = Polyline(w)
+    assert line.project((2.0, -1.0)) == pytest.approx((1.0, 2.0, 0))
+    assert line.project((5.0, 2.0)) == pytest.approx((1.0, 6.0, 1))
+    assert line.project((9.0, 9.0)) == polyline_project(w, (9.0, 9.0))
+    assert Polyline(w[:1]).project((3.0, 4.0)) == (5.0, 0.0, 0)
+    plan = RobotPlan("r1", 0.25)
+    assert plan.polyline() is None
+    plan.waypoints = w
+    first = plan.polyline()
+    assert first is not None and plan.polyline() is first  # made once per route
+    plan.waypoints = w[1:]
+    again = plan.polyline()
+    assert (
+        again is not first and again is not None and again.project((4.0, 1.0)) == pytest.approx((0.0, 1.0, 0))
+    )
 
 
 def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: Fleet) -> None:
