@@ -106,6 +106,13 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         default=180,
         help="each robot's range-sensor beams (default 180)",
     )
+    p.add_argument(
+        "--robot-nice",
+        type=int,
+        default=5,
+        help="the robot processes' nice (default 5, as `edgefleet measure`): the simulated robots share "
+        "the cores with the router and the edge they load, and yield them to those first",
+    )
     p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -164,7 +164,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         common += ["--others-from", args.others_from, "--sensor-beams", str(args.sensor_beams)]
         groups = robot_groups(scenario, n, args.processes or os.cpu_count() or 1)
         robots = [
-            children.start(f"robots-{k + 1}", ["robot", *group, *common]) for k, group in enumerate(groups)
+            children.start(f"robots-{k + 1}", ["robot", *group, *common], nice=args.robot_nice)
+            for k, group in enumerate(groups)
         ]
 
         def all_alive() -> dict[str, Any] | None:
@@ -330,6 +331,7 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "",
             f"`{config['command']}` on {config['host']}: router, edge (with tasks) and the N robots in "
             f"{config['processes']} robot processes (`edgefleet robot --id ...`, each a share of r1..rN, "
+            f"at nice {config.get('robot_nice', 0)}, "
             f"control and pose rate {config['rate_hz']:g} / {config['pose_rate_hz']:g} Hz) on scenario "
             f"`{config['scenario']}`, {config['duration_s']:g} s measured per fleet size after every robot is "
             "alive at the edge.",
@@ -424,7 +426,8 @@ def run(args: argparse.Namespace) -> int:
         + ",".join(map(str, sizes))
         + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}"
         + f" --others-from {args.others_from} --sensor-beams {args.sensor_beams}"
-        + ("" if args.processes is None else f" --processes {args.processes}"),
+        + ("" if args.processes is None else f" --processes {args.processes}")
+        + ("" if args.robot_nice == 5 else f" --robot-nice {args.robot_nice}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
         "processes": f"--processes {args.processes}"
         if args.processes is not None
@@ -433,6 +436,7 @@ def run(args: argparse.Namespace) -> int:
         "pose_rate_hz": args.pose_rate_hz,
         "others_from": args.others_from,
         "sensor_beams": args.sensor_beams,
+        "robot_nice": args.robot_nice,
         "duration_s": args.duration,
         "scenario": Path(args.scenario).name,
     }

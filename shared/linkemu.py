@@ -412,12 +412,14 @@ class LinkEmulator:
                 if writer.can_write_eof():
                     writer.write_eof()
                 return
-            writer.write(data)
+            # counted before the write: the peer may act on the bytes (and a reader of `stats` see that)
+            # before this thread runs again
             with self._lock:
                 if direction == "up":
                     conn.bytes_up += len(data)
                 else:
                     conn.bytes_down += len(data)
+            writer.write(data)
             await writer.drain()
 
 
