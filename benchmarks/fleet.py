@@ -34,7 +34,7 @@ from edgefleet.demo import Children, free_port
 from shared.codec import DecodeError, decode
 from shared.keys import Keys, RobotTopic
 from shared.messages import Pose
-from shared.procstat import cpu_s, loop_overruns, tree_cpu_delta_s, tree_cpu_s, tree_rss_bytes
+from shared.procstat import cpu_s, loop_overruns, loop_summary, tree_cpu_delta_s, tree_cpu_s, tree_rss_bytes
 from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
 
 log = logging.getLogger(__name__)
@@ -222,6 +222,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         ]
         overruns = [loop_overruns(t) for t in robot_logs]
         rates = [_tick_rate_hz(t) for t in robot_logs]
+        summaries = [s for s in (loop_summary(t) for t in robot_logs) if s is not None]
         row.update(
             {
                 "duration_s": round(window_s, 1),
@@ -247,6 +248,11 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "robot_loop_overruns": sum(overruns),
                 "robot_tick_rate_hz": min((r for r in rates if r is not None), default=None),
                 "robot_tick_rate_hz_per_process": rates,
+                # main-thread CPU of one robot's tick, the processes' mean weighted by their rounds
+                "robot_tick_cpu_ms": sum(s.tick_cpu_ms * s.rounds for s in summaries)
+                / max(1, sum(s.rounds for s in summaries))
+                if summaries
+                else None,
                 "load_avg_1min": (load0 + load1) / 2,
                 "rejected_total": final["rejected_total"],
                 "logs": str(children.log_dir),
@@ -312,6 +318,7 @@ COLUMNS = [
     ("edge_rss_peak_mib", "edge RSS peak MiB", "{:.0f}"),
     ("robot_cpu_cores", "robots CPU (cores)", "{:.2f}"),
     ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
+    ("robot_tick_cpu_ms", "robot tick CPU ms", "{:.2f}"),
     ("robot_loop_overruns", "loop overruns", "{:d}"),
     ("load_avg_1min", "load avg", "{:.1f}"),
 ]
@@ -349,8 +356,9 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- CPU: utime + stime from /proc/PID/stat over the measured window, in cores (1.0 = one core "
             "busy); RSS peak: VmHWM of the edge process and its planner worker, summed.",
             "- CPU of the robots: all robot processes together.",
-            "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); loop "
-            "overruns: rounds that took longer than one period, all processes together.",
+            "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); robot "
+            "tick CPU: main-thread CPU of one robot's tick (the loops' closing summaries); loop overruns: "
+            "rounds that took longer than one period, all processes together.",
             "- load avg: the machine's 1-minute load average (os.getloadavg) over the measured window, "
             "everything on the machine included: on a shared machine other work competes for the cores.",
             "",
