@@ -11,6 +11,7 @@ the left; β = ±1 picks the side to turn to.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -80,6 +81,25 @@ class BehaviourCommand:
     side: int = 0
 
 
+_WRAPPED: dict[int, tuple[FloatArray, FloatArray]] = {}  # id(read-only beam angles) -> (them, wrapped)
+
+
+def _wrapped_beams(angles: FloatArray) -> FloatArray:
+    """`wrap_angles(angles)`, remembered for a read-only array (a sensor's beam layout, the same every
+    scan: computed once per sensor rather than once per tick); other arrays are wrapped afresh."""
+    if angles.flags.writeable:
+        return wrap_angles(angles)
+    hit = _WRAPPED.get(id(angles))
+    if hit is not None and hit[0] is angles:
+        return hit[1]
+    if len(_WRAPPED) >= 1024:
+        _WRAPPED.clear()
+    wrapped = wrap_angles(angles)
+    wrapped.flags.writeable = False
+    _WRAPPED[id(angles)] = (angles, wrapped)  # holds `angles`: its id cannot be reused while cached
+    return wrapped
+
+
 def percept_from_scan(
     ranges_m: npt.ArrayLike,
     angles_rel_rad: npt.ArrayLike,
@@ -94,7 +114,10 @@ def percept_from_scan(
     max_range_m (or non-finite) count as no hit. pose: (x_m, y_m, theta_rad) of the robot in the map.
     """
     ranges = np.asarray(ranges_m, dtype=np.float64).reshape(-1).copy()
-    angles = wrap_angles(np.asarray(angles_rel_rad, dtype=np.float64).reshape(-1))
+    beams = angles_rel_rad
+    if not (isinstance(beams, np.ndarray) and beams.dtype == np.float64 and beams.ndim == 1):
+        beams = np.asarray(beams, dtype=np.float64).reshape(-1)  # (a view would be a new object per call)
+    angles = _wrapped_beams(beams)
     if ranges.shape != angles.shape:
         raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
     ranges[~np.isfinite(ranges) | (ranges >= max_range_m)] = math.inf
@@ -257,6 +280,14 @@ def _in_corridor(
     return (along > 0.0) & (along <= length_m) & (np.abs(lateral) <= half_width_m)
 
 
+@functools.lru_cache(maxsize=8)
+def _heading_grid(n: int) -> FloatArray:
+    """(n,) evenly spaced headings over the circle, wrapped (read-only: shared by every call)."""
+    grid = wrap_angles(np.linspace(-math.pi, math.pi, n, endpoint=False))
+    grid.flags.writeable = False
+    return grid
+
+
 def free_heading_rad(percept: Percept, cfg: BehaviourConfig, *, side: int = 0) -> float | None:
     """The heading (relative to the robot) nearest the goal bearing whose swept path is clear of every scan
     point up to min(goal distance, lookahead); None when no candidate is clear.
@@ -268,9 +299,7 @@ def free_heading_rad(percept: Percept, cfg: BehaviourConfig, *, side: int = 0) -
     """
     d, phi = _obstacle_points(percept)
     goal_bearing = wrap_angle(percept.goal_bearing_rad)
-    candidates = np.append(
-        wrap_angles(np.linspace(-math.pi, math.pi, cfg.heading_candidates, endpoint=False)), goal_bearing
-    )
+    candidates = np.append(_heading_grid(cfg.heading_candidates), goal_bearing)
     if percept.angles_rad is not None and len(percept.angles_rad):
         angles = np.asarray(percept.angles_rad, dtype=np.float64)
         if np.ptp(angles) < 2.0 * math.pi * (1.0 - 1.0 / max(len(angles), 1)) - 1e-9:

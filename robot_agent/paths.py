@@ -92,8 +92,9 @@ class ReferencePath:
 
     def points_at(self, s_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """(N, 2) the points at arc lengths `s_m` (N,), each clamped to the path (`point_at` for many)."""
-        s = np.clip(np.asarray(s_m, dtype=np.float64).reshape(-1), 0.0, self.length_m)
-        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self._seg_len) - 1)
+        # np.minimum/np.maximum: np.clip's own overhead is several times theirs on short arrays
+        s = np.minimum(np.maximum(np.asarray(s_m, dtype=np.float64).reshape(-1), 0.0), self._length_m)
+        i = np.minimum(np.maximum(np.searchsorted(self.s, s, side="right") - 1, 0), len(self._seg_len) - 1)
         return np.asarray(self.points[i] + self._seg_dir[i] * (s - self.s[i])[:, None], dtype=np.float64)
 
     def project(self, x: float, y: float, *, hint: int | None = None, window_m: float = 2.0) -> Projection:

@@ -23,7 +23,7 @@ from robot_agent.behaviours import (
     turn_heading_rad,
     turn_to_target,
 )
-from robot_agent.kinematics import DiffDriveRobot
+from robot_agent.kinematics import DiffDriveRobot, wrap_angles
 
 CFG = BehaviourConfig()
 
@@ -220,3 +220,19 @@ def test_arbiter_keeps_its_way_round_a_wide_obstacle() -> None:
     assert arbiter.step(percept).side == -free.side  # the commitment wins over the free choice
     clear = percept_from_scan(np.full(180, 5.0), angles, (4.0, 0.0), (0.0, 0.0, 0.0), max_range_m=5.0)
     assert arbiter.step(clear).name == "approach" and arbiter.side == 0  # a clear goal ends it
+
+
+def test_a_sensors_read_only_beam_angles_are_wrapped_once_and_the_same() -> None:
+    beams = np.linspace(-math.pi, math.pi, 180, endpoint=False) + 0.3  # some beyond π: they need wrapping
+    loose = beams.copy()
+    beams.flags.writeable = False
+    ranges = np.full(180, 2.0)
+    first = percept_from_scan(ranges, beams, (5.0, 0.0), (0.0, 0.0, 0.0), max_range_m=5.0)
+    again = percept_from_scan(ranges, beams, (5.0, 0.0), (0.0, 0.0, 0.0), max_range_m=5.0)
+    fresh = percept_from_scan(ranges, loose, (5.0, 0.0), (0.0, 0.0, 0.0), max_range_m=5.0)
+    assert first.angles_rad is again.angles_rad  # remembered for the read-only layout
+    assert fresh.angles_rad is not first.angles_rad
+    assert np.array_equal(first.angles_rad, wrap_angles(beams)) and np.array_equal(
+        fresh.angles_rad, first.angles_rad
+    )
+    assert first.angles_rad.max() <= math.pi and first.angles_rad.min() > -math.pi
