@@ -132,16 +132,16 @@ class RobotPlan:
     goals_reached: int = 0
     progress_mark: tuple[int, float, float] | None = None  # (ns, x, y) for the blocked test
     sighting_seqs: set[int] = field(default_factory=set)  # routes caused by a sighting, awaiting receipt
-    _polyline: Polyline | None = field(default=None, init=False, repr=False, compare=False)
+    # (the waypoints it was made from, their Polyline): routes are replaced, never changed in place
+    _polyline: tuple[FloatArray, Polyline] | None = field(default=None, init=False, repr=False, compare=False)
 
     def polyline(self) -> Polyline | None:
         """The current route as a `Polyline` (made once per route), or None without one."""
         if self.waypoints is None:
             return None
-        if self._polyline is None or self._polyline.waypoints is not self.waypoints:
-            self._polyline = Polyline(self.waypoints)
-            self._polyline.waypoints = self.waypoints  # the identity the cache is keyed on
-        return self._polyline
+        if self._polyline is None or self._polyline[0] is not self.waypoints:
+            self._polyline = (self.waypoints, Polyline(self.waypoints))
+        return self._polyline[1]
 
     def request(self, reason: ReplanReason, cause_ns: int = 0) -> None:
         """Ask for a plan; a higher-priority reason (earlier in ReplanReason) wins over a pending one."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -109,8 +109,6 @@ class EdgeServer:
         self.term = clock_ns() // 1_000_000  # a restarted edge outranks its predecessor's routes
         self.radius_m = self.cfg.robot_radius_m or max((r.radius_m for r in scenario.robots), default=0.25)
         self._scenario_radius_m = {r.robot_id: r.radius_m for r in scenario.robots}
-        # (robot_id, x_m, y_m, radius_m) of the alive robots as of this pass's poses, for its sightings
-        self._robots_now: list[tuple[str, float, float, float]] = []
         self.fusion = FusedMap(scenario.grid, self.cfg.fusion)
         self.registry = FleetRegistry()
         self.metrics = EdgeMetrics()
@@ -270,11 +268,15 @@ class EdgeServer:
             self._handle(sample, now)
         sightings = self._sightings.drain()  # after the poses: the robots' latest positions are known
         if sightings:
-            self._robots_now = [(r, x, y, self.radius(r)) for r, x, y in self.registry.alive_positions()]
-        for sample in sightings:
-            self._handle(sample, now)
+            robots = [(r, x, y, self.radius(r)) for r, x, y in self.registry.alive_positions()]
+            for sample in sightings:
+                self._handle(sample, now, robots=robots)
 
-    def _handle(self, sample: Received, now: int) -> None:
+    def _handle(
+        self, sample: Received, now: int, *, robots: Sequence[tuple[str, float, float, float]] = ()
+    ) -> None:
+        """Take one received sample; `robots`: (robot_id, x_m, y_m, radius_m) of the alive robots as of
+        this pass's poses, which a sighting's hits near them are not evidence of."""
         topic = sample.key.rsplit("/", 1)[-1]
         try:
             msg = decode_for_key(sample.key, sample.payload)
@@ -303,7 +305,7 @@ class EdgeServer:
                 if not self.metrics.sightings.admit(rid, msg.seq, msg.stamp_ns, age_ns=age_ns):
                     return  # a copy: a replayed history, or a robot that sent it twice
                 # A late one (recovered after an outage) counts as fresh evidence: its decay starts now.
-                others = [(x, y, r_m) for r, x, y, r_m in self._robots_now if r != rid]
+                others = [(x, y, r_m) for r, x, y, r_m in robots if r != rid]
                 with np.errstate(invalid="ignore", over="ignore"):  # far-off beam ends: cast, then dropped
                     self.fusion.integrate(msg, received_ns=sample.received_ns, ignore_hits_near=others)
                 if self.view is not None:

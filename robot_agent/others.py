@@ -60,7 +60,7 @@ class OtherRobots:
         self.own_id = own_id
         self.max_age_ns = max_age_ns
         self._ids: list[str] = []
-        self._index_cache: dict[str, int] | None = {}
+        self._index_cache: dict[str, int] | None = None
         self._xyr: FloatArray = np.zeros((0, 3))
         self._seen: IntArray = np.zeros(0, dtype=np.int64)
 

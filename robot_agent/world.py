@@ -8,6 +8,7 @@ obstacle does not collide.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -40,7 +41,16 @@ def _cell_lower_bounds(
     bounds: FloatArray, area: tuple[float, float, float, float], cell_m: float
 ) -> FloatArray:
     """(I, J) for the cells of `cell_m` over `area` (x0, y0, x1, y1): the smallest distance from the
-    cell's rectangle to any of the boxes `bounds` (O, 4) (0 where one overlaps it)."""
+    cell's rectangle to any of the boxes `bounds` (O, 4) (0 where one overlaps it). Read-only, made once
+    per distinct obstacle set: every agent of a process has two worlds on the same map."""
+    return _cell_lower_bounds_of(bounds.tobytes(), len(bounds), area, cell_m)
+
+
+@functools.lru_cache(maxsize=8)
+def _cell_lower_bounds_of(
+    bounds_bytes: bytes, n: int, area: tuple[float, float, float, float], cell_m: float
+) -> FloatArray:
+    bounds = np.frombuffer(bounds_bytes, dtype=np.float64).reshape(n, 4)
     x0, y0, x1, y1 = area
     ni, nj = max(1, math.ceil((x1 - x0) / cell_m)), max(1, math.ceil((y1 - y0) / cell_m))
     cx0 = x0 + cell_m * np.arange(ni)
@@ -55,6 +65,7 @@ def _cell_lower_bounds(
     out = np.full((ni, nj), np.inf)
     for o in range(len(bounds)):  # (I, J) per box: memory stays at one plane
         np.minimum(out, np.hypot(gx[:, o, None], gy[None, :, o]), out=out)
+    out.flags.writeable = False
     return out
 
 
