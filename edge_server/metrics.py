@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from shared.messages import Pose, Status
 
@@ -56,11 +57,27 @@ class SampleWindow:
             out.update({f"p{p}": None for p in PERCENTILES} | {"max": None, "mean": None})
             return out
         arr = np.fromiter(self._samples, dtype=np.float64, count=len(self._samples))
-        for p, v in zip(PERCENTILES, np.percentile(arr, PERCENTILES), strict=True):
-            out[f"p{p}"] = float(v)
-        out["max"] = float(arr.max())
         out["mean"] = float(arr.mean())
+        arr.sort()
+        for p in PERCENTILES:
+            out[f"p{p}"] = sorted_percentile(arr, p)
+        out["max"] = float(arr[-1])
         return out
+
+
+def sorted_percentile(arr: npt.NDArray[np.float64], p: float) -> float:
+    """The p-th percentile (0-100) of the sorted, non-empty `arr`, bit for bit `np.percentile`'s
+    (method "linear"), without its general machinery: a snapshot takes three of every robot's window,
+    and np.percentile's fixed cost was most of that."""
+    n = len(arr)
+    q = p / 100.0 * (n - 1)
+    lo = math.floor(q)
+    hi = min(lo + 1, n - 1)
+    t = q - lo
+    a, b = float(arr[lo]), float(arr[hi])
+    d = b - a
+    # numpy's lerp: from the nearer end, so the result is monotonic in t and exact at both ends
+    return b - d * (1.0 - t) if t >= 0.5 else a + d * t
 
 
 class Histogram:

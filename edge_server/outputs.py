@@ -69,7 +69,7 @@ class EdgeOutputs:
         max_age_ns = int(edge.cfg.fleet_max_age_s * 1e9)
         robots = []
         for rid in sorted(edge.registry.alive_ids()):
-            rec = edge.record(rid)
+            rec = edge.peek(rid)
             if rec is None or rec.pose is None or rec.pose_received_ns is None:
                 continue
             if now - rec.pose_received_ns > max_age_ns:
@@ -99,7 +99,7 @@ class EdgeOutputs:
         v = edge.view
         poses = {}
         for rid in edge.registry.alive_ids():
-            rec = edge.record(rid)
+            rec = edge.peek(rid)
             if rec is not None and rec.pose is not None:
                 poses[rid] = (
                     rec.pose.x_m,

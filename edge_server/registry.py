@@ -49,7 +49,7 @@ class PresenceEvent:
 
 @dataclass
 class RobotRecord:
-    """What the edge knows about one robot. `record()` hands out copies."""
+    """What the edge knows about one robot. `record()` hands out copies, `peek()` the record itself."""
 
     robot_id: str
     alive: bool = False
@@ -173,6 +173,12 @@ class FleetRegistry:
     def record(self, robot_id: str) -> RobotRecord:
         """A copy of the robot's record; KeyError if the edge never heard of it."""
         return copy.copy(self._robots[robot_id])  # shallow, as dataclasses.replace, and a few times faster
+
+    def peek(self, robot_id: str) -> RobotRecord | None:
+        """The robot's record itself, not a copy (None if the edge never heard of it): for the edge's
+        own loop, which reads a field or two of every robot per pass. Never change it: only the
+        registry's `on_*` methods do."""
+        return self._robots.get(robot_id)
 
     def alive_positions(self) -> list[tuple[str, float, float]]:
         """(robot_id, x_m, y_m) of every robot whose token is present and whose pose is known, by id."""

@@ -114,10 +114,10 @@ class Replanner:
         starts: list[np.ndarray] = []
         ends: list[np.ndarray] = []
         for rid, plan in edge.plans.items():
-            rec = edge.record(rid)
+            rec = edge.peek(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
                 continue
-            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
+            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
             if len(rest) < 2:
                 continue
             a, b = rest[:-1], rest[1:]
@@ -149,7 +149,7 @@ class Replanner:
         edge = self.edge
         todo = []
         for rid in robot_ids:
-            plan, rec = edge.plans[rid], edge.record(rid)
+            plan, rec = edge.plans[rid], edge.peek(rid)
             if plan.goal is None or rec is None or rec.pose is None:
                 continue
             start = free_start(world, (rec.pose.x_m, rec.pose.y_m))
@@ -200,7 +200,7 @@ class Replanner:
         alive = set(edge.registry.alive_ids())
         ready = []
         for rid, plan in sorted(edge.plans.items()):
-            rec = edge.record(rid)
+            rec = edge.peek(rid)
             if rid in alive and rec is not None and rec.pose is not None and plan.ready(now):
                 ready.append((rid, plan, rec.pose))
         if not ready:
@@ -246,14 +246,14 @@ class Replanner:
         avoid: list[TimedPath] = []
         if edge.cfg.separation:
             for other in edge.registry.alive_ids():
-                rec = edge.record(other)
+                rec = edge.peek(other)
                 if other == rid or rec is None or rec.pose is None:
                     continue
                 here = np.array([rec.pose.x_m, rec.pose.y_m])
                 plan = edge.plans.get(other)
                 waypoints = here[None, :]
                 if plan is not None and plan.waypoints is not None and not plan.goal_reached_ns:
-                    rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
+                    rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
                     waypoints = np.vstack([here, rest]) if len(rest) else waypoints
                 radius = edge.radius(rid) + edge.radius(other) + edge.cfg.separation_margin_m
                 avoid.append(TimedPath(waypoints, speed_mps=edge.cfg.speed_mps, radius_m=radius))
@@ -347,14 +347,14 @@ class Replanner:
         edge = self.edge
         refresh_ns = edge.cfg.routes.refresh_s * 1e9
         for rid, plan in edge.plans.items():
-            rec = edge.record(rid)
+            rec = edge.peek(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or not rec.alive:
                 continue
             if plan.goal_reached_ns or plan.route_goal_id != (plan.goal.goal_id if plan.goal else ""):
                 continue
             if now - plan.sent_ns < refresh_ns:
                 continue
-            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m))
+            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
             self.send(plan, rest, now, 0)
 
 

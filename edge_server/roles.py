@@ -170,12 +170,13 @@ class Roles:
         for rid, plan in sorted(edge.plans.items()):
             if plan.goal is not None:
                 adopt_goal(edge.tasks, plan.goal)
-            rec = edge.record(rid)
+            rec = edge.peek(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or not rec.alive:
                 continue
             if plan.goal_reached_ns or plan.route_goal_id != (plan.goal.goal_id if plan.goal else ""):
                 continue
-            edge.replanner.send(plan, remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m)), now, 0)
+            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
+            edge.replanner.send(plan, rest, now, 0)
             sent += 1
         log.info("edge %s re-sent %d route(s) with term %d", edge.cfg.edge_id, sent, edge.term)
 

@@ -45,6 +45,10 @@ class RouteConfig:
     goal_dwell_s: float = 1.0  # wait at a reached goal before the next task
 
 
+_BOUND_MARGIN_M = 1e-9
+"""Kept between a distance bound and a limit, far above the rounding of metre-scale coordinates."""
+
+
 class Polyline:
     """A polyline's segments, computed once for many projections (a route is checked against every pose
     its robot sends). waypoints: (P, 2), P >= 1."""
@@ -77,12 +81,15 @@ def polyline_project(waypoints: FloatArray, xy: tuple[float, float]) -> tuple[fl
     return Polyline(waypoints).project(xy)
 
 
-def remaining_route(waypoints: FloatArray, xy: tuple[float, float]) -> FloatArray:
-    """The route from the point nearest `xy` onwards: (P', 2), starting at that point."""
+def remaining_route(
+    waypoints: FloatArray, xy: tuple[float, float], *, line: Polyline | None = None
+) -> FloatArray:
+    """The route from the point nearest `xy` onwards: (P', 2), starting at that point. `line`: the
+    waypoints' `Polyline` when the caller keeps one (the same result, without making it again)."""
     w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
     if len(w) < 2:
         return w.copy()
-    _, s, i = polyline_project(w, xy)
+    _, s, i = (line if line is not None else Polyline(w)).project(xy)
     seg = w[i + 1] - w[i]
     seg_len = float(np.hypot(*seg))
     cum_i = float(np.sum(np.hypot(*np.diff(w[: i + 1], axis=0).T))) if i > 0 else 0.0
@@ -134,6 +141,10 @@ class RobotPlan:
     sighting_seqs: set[int] = field(default_factory=set)  # routes caused by a sighting, awaiting receipt
     # (the waypoints it was made from, their Polyline): routes are replaced, never changed in place
     _polyline: tuple[FloatArray, Polyline] | None = field(default=None, init=False, repr=False, compare=False)
+    # (route line, x, y, distance) of the last pose projected on it, for `check_off_route`'s bound
+    _off_route_anchor: tuple[Polyline, float, float, float] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
 
     def polyline(self) -> Polyline | None:
         """The current route as a `Polyline` (made once per route), or None without one."""
@@ -178,7 +189,15 @@ class RobotPlan:
             return
         line = self.polyline()
         assert line is not None
+        anchor = self._off_route_anchor
+        if anchor is not None and anchor[0] is line:
+            # A point's distance to a fixed line changes no faster than the point moves: while the last
+            # projected distance plus the way moved since stays under the limit, so does the distance.
+            _, x0, y0, d0 = anchor
+            if d0 + math.hypot(pose.x_m - x0, pose.y_m - y0) < cfg.off_route_m - _BOUND_MARGIN_M:
+                return
         dist, _, _ = line.project((pose.x_m, pose.y_m))
+        self._off_route_anchor = (line, pose.x_m, pose.y_m, dist)
         if dist > cfg.off_route_m:
             self.request(ReplanReason.OFF_ROUTE, pose.stamp_ns)
 

@@ -349,6 +349,10 @@ class EdgeServer:
         except KeyError:
             return None
 
+    def peek(self, robot_id: str) -> RobotRecord | None:
+        """The registry's record of `robot_id` itself, not a copy (`FleetRegistry.peek`): read only."""
+        return self.registry.peek(robot_id)
+
     def radius(self, robot_id: str) -> float:
         """The robot's radius (m): the scenario's, else `radius_m`."""
         return self._scenario_radius_m.get(robot_id, self.radius_m)

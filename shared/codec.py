@@ -8,6 +8,7 @@ only the plain `msgpack` package can read and write them.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import typing
@@ -198,6 +199,27 @@ def decode_for_key(
     Raises DecodeError: "bad_key" for a key that carries no message, "wrong_type" for another message
     type, "id_mismatch" for another robot's id, or any reason of `decode`.
     """
+    if not isinstance(key, str):
+        raise _fail("bad_key", f"key must be a str, got {type(key).__name__}")
+    expected, key_robot_id = _key_message(key)
+    if max_bytes is None:
+        max_bytes = MAX_MAP_PAYLOAD_BYTES if expected is MapUpdate else MAX_PAYLOAD_BYTES
+    msg = decode(data, expected=expected, max_bytes=max_bytes)
+    msg_robot_id = getattr(msg, "robot_id", None)
+    if key_robot_id is not None and msg_robot_id != key_robot_id:
+        raise _fail(
+            "id_mismatch",
+            f"robot id {_shown(str(msg_robot_id))} in the message differs from the key's {key_robot_id!r}",
+            "$.robot_id",
+        )
+    return msg
+
+
+@functools.lru_cache(maxsize=4096)
+def _key_message(key: str) -> tuple[type[Message], str | None]:
+    """(the message type a key carries, the robot id it names): parsed once per key, as the same few
+    keys per robot come in at the pose rate. Raises DecodeError "bad_key" (never cached). The cache is
+    bounded: well-formed keys under made-up ids only push the least recently used ones out."""
     try:
         parsed = parse_key(key)
     except (ValueError, TypeError) as err:
@@ -209,17 +231,7 @@ def decode_for_key(
         expected = EDGE_TOPIC_MESSAGE.get(parsed.topic)
     if expected is None:
         raise _fail("bad_key", f"key {_shown(key)} carries no edgefleet message")
-    if max_bytes is None:
-        max_bytes = MAX_MAP_PAYLOAD_BYTES if expected is MapUpdate else MAX_PAYLOAD_BYTES
-    msg = decode(data, expected=expected, max_bytes=max_bytes)
-    msg_robot_id = getattr(msg, "robot_id", None)
-    if parsed.robot_id is not None and msg_robot_id != parsed.robot_id:
-        raise _fail(
-            "id_mismatch",
-            f"robot id {_shown(str(msg_robot_id))} in the message differs from the key's {parsed.robot_id!r}",
-            "$.robot_id",
-        )
-    return msg
+    return expected, parsed.robot_id
 
 
 # --- validation -------------------------------------------------------------------------------------------

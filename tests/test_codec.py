@@ -626,6 +626,27 @@ def test_keys_without_messages(key: str) -> None:
     assert err.value.reason == "bad_key"
 
 
+def test_a_keys_checks_hold_on_every_message_it_carries() -> None:
+    """decode_for_key parses a key once and remembers it: the second and later messages on a key
+    get the same checks as the first, and a bad key stays bad."""
+    pose, sightings = base_messages()[:2]
+    key = key_for(pose)
+    for _ in range(3):
+        assert decode_for_key(key, encode(pose)) == pose
+        with pytest.raises(DecodeError) as err:
+            decode_for_key(key, encode(sightings))
+        assert err.value.reason == "wrong_type"
+        with pytest.raises(DecodeError) as err:
+            decode_for_key(key.replace("/r1/", "/r2/"), encode(pose))
+        assert err.value.reason == "id_mismatch"
+        with pytest.raises(DecodeError) as err:
+            decode_for_key("edgefleet/fleet1/robot/r1/nothing", encode(pose))
+        assert err.value.reason == "bad_key"
+        with pytest.raises(DecodeError) as err:
+            decode_for_key(b"edgefleet/fleet1/robot/r1/pose", encode(pose))  # type: ignore[arg-type]
+        assert err.value.reason == "bad_key"
+
+
 def test_too_long() -> None:
     pose, sightings, status, goal, route = base_messages()[:5]
     many = [(float(i), 0.0) for i in range(MAX_WAYPOINTS + 1)]

@@ -5,7 +5,7 @@ tested in the e2e tests."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import msgspec
@@ -13,14 +13,22 @@ import numpy as np
 import pytest
 
 from edge_server.planning import PlanningWorld
-from edge_server.routes import Polyline, RobotPlan, polyline_project, remaining_route, split_at
+from edge_server.routes import (
+    Polyline,
+    ReplanReason,
+    RobotPlan,
+    RouteConfig,
+    polyline_project,
+    remaining_route,
+    split_at,
+)
 from edge_server.server import EdgeConfig, EdgeServer
 from robot_agent.agent import RobotAgent
 from shared.codec import decode, encode
 from shared.keys import Keys
 from shared.maps.scenario import Scenario, load_scenario
 from shared.membus import MemoryBus
-from shared.messages import Goal, Route, Sightings
+from shared.messages import Goal, Pose, Route, Sightings
 from shared.transport import Inbox, Received
 
 DATA = Path(__file__).parent / "data"
@@ -157,6 +165,9 @@ def test_lease_release_and_remaining_route_helpers() -> None:
     assert split_at(w, 0.3)[1] == 2  # a waypoint at the horizon is not doubled
     rest = remaining_route(w, (4.0, 0.5))
     assert rest[0].tolist() == [4.0, 0.0] and rest[-1].tolist() == [9.0, 0.0]
+    line = Polyline(w)
+    for xy in [(4.0, 0.5), (-1.0, 2.0), (8.7, -0.3), (12.0, 0.0)]:  # from a kept Polyline: the same route
+        assert np.array_equal(remaining_route(w, xy, line=line), remaining_route(w, xy))
 
 
 def test_a_route_is_projected_on_from_its_cached_polyline() -> None:
@@ -176,6 +187,45 @@ def test_a_route_is_projected_on_from_its_cached_polyline() -> None:
     assert (
         again is not first and again is not None and again.project((4.0, 1.0)) == pytest.approx((0.0, 1.0, 0))
     )
+
+
+def test_off_route_checks_agree_with_projecting_every_pose() -> None:
+    """check_off_route skips the projection while a bound says the robot cannot be off its route: the
+    requests it makes are exactly those of projecting every pose, also across a change of route."""
+    cfg = RouteConfig()
+    rng = np.random.default_rng(11)
+    routes = [np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [1.0, 5.0]]), np.array([[6.0, 4.0], [0.0, 4.0]])]
+    plan = RobotPlan("r1", 0.25, goal=Goal("r1", "g", 0, 1.0, 5.0))
+    xy, skipped, requests = np.array([0.0, 0.0]), 0, 0
+    for k in range(3000):
+        if k % 1000 == 0:
+            plan.waypoints = routes[(k // 1000) % 2]
+        xy = xy + rng.normal(0.0, 0.08, 2)
+        if k % 250 == 0:
+            xy = plan.waypoints[0] + rng.normal(0.0, 0.2, 2)  # back near the route
+        pose = Pose("r1", k + 1, k, float(xy[0]), float(xy[1]), 0.0)
+        expected = polyline_project(plan.waypoints, (pose.x_m, pose.y_m))[0] > cfg.off_route_m
+        line = plan.polyline()
+        assert line is not None
+        calls: list[tuple[float, float]] = []
+        project = line.project
+
+        def counting(
+            p: tuple[float, float],
+            _project: Callable[[tuple[float, float]], tuple[float, float, int]] = project,
+            _calls: list[tuple[float, float]] = calls,
+        ) -> tuple[float, float, int]:
+            _calls.append(p)
+            return _project(p)
+
+        line.project = counting  # type: ignore[method-assign]
+        plan.pending = None
+        plan.check_off_route(pose, cfg)
+        del line.project
+        assert (plan.pending is ReplanReason.OFF_ROUTE) == expected, k
+        requests += expected
+        skipped += not calls
+    assert requests > 100 and skipped > 1000  # both sides were exercised, and most poses skipped the work
 
 
 def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: Fleet) -> None:

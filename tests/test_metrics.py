@@ -6,9 +6,10 @@ import json
 import logging
 
 import msgpack
+import numpy as np
 import pytest
 
-from edge_server.metrics import EdgeMetrics, Histogram, SampleWindow, counts_between
+from edge_server.metrics import EdgeMetrics, Histogram, SampleWindow, counts_between, sorted_percentile
 from shared.messages import Pose, Status
 
 S_NS = 1_000_000_000
@@ -71,6 +72,26 @@ def test_sample_windows_are_bounded() -> None:
     assert stats["max"] == 99 and stats["p50"] == pytest.approx(94.5)
     empty = SampleWindow().stats()
     assert empty["p50"] is None and empty["count"] == 0
+
+
+def test_window_percentiles_are_numpys_bit_for_bit() -> None:
+    rng = np.random.default_rng(7)
+    for k in range(2000):
+        x = rng.exponential(0.01, int(rng.integers(1, 300))) * 10.0 ** int(rng.integers(-3, 3))
+        if k % 3 == 0:
+            x = np.round(x, 3)  # ties
+        if k % 5 == 0:
+            x = -x
+        xs = np.sort(x)
+        for p in (0, 1, 50, 90, 99, 99.9, 100):
+            assert sorted_percentile(xs, p) == float(np.percentile(x, p))
+    w = SampleWindow(max_samples=64)
+    samples = rng.normal(0.02, 0.01, 100)
+    for v in samples:
+        w.add(v)
+    stats, kept = w.stats(), samples[-64:]
+    assert [stats["p50"], stats["p90"], stats["p99"]] == np.percentile(kept, (50, 90, 99)).tolist()
+    assert stats["max"] == kept.max() and stats["mean"] == kept.mean()
 
 
 def test_the_pose_age_histogram_keeps_every_pose_and_gives_any_intervals_percentiles() -> None:

@@ -112,6 +112,18 @@ def test_records_are_copies() -> None:
     assert reg.record("r1").alive
 
 
+def test_peek_is_the_record_itself_and_none_for_strangers() -> None:
+    reg = FleetRegistry()
+    reg.on_presence("r1", True, 0)
+    reg.on_pose(_pose("r1", 1, x_m=1.0), 10)
+    assert reg.peek("r1") is reg.peek("r1")  # no copy per look
+    assert reg.peek("r1") == reg.record("r1") and reg.peek("r1") is not reg.record("r1")
+    reg.on_pose(_pose("r1", 2, x_m=5.0), 20)
+    rec = reg.peek("r1")
+    assert rec is not None and rec.pose is not None and rec.pose.x_m == 5.0
+    assert reg.peek("r2") is None
+
+
 def test_alive_positions_are_the_alive_robots_with_a_pose_by_id() -> None:
     reg = FleetRegistry()
     for rid in ("r3", "r1", "r2", "r4"):
