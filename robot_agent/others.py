@@ -63,6 +63,10 @@ class OtherRobots:
         self._index_cache: dict[str, int] | None = None
         self._xyr: FloatArray = np.zeros((0, 3))
         self._seen: IntArray = np.zeros(0, dtype=np.int64)
+        # the ids of the view every known robot came from (None: some came from elsewhere), which lets
+        # the next view with the same ids skip looking for robots it leaves out
+        self._ids_from: tuple[str, ...] | None = None
+        self._oldest_ns: int | None = None  # the earliest time in `_seen` (None: no robots)
 
     # --- news -------------------------------------------------------------------------------------------
 
@@ -70,19 +74,23 @@ class OtherRobots:
         """Every robot of `view` (but this one) heard of at `seen_ns`; a robot missing from it keeps its
         last position until it is stale."""
         own = view.index.get(self.own_id)
-        keep = [i for i in self._ids if i not in view.index]  # usually none
+        if self._ids_from is not None and (self._ids_from is view.ids or self._ids_from == view.ids):
+            keep = []  # every robot known came from a view of these very robots
+        else:
+            keep = [i for i in self._ids if i not in view.index]  # usually none
         if own is None:
             ids, xyr = list(view.ids), np.array(view.xyr)
         else:
             ids = [*view.ids[:own], *view.ids[own + 1 :]]
-            xyr = np.delete(view.xyr, own, axis=0)
+            xyr = np.concatenate((view.xyr[:own], view.xyr[own + 1 :]))  # np.delete's overhead is 5x
         seen = np.full(len(ids), seen_ns, dtype=np.int64)
         if keep:
             rows = [self._index[i] for i in keep]
             ids += keep
             xyr = np.concatenate([xyr, self._xyr[rows]])
             seen = np.concatenate([seen, self._seen[rows]])
-        self._set(ids, xyr, seen)
+        self._set(ids, xyr, seen, oldest_ns=None if keep else seen_ns)
+        self._ids_from = None if keep else view.ids
 
     def take_poses(self, poses: dict[str, tuple[float, float, float]], seen_ns: int) -> None:
         """Robots heard of at `seen_ns` by their own poses: id -> (x_m, y_m, radius_m)."""
@@ -91,6 +99,7 @@ class OtherRobots:
             return
         new = [i for i in poses if i not in self._index]
         if new:
+            self._ids_from = None  # robots no view has named are known now
             self._set(
                 self._ids + new,
                 np.concatenate([self._xyr, np.zeros((len(new), 3))]),
@@ -99,9 +108,14 @@ class OtherRobots:
         rows = [self._index[i] for i in poses]
         self._xyr[rows] = list(poses.values())
         self._seen[rows] = seen_ns
+        self._oldest_ns = int(self._seen.min())
 
-    def _set(self, ids: list[str], xyr: FloatArray, seen: IntArray) -> None:
+    def _set(self, ids: list[str], xyr: FloatArray, seen: IntArray, *, oldest_ns: int | None = None) -> None:
+        """Replace the rows; `oldest_ns`: min(seen) when the caller knows it."""
         self._ids, self._xyr, self._seen = ids, xyr, seen
+        if oldest_ns is None and len(seen):
+            oldest_ns = int(seen.min())
+        self._oldest_ns = oldest_ns if len(seen) else None
         self._index_cache = None  # made when first asked for: most ticks never ask
 
     @property
@@ -115,6 +129,8 @@ class OtherRobots:
 
     def forget_stale(self, now_ns: int) -> None:
         """Drop the robots not heard of for more than `max_age_ns` before `now_ns`."""
+        if self._oldest_ns is None or now_ns - self._oldest_ns <= self.max_age_ns:
+            return  # none is stale (a tick's usual case, decided without touching the arrays)
         fresh = now_ns - self._seen <= self.max_age_ns
         if not fresh.all():
             rows = np.flatnonzero(fresh)

@@ -222,6 +222,15 @@ class Pilot:
         if not len(samples_s):
             return None
         pts = self.path.points_at(samples_s)
+        # only hits within the clearance of the samples' bounding box can be near a sample (a hair of
+        # slack keeps rounding out of it): the (samples, hits) planes shrink to the few such hits
+        reach = cfg.path_clearance_m + 1e-6
+        lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+        hits = hits[
+            (hits[:, 0] >= lo[0]) & (hits[:, 0] <= hi[0]) & (hits[:, 1] >= lo[1]) & (hits[:, 1] <= hi[1])
+        ]
+        if not len(hits):
+            return None
         dx = pts[:, 0:1] - hits[None, :, 0]  # (samples, hits), one plane per axis
         dy = pts[:, 1:2] - hits[None, :, 1]
         d2 = dx * dx + dy * dy

@@ -67,3 +67,20 @@ def test_an_empty_view_and_no_robots() -> None:
     assert len(others) == 0
     others.take_view(_view(("r1", 0.0, 0.0, 0.25)), 0)
     assert len(others) == 0 and np.array_equal(others.rows(0), np.zeros((0, 3)))
+
+
+def test_a_robot_heard_of_by_its_pose_stays_when_the_same_views_come_again() -> None:
+    """The next view with the same robots skips looking for left-out ones, unless a pose named one."""
+    others = OtherRobots("r1", max_age_ns=SECOND_NS)
+    robots = (("r1", 0.0, 0.0, 0.25), ("r2", 3.0, 4.0, 0.3))
+    others.take_view(_view(*robots), 0)
+    others.take_view(_view(*robots), 10)  # the same robots again: nothing to keep
+    assert list(others) == ["r2"] and others["r2"].seen_ns == 10
+    others.take_poses({"r5": (1.0, 1.0, 0.25)}, 20)  # a robot no view named
+    others.take_view(_view(*robots), 30)
+    assert list(others) == ["r2", "r5"] and others["r5"] == OtherRobot(1.0, 1.0, 0.25, 20)
+    others.take_view(_view(*robots), 40)  # r5 still kept (it came from the last call's keep)
+    assert list(others) == ["r2", "r5"]
+    others.take_view(_view(*robots, ("r5", 2.0, 2.0, 0.25)), 50)
+    others.take_view(_view(*robots), 60)  # r5 came from a view with other ids: looked for, and kept
+    assert others["r5"] == OtherRobot(2.0, 2.0, 0.25, 50)

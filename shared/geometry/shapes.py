@@ -599,7 +599,8 @@ def _slab_ray(
     Each slab side is a (B, K) plane of its own, reduced over its leading axis (numpy reduces a short
     trailing axis slowly)."""
     # the box sides relative to the origin, (B, 4): [x_lo, y_lo, x_hi, y_hi] − [o_x, o_y, o_x, o_y]
-    rel = (bounds + np.array([-tol_m, -tol_m, tol_m, tol_m])) - np.tile(o, 2)
+    # (np.concatenate: np.tile costs ten times as much)
+    rel = (bounds + np.array([-tol_m, -tol_m, tol_m, tol_m])) - np.concatenate((o, o))
     if np.count_nonzero(dir_x) == len(dir_x) and np.count_nonzero(dir_y) == len(dir_y):
         inv_x, inv_y = 1.0 / dir_x, 1.0 / dir_y  # (K,)
         x_lo, x_hi = rel[:, 0:1] * inv_x, rel[:, 2:3] * inv_x  # (B, K): where the ray crosses each side
