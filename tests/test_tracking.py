@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from edgefleet.cli import main
@@ -105,3 +106,27 @@ def test_sim_cli_rejects_bad_arguments(tmp_path: Path, caplog: pytest.LogCapture
     bad.write_text("0,0\nzz\n")
     assert main(["sim", "--path", str(bad)]) == 2
     assert f"{bad}:2:" in caplog.text
+
+
+def test_the_pilots_blocked_test_agrees_with_checking_every_hit() -> None:
+    """Pilot._blocked_until looks only at the hits near the path ahead: the arc length it returns is the
+    one of measuring every sample against every hit."""
+    from robot_agent.pilot import Pilot
+
+    pilot = Pilot()
+    pilot.set_path([(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (9.0, 3.5)])
+    assert pilot.path is not None
+    cfg, rng = pilot.config, np.random.default_rng(5)
+    found = 0
+    for _ in range(400):
+        s_m = float(rng.uniform(0.0, pilot.path.length_m))
+        hits = rng.uniform([-1.0, -2.0], [10.0, 5.0], size=(int(rng.integers(0, 60)), 2))
+        s_end = min(s_m + cfg.lookahead_m, pilot.path.length_m)
+        samples = np.arange(s_m, s_end + 1e-9, cfg.sample_step_m)
+        pts = pilot.path.points_at(samples)
+        d2 = ((pts[:, None, :] - hits[None, :, :]) ** 2).sum(axis=2) if len(hits) else np.zeros((len(pts), 0))
+        near = np.flatnonzero((d2 < cfg.path_clearance_m**2).any(axis=1)) if len(hits) else []
+        expected = float(samples[near[-1]]) if len(near) else None
+        assert pilot._blocked_until(s_m, hits) == expected
+        found += expected is not None
+    assert 50 < found < 350  # both answers were exercised
