@@ -70,8 +70,10 @@ def run_loop(
 ) -> int:
     """Tick every agent at `rate_hz` until `stop` is set or `duration_s` (> 0) has passed; returns ticks.
 
-    Keeps a fixed rate: it sleeps until the next tick's time, and when a round of ticks overruns a
-    period it starts again from now (no burst of catch-up ticks) and logs a warning, at most every 10 s.
+    Keeps a fixed rate: it sleeps until the next tick's time. A round that ends late (an overrun, logged
+    at most every 10 s) is followed at once by the next, which keeps the schedule: a late round costs
+    no tick as long as the rounds fit in their periods on average. A round that ends a whole period
+    or more late starts the schedule again from then (no burst of catch-up rounds).
     """
     period_s = 1.0 / rate_hz
     start = time.monotonic()
@@ -110,7 +112,8 @@ def run_loop(
                     len(agents),
                 )
                 next_overrun_log = after + 10.0
-            next_tick = after
+            if after - next_tick >= period_s:  # a period or more behind: restart the phase here
+                next_tick = after
         stop.wait(max(0.0, min(next_tick, deadline) - time.monotonic()))
     if ticks and agents:
         log.info(

@@ -9,7 +9,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -127,10 +127,11 @@ def test_extra_robots_get_deterministic_starts_well_apart() -> None:
 class _Ticker:
     """Stands in for a RobotAgent in run_loop: records the stamps it is ticked with, and spins a little."""
 
-    def __init__(self, robot_id: str) -> None:
+    def __init__(self, robot_id: str, work_s: Callable[[int], float] = lambda k: 0.002) -> None:
         self.robot_id = robot_id
         self.stamps: list[int] = []
         self.mode, self.goals_reached, self.distance_m = "idle", 0, 0.0
+        self._work_s = work_s  # of its k-th tick
 
         class _Robot:
             pose = (0.0, 0.0, 0.0)
@@ -139,7 +140,7 @@ class _Ticker:
 
     def tick(self, now_ns: int) -> None:
         self.stamps.append(now_ns)
-        end = time.perf_counter() + 0.002
+        end = time.perf_counter() + self._work_s(len(self.stamps) - 1)
         while time.perf_counter() < end:  # 2 ms of work, so the robots of a round tick at distinct times
             pass
 
@@ -164,3 +165,22 @@ def test_run_loop_keeps_its_rate_and_stamps_each_robot_when_it_ticks(
         gaps_ms = np.diff(agent.stamps) / 1e6
         assert np.all(gaps_ms > 30) and 40 < np.median(gaps_ms) < 70  # one robot: every 50 ms
     assert "ms CPU per robot tick" in caplog.text
+
+
+def test_a_late_round_costs_no_tick_and_a_very_late_one_no_burst() -> None:
+    """Every fourth round takes 1.8 periods: the next round starts at once and the schedule holds, so
+    the loop still ticks at its rate (restarting the phase after each would lose 0.8 period each
+    time). A round 3.5 periods late restarts the phase: the rounds after it are a period apart again."""
+    import threading
+
+    from robot_agent.fleet import run_loop
+
+    late = _Ticker("r1", lambda k: 0.18 if k % 4 == 3 else 0.01)
+    rounds = run_loop([late], rate_hz=10.0, stop=threading.Event(), duration_s=2.0)  # type: ignore[list-item]
+    assert rounds >= 19  # 20 on schedule; restarting after each late round gives 16 or 17
+
+    very_late = _Ticker("r1", lambda k: 0.35 if k == 2 else 0.005)
+    run_loop([very_late], rate_hz=10.0, stop=threading.Event(), duration_s=1.2)  # type: ignore[list-item]
+    gaps_ms = np.diff(very_late.stamps) / 1e6
+    assert gaps_ms[2] >= 340  # the long tick
+    assert np.all(gaps_ms[3:] >= 60)  # then a period apart, not a burst of rounds to catch up
