@@ -48,11 +48,14 @@ _TICKS_RE = re.compile(r"stopping (\d+) robot\(s\) after (\d+) ticks")
 
 # ---- one fleet size -------------------------------------------------------------------------------------
 class PoseWatch:
-    """The newest pose seq of every robot, from this benchmark's own subscriber (drained by a thread)."""
+    """The newest pose seq of every robot, and how many of its poses arrived, from this benchmark's own
+    subscriber (drained by a thread): a pose this subscriber got and the edge did not was lost between
+    the router and the edge; one neither got, before the router."""
 
     def __init__(self, transport: ZenohTransport, keys: Keys) -> None:
         self.inbox: Inbox[Received] = Inbox(maxlen=500_000)
         self.last_seq: dict[str, int] = {}
+        self.seen: dict[str, int] = {}
         self.handle = transport.subscribe(keys.all_robots(RobotTopic.POSE), self.inbox)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pose-watch", daemon=True)
@@ -68,6 +71,7 @@ class PoseWatch:
                 pose = decode(sample.payload, expected=Pose)
             except DecodeError:
                 continue
+            self.seen[pose.robot_id] = self.seen.get(pose.robot_id, 0) + 1
             if pose.seq > self.last_seq.get(pose.robot_id, 0):
                 self.last_seq[pose.robot_id] = pose.seq
 
@@ -230,6 +234,12 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "poses_received": sum(min(received.get(r, 0), s) for r, s in published.items()),
                 "pose_loss": sum(lost.values()) / max(1, sum(published.values())),
                 "robots_with_loss": sum(1 for v in lost.values() if v),
+                # where the lost ones went missing: robot -> [published, seen by this benchmark, at the edge]
+                "pose_loss_by_robot": {
+                    rid: [seq, watch.seen.get(rid, 0), received.get(rid, 0)]
+                    for rid, seq in sorted(published.items())
+                    if lost[rid]
+                },
                 "poses_aged": sum(n for _, n in ages),
                 "pose_age_p50_ms": _ms(Histogram.percentile_of(ages, 50, bin_s)),
                 "pose_age_p99_ms": _ms(Histogram.percentile_of(ages, 99, bin_s)),

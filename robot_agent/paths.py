@@ -42,6 +42,12 @@ def wrap_angle(a: float) -> float:
     return w - math.pi
 
 
+def _wrap_angles(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Element for element `wrap_angle`, bit for bit (the same fmod, sum and test)."""
+    w = np.fmod(a + math.pi, 2.0 * math.pi)
+    return np.asarray(np.where(w <= 0.0, w + 2.0 * math.pi, w) - math.pi, dtype=np.float64)
+
+
 class ReferencePath:
     """A polyline path. points: (N, 2) metres, consecutive duplicates removed."""
 
@@ -62,7 +68,7 @@ class ReferencePath:
         self._seg_heading = np.arctan2(seg[:, 1], seg[:, 0])
         self.s = np.concatenate([[0.0], np.cumsum(self._seg_len)])
         # curvature per segment from the heading change at each vertex, spread over neighbouring segments
-        dh = np.array([wrap_angle(float(d)) for d in np.diff(self._seg_heading)])
+        dh = _wrap_angles(np.diff(self._seg_heading))
         vertex_k = np.zeros(len(pts))
         if len(dh):
             span = 0.5 * (self._seg_len[:-1] + self._seg_len[1:])

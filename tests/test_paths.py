@@ -93,3 +93,15 @@ def test_malformed_polyline_names_file_and_line(tmp_path: Path, name: str, text:
 def test_missing_polyline_file(tmp_path: Path) -> None:
     with pytest.raises(PathFileError, match="cannot read"):
         load_polyline(tmp_path / "nope.txt")
+
+
+def test_path_headings_wrap_as_the_scalar_wrap_angle_does() -> None:
+    from robot_agent.paths import _wrap_angles, wrap_angle
+
+    rng = np.random.default_rng(0)
+    a = np.concatenate(
+        [rng.uniform(-20.0, 20.0, 20_000), [0.0, -0.0, math.pi, -math.pi, 2 * math.pi, 3 * math.pi]]
+    )
+    wrapped = _wrap_angles(a)
+    expected = np.array([wrap_angle(float(v)) for v in a])
+    assert np.array_equal(wrapped, expected) and np.array_equal(np.signbit(wrapped), np.signbit(expected))
