@@ -158,6 +158,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 endpoint,
                 "--metrics-json",
                 str(metrics_json),
+                "--planner-nice",
+                str(args.planner_nice),
             ],
         )
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
@@ -445,7 +447,8 @@ def run(args: argparse.Namespace) -> int:
         + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}"
         + f" --others-from {args.others_from} --sensor-beams {args.sensor_beams}"
         + ("" if args.processes is None else f" --processes {args.processes}")
-        + ("" if args.robot_nice == 5 else f" --robot-nice {args.robot_nice}"),
+        + ("" if args.robot_nice == 5 else f" --robot-nice {args.robot_nice}")
+        + ("" if args.planner_nice == 10 else f" --planner-nice {args.planner_nice}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
         "processes": f"--processes {args.processes}"
         if args.processes is not None
