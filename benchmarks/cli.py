@@ -11,6 +11,8 @@ import importlib
 from collections.abc import Callable
 from pathlib import Path
 
+from edge_server.edge_cli import add_planner_nice_flag
+
 
 def _positive_int(text: str) -> int:
     value = int(text)
@@ -113,14 +115,7 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         help="the robot processes' nice (default 5, as `edgefleet measure`): the simulated robots share "
         "the cores with the router and the edge they load, and yield them to those first",
     )
-    p.add_argument(
-        "--planner-nice",
-        type=int,
-        default=10,
-        choices=range(0, 20),
-        metavar="0-19",
-        help="the edge's planner process nice (default 10, the edge's own default)",
-    )
+    add_planner_nice_flag(p, help="the edge's planner process nice (default 10, the edge's own default)")
     p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

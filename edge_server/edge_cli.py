@@ -21,6 +21,11 @@ log = logging.getLogger(__name__)
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
 
 
+def add_planner_nice_flag(p: argparse.ArgumentParser, *, help: str) -> None:
+    """`--planner-nice 0-19` (default 10): the edge's, and the benchmarks' that start an edge."""
+    p.add_argument("--planner-nice", type=int, default=10, choices=range(0, 20), metavar="0-19", help=help)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (map, robots, stations)"
@@ -52,14 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="plan in a child process below the loop's CPU priority (default), or in a thread of the "
         "edge's own process",
     )
-    p.add_argument(
-        "--planner-nice",
-        type=int,
-        default=10,
-        choices=range(0, 20),
-        metavar="0-19",
-        help="how much the planner process lowers its CPU priority (default 10)",
-    )
+    add_planner_nice_flag(p, help="how much the planner process lowers its CPU priority (default 10)")
     p.add_argument(
         "--state",
         type=Path,
