@@ -26,7 +26,7 @@ from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanRes
 from edge_server.planning.anyangle import tauten_many
 from edge_server.planning.gridsearch import grid_paths
 from edge_server.planning.separation import TimedPath
-from edge_server.routes import ReplanReason, RobotPlan, remaining_route
+from edge_server.routes import ReplanReason, RobotPlan
 from shared.codec import encode
 
 if TYPE_CHECKING:
@@ -117,7 +117,7 @@ class Replanner:
             rec = edge.peek(rid)
             if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
                 continue
-            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
+            rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
             if len(rest) < 2:
                 continue
             a, b = rest[:-1], rest[1:]
@@ -253,7 +253,7 @@ class Replanner:
                 plan = edge.plans.get(other)
                 waypoints = here[None, :]
                 if plan is not None and plan.waypoints is not None and not plan.goal_reached_ns:
-                    rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
+                    rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
                     waypoints = np.vstack([here, rest]) if len(rest) else waypoints
                 radius = edge.radius(rid) + edge.radius(other) + edge.cfg.separation_margin_m
                 avoid.append(TimedPath(waypoints, speed_mps=edge.cfg.speed_mps, radius_m=radius))
@@ -354,7 +354,7 @@ class Replanner:
                 continue
             if now - plan.sent_ns < refresh_ns:
                 continue
-            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
+            rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
             self.send(plan, rest, now, 0)
 
 

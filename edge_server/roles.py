@@ -23,7 +23,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from edge_server.persist import adopt_goal
-from edge_server.routes import remaining_route
 from shared.codec import DecodeError, decode_for_key
 from shared.keys import RobotTopic, parse_key
 from shared.messages import Goal, MapUpdate, Route
@@ -175,7 +174,7 @@ class Roles:
                 continue
             if plan.goal_reached_ns or plan.route_goal_id != (plan.goal.goal_id if plan.goal else ""):
                 continue
-            rest = remaining_route(plan.waypoints, (rec.pose.x_m, rec.pose.y_m), line=plan.polyline())
+            rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
             edge.replanner.send(plan, rest, now, 0)
             sent += 1
         log.info("edge %s re-sent %d route(s) with term %d", edge.cfg.edge_id, sent, edge.term)

@@ -154,6 +154,11 @@ class RobotPlan:
             self._polyline = (self.waypoints, Polyline(self.waypoints))
         return self._polyline[1]
 
+    def rest_of_route(self, x_m: float, y_m: float) -> FloatArray:
+        """`remaining_route` of the current route from (x_m, y_m), on its kept `Polyline`. Needs a route."""
+        assert self.waypoints is not None
+        return remaining_route(self.waypoints, (x_m, y_m), line=self.polyline())
+
     def request(self, reason: ReplanReason, cause_ns: int = 0) -> None:
         """Ask for a plan; a higher-priority reason (earlier in ReplanReason) wins over a pending one."""
         order = list(ReplanReason)
