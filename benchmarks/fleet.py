@@ -29,6 +29,7 @@ from typing import Any
 
 import msgpack
 
+from benchmarks.hostprobe import WakeProbe
 from edge_server.metrics import Histogram, counts_between
 from edgefleet.demo import Children, free_port
 from shared.codec import DecodeError, decode
@@ -50,13 +51,21 @@ _TICKS_RE = re.compile(r"stopping (\d+) robot\(s\) after (\d+) ticks")
 class PoseWatch:
     """The newest pose seq of every robot, and how many of its poses arrived, from this benchmark's own
     subscriber (drained by a thread): a pose this subscriber got and the edge did not was lost between
-    the router and the edge; one neither got, before the router."""
+    the router and the edge; one neither got, before the router.
+
+    It also times the poses, one host clock for all: their age here (receipt − stamp), and that age
+    split at the router by the timestamp the router gives each sample (robot → router, router → here).
+    This process does little else, so a tail the edge shows and this subscriber does not is the edge's
+    own; one both show, and on which side of the router.
+    """
 
     def __init__(self, transport: ZenohTransport, keys: Keys) -> None:
         self.inbox: Inbox[Received] = Inbox(maxlen=500_000)
         self.last_seq: dict[str, int] = {}
         self.seen: dict[str, int] = {}
-        self.handle = transport.subscribe(keys.all_robots(RobotTopic.POSE), self.inbox)
+        self.ages = {part: Histogram() for part in _AGE_PARTS}
+        self._lock = threading.Lock()  # drain() runs on the thread and on the caller's
+        self.handle = transport.subscribe(keys.all_robots(RobotTopic.POSE), self.inbox, router_stamps=True)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pose-watch", daemon=True)
         self._thread.start()
@@ -66,20 +75,49 @@ class PoseWatch:
             self.drain()
 
     def drain(self) -> None:
-        for sample in self.inbox.drain():
+        with self._lock:
+            self._take(self.inbox.drain())
+
+    def _take(self, samples: list[Received]) -> None:
+        for sample in samples:
             try:
                 pose = decode(sample.payload, expected=Pose)
             except DecodeError:
                 continue
             self.seen[pose.robot_id] = self.seen.get(pose.robot_id, 0) + 1
+            self.ages["here"].add((sample.received_ns - pose.stamp_ns) / 1e9)
+            if sample.routed_ns is not None:
+                self.ages["to_router"].add((sample.routed_ns - pose.stamp_ns) / 1e9)
+                self.ages["from_router"].add((sample.received_ns - sample.routed_ns) / 1e9)
             if pose.seq > self.last_seq.get(pose.robot_id, 0):
                 self.last_seq[pose.robot_id] = pose.seq
+
+    def snapshot(self) -> dict[str, list[list[int]]]:
+        """The age histograms' counts now: a mark to measure a window from (`age_report`)."""
+        self.drain()
+        with self._lock:
+            return {part: h.counts() for part, h in self.ages.items()}
+
+    def age_report(self, mark: dict[str, list[list[int]]]) -> dict[str, float | None]:
+        """p50 and p99 (ms) of each age part over the poses taken since `mark`."""
+        now = self.snapshot()
+        out: dict[str, float | None] = {}
+        for part in _AGE_PARTS:
+            counts = counts_between(mark[part], now[part])
+            for p in (50, 99):
+                out[f"watch_age_{part}_p{p}_ms"] = _ms(
+                    Histogram.percentile_of(counts, p, self.ages[part].bin_s)
+                )
+        return out
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
         self.handle.close()
         self.drain()
+
+
+_AGE_PARTS = ("here", "to_router", "from_router")
 
 
 def _metrics(transport: ZenohTransport, keys: Keys) -> dict[str, Any] | None:
@@ -143,6 +181,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
     metrics_json = children.log_dir / "edge-metrics.json"
     transport: ZenohTransport | None = None
     watch: PoseWatch | None = None
+    probe = WakeProbe()  # how promptly the loaded host wakes a sleeping thread
     row: dict[str, Any] = {"robots": n}
     try:
         ready = children.log_dir / "router.ready"
@@ -184,6 +223,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         edge_cpu0, robot_cpu0 = tree_cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
         router_cpu0 = cpu_s(router.pid)
         batches0 = first["plan_batch"]["count"]
+        ages0, wake0 = watch.snapshot(), probe.snapshot()
         p99s: list[float] = []  # of the newest 2048 poses at each poll (about 2 s of a 100-robot fleet)
         peak_rss = 0
         next_poll = t0
@@ -210,6 +250,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         # every pose the edge took in the window: the difference of its pose-age histogram's counts
         ages = counts_between(first["pose_age_hist"]["counts"], last["pose_age_hist"]["counts"])
         bin_s = last["pose_age_hist"]["bin_s"]
+        watch_ages, host = watch.age_report(ages0), probe.report(wake0)
         peak_rss = max(peak_rss, tree_rss_bytes(edge.pid, "VmHWM"))
         # robots first, so the edge (still running) takes every pose they published
         children.procs = [(name, p) for name, p in children.procs if all(p is not r for r in robots)]
@@ -247,6 +288,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "pose_age_p99_ms": _ms(Histogram.percentile_of(ages, 99, bin_s)),
                 "pose_age_p999_ms": _ms(Histogram.percentile_of(ages, 99.9, bin_s)),
                 "pose_age_p99_worst_ms": 1e3 * max(p99s) if p99s else None,
+                **watch_ages,
+                **host,
                 "plan_batches_per_s": batches / window_s,
                 "plan_batch_p50": final["plan_batch"]["p50"],
                 "plan_time_p50_ms": _ms(final["plan_time_s"]["p50"]),
@@ -272,6 +315,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         )
         return row
     finally:
+        probe.close()
         if watch is not None:
             watch.handle.close()
         if transport is not None:
@@ -332,6 +376,11 @@ COLUMNS = [
     ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
     ("robot_tick_cpu_ms", "robot tick CPU ms", "{:.2f}"),
     ("robot_loop_overruns", "loop overruns", "{:d}"),
+    ("watch_age_here_p99_ms", "age p99 at own sub ms", "{:.1f}"),
+    ("watch_age_to_router_p99_ms", "robot→router p99 ms", "{:.1f}"),
+    ("watch_age_from_router_p99_ms", "router→sub p99 ms", "{:.1f}"),
+    ("wake_delay_p99_ms", "wake-up delay p99 ms", "{:.1f}"),
+    ("wake_stalls_per_min", "stalls ≥30 ms /min", "{:.0f}"),
     ("load_avg_1min", "load avg", "{:.1f}"),
 ]
 
@@ -371,6 +420,12 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); robot "
             "tick CPU: main-thread CPU of one robot's tick (the loops' closing summaries); loop overruns: "
             "rounds that took longer than one period, all processes together.",
+            "- age at own sub: the same window's poses at the benchmark's own pose subscriber (an otherwise "
+            "idle process), split at the router by the timestamp the router gives each sample: "
+            "robot→router (stamp to router) and router→sub (router to receipt); one host clock.",
+            "- wake-up delay: how much later than asked a thread of the benchmark process that sleeps 5 ms "
+            "over and over wakes up (a pose's age is a chain of such wake-ups: robot's network thread, "
+            "router, receiver); stalls: wake-ups 30 ms or more late, per minute.",
             "- load avg: the machine's 1-minute load average (os.getloadavg) over the measured window, "
             "everything on the machine included: on a shared machine other work competes for the cores.",
             "",

@@ -184,11 +184,17 @@ def security_json5(
 
 @dataclass(frozen=True)
 class Received:
-    """One sample: its key, its payload, and when this process received it (time.time_ns())."""
+    """One sample: its key, its payload, and when this process received it (time.time_ns()).
+
+    `routed_ns`, from a subscription that asked for it (`ZenohTransport.subscribe(router_stamps=True)`):
+    the sample's Zenoh timestamp, in ns since the epoch. A router stamps each sample that comes without
+    one (edgefleet's clients send none) as it takes it in, so on one host this splits a message's
+    journey at the router. None when the sample carries no timestamp (no router on the way)."""
 
     key: str
     payload: bytes
     received_ns: int
+    routed_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -393,11 +399,20 @@ class ZenohTransport:
     def put(self, key: str, payload: bytes) -> None:
         self.session.put(key, payload)
 
-    def subscribe(self, key_expr: str, inbox: Inbox[Received]) -> Handle:
+    def subscribe(self, key_expr: str, inbox: Inbox[Received], *, router_stamps: bool = False) -> Handle:
+        """`router_stamps`: fill each Received's `routed_ns` from the sample's timestamp."""
+
         def on_sample(sample: zenoh.Sample) -> None:
             inbox.push(Received(str(sample.key_expr), _bytes(sample.payload), time.time_ns()))
 
-        return self._keep(_ZenohHandle(self.session.declare_subscriber(key_expr, on_sample)))
+        def on_stamped_sample(sample: zenoh.Sample) -> None:
+            now = time.time_ns()
+            stamp = sample.timestamp
+            routed_ns = None if stamp is None else stamp.get_time_as_ntp64().as_nanos()
+            inbox.push(Received(str(sample.key_expr), _bytes(sample.payload), now, routed_ns))
+
+        callback = on_stamped_sample if router_stamps else on_sample
+        return self._keep(_ZenohHandle(self.session.declare_subscriber(key_expr, callback)))
 
     def subscribe_reliable(
         self, key_expr: str, inbox: Inbox[Received], *, history: bool = True, recovery: bool = True

@@ -160,6 +160,23 @@ def test_pub_sub_between_two_clients_through_a_router(net: Net) -> None:
     assert all(x.key.endswith("/pose") for x in items)
 
 
+def test_router_stamps_split_a_sample_s_journey_at_the_router(net: Net) -> None:
+    a, b = net.client(), net.client()
+    stamped: Inbox[Received] = Inbox()
+    plain: Inbox[Received] = Inbox()
+    b.subscribe("edgefleet/t/robot/*/pose", stamped, router_stamps=True)
+    b.subscribe("edgefleet/t/robot/*/pose", plain)
+    before_ns = time.time_ns()
+    got = put_until_received(a, "edgefleet/t/robot/r1/pose", b"\x01", stamped)
+    assert got, "no sample came through the router"
+    assert wait_for(lambda: len(plain) > 0)
+    # the router stamped it on this host's clock, between the first put and its receipt here
+    for item in got:
+        assert item.routed_ns is not None
+        assert before_ns - 1_000_000 <= item.routed_ns <= item.received_ns + 1_000_000
+    assert all(item.routed_ns is None for item in plain.drain()), "asked for no stamps, given none"
+
+
 def test_liveliness_token_appears_and_disappears(net: Net) -> None:
     watcher, owner = net.client(), net.client()
     events: Inbox[PresenceEvent] = Inbox()
