@@ -36,7 +36,14 @@ from shared.codec import DecodeError, decode
 from shared.keys import Keys, RobotTopic
 from shared.messages import Pose
 from shared.procstat import cpu_s, loop_overruns, loop_summary, tree_cpu_delta_s, tree_cpu_s, tree_rss_bytes
-from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
+from shared.transport import (
+    ConnectionConfig,
+    Inbox,
+    Received,
+    ZenohTransport,
+    open_transport,
+    prompt_callbacks,
+)
 
 log = logging.getLogger(__name__)
 
@@ -423,8 +430,8 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- age at own sub: the same window's poses at the benchmark's own pose subscriber (an otherwise "
             "idle process), split at the router by the timestamp the router gives each sample: "
             "robot→router (stamp to router) and router→sub (router to receipt); one host clock.",
-            "- wake-up delay: how much later than asked a thread of the benchmark process that sleeps 5 ms "
-            "over and over wakes up (a pose's age is a chain of such wake-ups: robot's network thread, "
+            "- wake-up delay: how much later than asked a probe process (one thread, nothing else to do) "
+            "that sleeps 5 ms over and over wakes up (a pose's age is a chain of such wake-ups: robot's network thread, "
             "router, receiver); stalls: wake-ups 30 ms or more late, per minute.",
             "- load avg: the machine's 1-minute load average (os.getloadavg) over the measured window, "
             "everything on the machine included: on a shared machine other work competes for the cores.",
@@ -487,6 +494,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     scenario = load_scenario(args.scenario)
     args.out.mkdir(parents=True, exist_ok=True)
+    prompt_callbacks()  # this process's pose subscriber stamps receipts as promptly as the edge's
     rows = []
     for n in sizes:
         if not args.quiet:

@@ -1,52 +1,73 @@
-"""benchmarks.hostprobe.WakeProbe: it counts its wake-ups, their lateness and the stalls in a window."""
+"""benchmarks.hostprobe: the probe loop counts wake-ups, lateness and stalls; WakeProbe runs it as a
+process of its own and adds up a window's lines."""
 
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 
-from benchmarks.hostprobe import STALL_S, WakeProbe
+from benchmarks.hostprobe import BIN_S, STALL_S, WakeProbe, probe_loop, summarize
 
 
-def test_probe_counts_the_wake_ups_of_its_window_only() -> None:
+def _run(sleeps: list[float], period_s: float = 0.002) -> list[dict[str, Any]]:
+    """probe_loop with a sleep that oversleeps by sleeps[k] on its k-th call, stopped after them."""
+    lines: list[dict[str, Any]] = []
+    calls = 0
+
+    def sleep(s: float) -> None:
+        nonlocal calls
+        time.sleep(s + sleeps[calls])
+        calls += 1
+
+    probe_loop(period_s, lines.append, stop=lambda: calls >= len(sleeps), sleep=sleep, every_s=0.05)
+    return lines
+
+
+def test_loop_counts_every_wake_up_and_the_late_ones() -> None:
+    sleeps = [0.0] * 40
+    sleeps[10] = 0.05  # one wake-up 50 ms late: a stall
+    lines = _run(sleeps)
+    assert len(lines) >= 2, "a line every 50 ms, and one at the end"
+    assert sum(line["ups"] for line in lines) == 40
+    assert sum(line["stalls"] for line in lines) == 1
+    assert all(line["t0"] < line["t"] for line in lines)
+    r = summarize(lines)
+    assert r["wake_ups"] == 40
+    assert r["wake_delay_max_ms"] >= 50.0
+    assert r["wake_delay_p50_ms"] < 50.0 <= r["wake_delay_p999_ms"] + 1e3 * BIN_S
+    assert r["wake_stalls_per_min"] > 0.0
+
+
+def test_no_stall_without_late_wake_ups() -> None:
+    r = summarize(_run([0.0] * 20))
+    assert r["wake_ups"] == 20
+    assert r["wake_stalls_per_min"] == 0.0
+    assert r["wake_delay_max_ms"] < 1e3 * STALL_S
+
+
+def test_summary_of_no_lines_is_empty() -> None:
+    r = summarize([])
+    assert r["wake_ups"] == 0
+    assert r["wake_delay_p99_ms"] is None and r["wake_stalls_per_min"] is None
+
+
+def test_probe_process_reports_its_window_only() -> None:
     probe = WakeProbe(period_s=0.002)
     try:
-        time.sleep(0.2)  # wake-ups before the mark are not the window's
+        time.sleep(1.5)  # its first line is before the mark
         mark = probe.snapshot()
-        time.sleep(0.3)
+        deadline = time.monotonic() + 10.0
+        while probe.report(mark)["wake_ups"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.1)
         r = probe.report(mark)
     finally:
         probe.close()
-    # at most one wake-up per period; a loaded host wakes it later, so fewer (but some)
-    assert 10 <= r["wake_ups"] <= 0.3 / 0.002 + 2
-    assert 0.0 <= r["wake_delay_p50_ms"] <= r["wake_delay_p99_ms"] <= r["wake_delay_p999_ms"]
-    assert r["wake_delay_max_ms"] >= 0.0
-
-
-class _StallingProbe(WakeProbe):
-    """Oversleeps by 50 ms on its third wake-up: a stall."""
-
-    slept = 0
-
-    def _sleep(self) -> None:
-        type(self).slept += 1
-        time.sleep(self.period_s + (0.05 if type(self).slept == 3 else 0.0))
-
-
-def test_a_late_wake_up_is_a_stall_with_its_delay() -> None:
-    probe = _StallingProbe(period_s=0.002)
-    mark = probe.snapshot()
-    try:
-        deadline = time.monotonic() + 5.0
-        while _StallingProbe.slept < 6 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        r = probe.report(mark)
-    finally:
-        probe.close()
-    assert r["wake_delay_max_ms"] >= 50.0
-    assert r["wake_stalls_per_min"] > 0.0
-    assert r["wake_delay_max_ms"] / 1e3 >= STALL_S
+    # one line is about a second of wake-ups (at most 500 at 2 ms); a loaded host wakes it later
+    assert 10 <= r["wake_ups"] <= 1.2 * (time.monotonic() - mark) / 0.002
+    assert 0.0 <= r["wake_delay_p50_ms"] <= r["wake_delay_p99_ms"]
+    assert probe._proc.poll() is not None, "closed with its process"
 
 
 def test_period_out_of_range_is_refused() -> None:
