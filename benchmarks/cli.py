@@ -13,6 +13,8 @@ from pathlib import Path
 
 from edge_server.edge_cli import add_planner_nice_flag
 
+NET_PRIORITY = 10  # bench fleet's --net-priority: Zenoh network threads under SCHED_FIFO 10
+
 
 def _positive_int(text: str) -> int:
     value = int(text)
@@ -116,6 +118,17 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         "the cores with the router and the edge they load, and yield them to those first",
     )
     add_planner_nice_flag(p, help="the edge's planner process nice (default 10, the edge's own default)")
+    p.add_argument(
+        "--net-priority",
+        type=int,
+        default=NET_PRIORITY,
+        choices=range(0, 100),
+        metavar="0-99",
+        help=f"`--net-priority` of the router, the edge and the robot processes: their Zenoh network "
+        f"threads under SCHED_FIFO at this priority (default {NET_PRIORITY}; 0: normal priority; needs "
+        "CAP_SYS_NICE, else each process warns and keeps normal priority). This benchmark's own "
+        "subscriber keeps normal priority",
+    )
     p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -29,6 +29,7 @@ from typing import Any
 
 import msgpack
 
+from benchmarks.cli import NET_PRIORITY
 from benchmarks.hostprobe import WakeProbe
 from edge_server.metrics import Histogram, counts_between
 from edgefleet.demo import Children, free_port
@@ -192,7 +193,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
     row: dict[str, Any] = {"robots": n}
     try:
         ready = children.log_dir / "router.ready"
-        router = children.start("router", ["router", "--listen", endpoint, "--ready-file", str(ready)])
+        net = ["--net-priority", str(args.net_priority)] if args.net_priority else []
+        router = children.start("router", ["router", "--listen", endpoint, "--ready-file", str(ready), *net])
         _wait(ready.exists, STARTUP_S, "the router", children)
         edge = children.start(
             "edge",
@@ -206,6 +208,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 str(metrics_json),
                 "--planner-nice",
                 str(args.planner_nice),
+                *net,
             ],
         )
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
@@ -214,6 +217,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         common = ["--scenario", str(args.scenario), "--connect", endpoint]
         common += ["--pose-rate-hz", str(args.pose_rate_hz), "--rate-hz", str(rate_hz)]
         common += ["--others-from", args.others_from, "--sensor-beams", str(args.sensor_beams)]
+        common += net
         groups = robot_groups(scenario, n, args.processes or os.cpu_count() or 1)
         robots = [
             children.start(f"robots-{k + 1}", ["robot", *group, *common], nice=args.robot_nice)
@@ -228,6 +232,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         t0 = time.monotonic()
         load0 = os.getloadavg()[0]
         edge_cpu0, robot_cpu0 = tree_cpu_s(edge.pid), [cpu_s(p.pid) for p in robots]
+        own_cpu0 = time.process_time()  # this benchmark's own pose subscriber and polls
         router_cpu0 = cpu_s(router.pid)
         batches0 = first["plan_batch"]["count"]
         ages0, wake0 = watch.snapshot(), probe.snapshot()
@@ -250,6 +255,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         edge_cpu1 = tree_cpu_s(edge.pid)  # the edge with its planner worker
         edge_cpu = tree_cpu_delta_s(edge_cpu0, edge_cpu1) / window_s
         router_cpu = (cpu_s(router.pid) - router_cpu0) / window_s
+        own_cpu = (time.process_time() - own_cpu0) / window_s
         robot_cpus = [(cpu_s(p.pid) - c0) / window_s for p, c0 in zip(robots, robot_cpu0, strict=True)]
         load1 = os.getloadavg()[0]
         last = _metrics(transport, keys) or first
@@ -303,6 +309,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "plan_time_p99_ms": _ms(final["plan_time_s"]["p99"]),
                 "edge_cpu_cores": edge_cpu,
                 "router_cpu_cores": router_cpu,
+                "bench_cpu_cores": own_cpu,
                 "edge_rss_peak_mib": peak_rss / 2**20,
                 "robot_processes": len(robots),
                 "robot_cpu_cores": sum(robot_cpus),
@@ -378,6 +385,7 @@ COLUMNS = [
     ("plan_time_p99_ms", "plan ms p99", "{:.0f}"),
     ("edge_cpu_cores", "edge CPU (cores)", "{:.2f}"),
     ("router_cpu_cores", "router CPU (cores)", "{:.2f}"),
+    ("bench_cpu_cores", "bench CPU (cores)", "{:.2f}"),
     ("edge_rss_peak_mib", "edge RSS peak MiB", "{:.0f}"),
     ("robot_cpu_cores", "robots CPU (cores)", "{:.2f}"),
     ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
@@ -409,7 +417,13 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             f"at nice {config.get('robot_nice', 0)}, "
             f"control and pose rate {config['rate_hz']:g} / {config['pose_rate_hz']:g} Hz) on scenario "
             f"`{config['scenario']}`, {config['duration_s']:g} s measured per fleet size after every robot is "
-            "alive at the edge.",
+            "alive at the edge. "
+            + (
+                f"The router's, the edge's and the robots' Zenoh network threads run under SCHED_FIFO "
+                f"{config['net_priority']} (`--net-priority`)."
+                if config.get("net_priority")
+                else "Every thread at normal priority (`--net-priority 0`)."
+            ),
             "",
             head,
             rule,
@@ -423,7 +437,8 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- plan batches/s: planning ticks per second; plan time: per tick (the edge's metrics).",
             "- CPU: utime + stime from /proc/PID/stat over the measured window, in cores (1.0 = one core "
             "busy); RSS peak: VmHWM of the edge process and its planner worker, summed.",
-            "- CPU of the robots: all robot processes together.",
+            "- CPU of the robots: all robot processes together; bench CPU: this benchmark's own process "
+            "(its pose subscriber, the polls of the edge's metrics), which shares the host too.",
             "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); robot "
             "tick CPU: main-thread CPU of one robot's tick (the loops' closing summaries); loop overruns: "
             "rounds that took longer than one period, all processes together.",
@@ -511,7 +526,8 @@ def run(args: argparse.Namespace) -> int:
         + f" --others-from {args.others_from} --sensor-beams {args.sensor_beams}"
         + ("" if args.processes is None else f" --processes {args.processes}")
         + ("" if args.robot_nice == 5 else f" --robot-nice {args.robot_nice}")
-        + ("" if args.planner_nice == 10 else f" --planner-nice {args.planner_nice}"),
+        + ("" if args.planner_nice == 10 else f" --planner-nice {args.planner_nice}")
+        + ("" if args.net_priority == NET_PRIORITY else f" --net-priority {args.net_priority}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
         "processes": f"--processes {args.processes}"
         if args.processes is not None
@@ -521,6 +537,7 @@ def run(args: argparse.Namespace) -> int:
         "others_from": args.others_from,
         "sensor_beams": args.sensor_beams,
         "robot_nice": args.robot_nice,
+        "net_priority": args.net_priority,
         "duration_s": args.duration,
         "scenario": Path(args.scenario).name,
     }

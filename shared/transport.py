@@ -24,6 +24,8 @@ import collections
 import functools
 import json
 import logging
+import os
+import re
 import sys
 import threading
 import time
@@ -51,7 +53,9 @@ class ConnectionConfig:
 
     `config_file` is a Zenoh JSON5 config; the other fields override it when set. Multicast scouting is
     off unless asked for (docker networks do not carry it, and tests must not find strangers).
-    `lease_s` sets `transport.link.tx.lease`: how soon peers notice this process frozen.
+    `lease_s` sets `transport.link.tx.lease`: how soon peers notice this process frozen. `net_priority`
+    (1-99; 0 leaves them as they are) runs this process's Zenoh network threads under SCHED_FIFO at that
+    priority once the session is open (`prioritize_network_threads`).
     """
 
     mode: Mode = "client"
@@ -61,6 +65,7 @@ class ConnectionConfig:
     multicast_scouting: bool = False
     lease_s: float | None = None
     extra_json5: tuple[tuple[str, str], ...] = ()  # (key, json5 value) pairs inserted last
+    net_priority: int = 0
 
     def to_zenoh(self) -> zenoh.Config:
         """The Zenoh config this describes (raises ValueError naming the file or key that is wrong)."""
@@ -121,6 +126,15 @@ def add_connection_flags(parser: argparse.ArgumentParser, *, default_mode: Mode 
         metavar="FILE",
         help="user/password auth: this identity's password (router mode: the user:password dictionary)",
     )
+    g.add_argument(
+        "--net-priority",
+        type=int,
+        default=0,
+        choices=range(0, 100),
+        metavar="0-99",
+        help="run this process's Zenoh network threads under SCHED_FIFO at this priority, so a message "
+        "is sent or taken in at once on a busy host (needs CAP_SYS_NICE; default 0: normal priority)",
+    )
 
 
 def connection_from_args(args: argparse.Namespace, *, lease_s: float | None = None) -> ConnectionConfig:
@@ -140,6 +154,7 @@ def connection_from_args(args: argparse.Namespace, *, lease_s: float | None = No
             tls_dir=getattr(args, "tls_dir", None),
             password_file=getattr(args, "password_file", None),
         ),
+        net_priority=getattr(args, "net_priority", 0),
     )
 
 
@@ -474,9 +489,64 @@ class ZenohTransport:
         self.close()
 
 
+# The names Zenoh gives its runtime's threads: app(lication), acc(ept), tx, rx, net.
+_NETWORK_THREAD = re.compile(r"(?:app|acc|tx|rx|net)-\d+")
+_raised_threads: set[int] = set()
+
+
+def prioritize_network_threads(priority: int) -> int:
+    """Put this process's Zenoh network threads under SCHED_FIFO at `priority` (1-99); returns how many
+    it raised now (threads raised before are skipped; the threads a raised one starts inherit it).
+
+    On a host whose cores are busy (a robot's control loop, the edge's planner) a thread that wakes for a
+    message can wait tens of milliseconds for a core, and a message crosses several (the sender's tx,
+    the router's rx and tx, the receiver's rx); docs/reliability.md has the runs with and without. They
+    only move bytes and hand
+    samples to callbacks that queue them, so they need little CPU; the kernel's real-time throttling
+    (sched_rt_runtime_us) still keeps a share for everything else. Without the privilege
+    (CAP_SYS_NICE) it logs a warning and leaves them as they are."""
+    if not 1 <= priority <= 99:
+        raise ValueError(f"network thread priority must be in [1, 99], got {priority}")
+    raised = 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError as err:  # not Linux
+        log.warning("cannot list this process's threads (%s): network threads keep their priority", err)
+        return 0
+    for tid in tids:
+        if tid in _raised_threads:
+            continue
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+            if not _NETWORK_THREAD.fullmatch(name):
+                continue
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except FileNotFoundError:  # the thread ended
+            continue
+        except PermissionError as err:
+            log.warning(
+                "cannot raise the Zenoh network threads to SCHED_FIFO %d (%s; needs CAP_SYS_NICE): they "
+                "keep normal priority",
+                priority,
+                err,
+            )
+            return raised
+        _raised_threads.add(tid)
+        raised += 1
+    if raised:
+        log.info("%d Zenoh network threads at SCHED_FIFO priority %d", raised, priority)
+    elif not _raised_threads:
+        log.warning("found no Zenoh network threads to raise (named %s)", _NETWORK_THREAD.pattern)
+    return raised
+
+
 def open_transport(conn: ConnectionConfig) -> ZenohTransport:
     """Open a Zenoh session as `conn` says (a `router` mode session is a real Zenoh router)."""
-    return ZenohTransport(zenoh.open(conn.to_zenoh()))
+    transport = ZenohTransport(zenoh.open(conn.to_zenoh()))
+    if conn.net_priority:
+        prioritize_network_threads(conn.net_priority)
+    return transport
 
 
 GIL_SWITCH_INTERVAL_S = 0.001
