@@ -7,10 +7,11 @@ second and plan time (the edge's metrics), edge CPU and peak RSS (/proc), the ro
 whether their control loops kept their rate (their logs), and the machine's load average. Writes
 `fleet.json`, `fleet.md` and `fleet.png` to `--out`.
 
-Pose loss counts, per robot, the poses the edge received against the poses the robot published: the
-robot's pose seq counts from 1 with no gaps, so its last seq (seen by this benchmark's own subscriber,
-which is on the same router) is the number it published. The edge is running before the robots start
-and stops after them, so it had the chance to receive every one.
+Pose loss counts, per robot, the poses the edge received against the poses the robot published: each
+robot process logs, as it stops, how many poses each of its robots sent (their seqs count from 1 without
+gaps). The edge is running before the robots start and stops after them, so it had the chance to
+receive every one. The benchmark's own subscriber watches every tenth robot (`PoseWatch`): where a
+watched robot's poses went missing, and how a pose's age splits at the router.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from benchmarks.hostprobe import WakeProbe
 from edge_server.metrics import Histogram, counts_between
 from edgefleet.demo import Children, free_port
 from shared.codec import DecodeError, decode
-from shared.keys import Keys, RobotTopic
+from shared.keys import Keys
 from shared.messages import Pose
 from shared.procstat import cpu_s, loop_overruns, loop_summary, tree_cpu_delta_s, tree_cpu_s, tree_rss_bytes
 from shared.transport import (
@@ -53,27 +54,34 @@ DEFAULT_SCENARIO = ROOT / "scenarios" / "warehouse-large.toml"
 FLEET = "demo"
 STARTUP_S = 120.0
 _TICKS_RE = re.compile(r"stopping (\d+) robot\(s\) after (\d+) ticks")
+_PUBLISHED_RE = re.compile(r" ([A-Za-z0-9_-]+): published (\d+) poses$", re.M)
+WATCH_EVERY = 10  # the benchmark's own subscriber watches r1, r11, r21, ...
 
 
 # ---- one fleet size -------------------------------------------------------------------------------------
 class PoseWatch:
-    """The newest pose seq of every robot, and how many of its poses arrived, from this benchmark's own
-    subscriber (drained by a thread): a pose this subscriber got and the edge did not was lost between
-    the router and the edge; one neither got, before the router.
+    """This benchmark's own subscriber to the poses of a sample of the robots (`robot_ids`; every tenth:
+    decoding every pose here would take CPU from the processes it measures), drained by a thread: how
+    many poses of each arrived here, and their newest seq. A lost pose of a watched robot that arrived
+    here and not at the edge was lost between the router and the edge; one that arrived at neither,
+    before the router.
 
     It also times the poses, one host clock for all: their age here (receipt − stamp), and that age
     split at the router by the timestamp the router gives each sample (robot → router, router → here).
-    This process does little else, so a tail the edge shows and this subscriber does not is the edge's
-    own; one both show, and on which side of the router.
+    This process runs at normal priority with little else to do, so its receipts show what any
+    ordinary subscriber would see; a tail the edge shows and this subscriber does not is the edge's own.
     """
 
-    def __init__(self, transport: ZenohTransport, keys: Keys) -> None:
+    def __init__(self, transport: ZenohTransport, keys: Keys, robot_ids: list[str]) -> None:
         self.inbox: Inbox[Received] = Inbox(maxlen=500_000)
+        self.robot_ids = list(robot_ids)
         self.last_seq: dict[str, int] = {}
         self.seen: dict[str, int] = {}
         self.ages = {part: Histogram() for part in _AGE_PARTS}
         self._lock = threading.Lock()  # drain() runs on the thread and on the caller's
-        self.handle = transport.subscribe(keys.all_robots(RobotTopic.POSE), self.inbox, router_stamps=True)
+        self.handles = [
+            transport.subscribe(keys.pose(rid), self.inbox, router_stamps=True) for rid in self.robot_ids
+        ]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pose-watch", daemon=True)
         self._thread.start()
@@ -121,7 +129,8 @@ class PoseWatch:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
-        self.handle.close()
+        for handle in self.handles:
+            handle.close()
         self.drain()
 
 
@@ -159,6 +168,13 @@ def _progress(n: int, elapsed_s: float, total_s: float, quiet: bool) -> None:
     bar = "#" * int(done * width)
     sys.stderr.write(f"\r  N={n:<4d} [{bar:<{width}}] {elapsed_s:5.0f}/{total_s:.0f} s")
     sys.stderr.flush()
+
+
+def watched_robots(scenario: Any, n: int) -> list[str]:
+    """The robots PoseWatch subscribes to: every WATCH_EVERY-th of the N, from the first."""
+    from robot_agent.agent_cli import robot_ids
+
+    return robot_ids(scenario, ids=None, count=n)[::WATCH_EVERY]
 
 
 def robot_groups(scenario: Any, n: int, processes: int) -> list[list[str]]:
@@ -213,7 +229,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         )
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
         _wait(lambda: _metrics(transport, keys), STARTUP_S, "the edge's metrics", children)
-        watch = PoseWatch(transport, keys)
+        watch = PoseWatch(transport, keys, watched_robots(scenario, n))
         common = ["--scenario", str(args.scenario), "--connect", endpoint]
         common += ["--pose-rate-hz", str(args.pose_rate_hz), "--rate-hz", str(rate_hz)]
         common += ["--others-from", args.others_from, "--sensor-beams", str(args.sensor_beams)]
@@ -275,11 +291,14 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         received = {
             rid: entry["traffic"].get("pose", {}).get("messages", 0) for rid, entry in final["robots"].items()
         }
-        published = dict(watch.last_seq)
-        lost = {rid: max(0, seq - received.get(rid, 0)) for rid, seq in published.items()}
         robot_logs = [
             (children.log_dir / f"robots-{k + 1}.log").read_text(errors="replace") for k in range(len(robots))
         ]
+        # each robot's own count, from its closing log line; a watched one's newest seq seen here if not
+        published = {rid: int(count) for t in robot_logs for rid, count in _PUBLISHED_RE.findall(t)}
+        for rid, seq in watch.last_seq.items():
+            published[rid] = max(published.get(rid, 0), seq)
+        lost = {rid: max(0, seq - received.get(rid, 0)) for rid, seq in published.items()}
         overruns = [loop_overruns(t) for t in robot_logs]
         rates = [_tick_rate_hz(t) for t in robot_logs]
         summaries = [s for s in (loop_summary(t) for t in robot_logs) if s is not None]
@@ -290,9 +309,14 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "poses_received": sum(min(received.get(r, 0), s) for r, s in published.items()),
                 "pose_loss": sum(lost.values()) / max(1, sum(published.values())),
                 "robots_with_loss": sum(1 for v in lost.values() if v),
-                # where the lost ones went missing: robot -> [published, seen by this benchmark, at the edge]
+                # where the lost ones went missing: robot -> [published, seen by this benchmark (None:
+                # not one it watched), at the edge]
                 "pose_loss_by_robot": {
-                    rid: [seq, watch.seen.get(rid, 0), received.get(rid, 0)]
+                    rid: [
+                        seq,
+                        watch.seen.get(rid, 0) if rid in watch.robot_ids else None,
+                        received.get(rid, 0),
+                    ]
                     for rid, seq in sorted(published.items())
                     if lost[rid]
                 },
@@ -331,7 +355,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
     finally:
         probe.close()
         if watch is not None:
-            watch.handle.close()
+            for handle in watch.handles:
+                handle.close()
         if transport is not None:
             transport.close()
         children.stop()
@@ -429,8 +454,9 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             rule,
             *body,
             "",
-            "- pose loss: 1 − received / published over all robots; published = each robot's last pose seq "
-            "(seqs count from 1 without gaps), received = the edge's pose count per robot.",
+            "- pose loss: 1 − received / published over all robots; published = each robot's own count, "
+            "logged as its process stops (seqs count from 1 without gaps), received = the edge's pose "
+            "count per robot.",
             "- pose age: receipt − stamp at the edge (clock-offset corrected), of every pose it took in the "
             "window (its pose-age histogram, 0.5 ms bins, upper edges); 'p99 worst 2 s': the largest p99 "
             "of its newest 2048 poses (about 2 s at 100 robots) over polls every 2 s.",
@@ -442,8 +468,8 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); robot "
             "tick CPU: main-thread CPU of one robot's tick (the loops' closing summaries); loop overruns: "
             "rounds that took longer than one period, all processes together.",
-            "- age at own sub: the same window's poses at the benchmark's own pose subscriber (an otherwise "
-            "idle process), split at the router by the timestamp the router gives each sample: "
+            "- age at own sub: the same window's poses of every tenth robot at the benchmark's own pose "
+            "subscriber (normal priority, otherwise idle), split at the router by the timestamp the router gives each sample: "
             "robot→router (stamp to router) and router→sub (router to receipt); one host clock.",
             "- wake-up delay: how much later than asked a probe process (one thread, nothing else to do) "
             "that sleeps 5 ms over and over wakes up (a pose's age is a chain of such wake-ups: robot's network thread, "

@@ -540,6 +540,11 @@ class RobotAgent:
     def goals_reached(self) -> int:
         return self.routes.goals_reached
 
+    @property
+    def poses_published(self) -> int:
+        """Poses sent so far (their seqs count from 1 without gaps, so also the last one's seq)."""
+        return self._pose_seq
+
     def close(self) -> None:
         """Undeclare the token, the subscribers and the publishers (the transport stays open)."""
         self._declared.close()

@@ -224,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
         log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
         ticks = run_loop(agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s)
         log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
+        for agent in agents:
+            log.info("%s: published %d poses", agent.robot_id, agent.poses_published)
         return 0
     finally:
         if pinger is not None:

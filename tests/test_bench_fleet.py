@@ -1,0 +1,47 @@
+"""`edgefleet bench fleet`'s pieces that need no fleet: the robots' own pose counts read from their
+logs, the robots its own subscriber watches, and the report with figures missing."""
+
+from __future__ import annotations
+
+from benchmarks.fleet import _PUBLISHED_RE, COLUMNS, WATCH_EVERY, markdown, watched_robots
+from benchmarks.fleet import DEFAULT_SCENARIO as SCENARIO
+from shared.maps.scenario import load_scenario
+
+LOG = """2026-12-21 00:34:15,417 INFO robot_agent.agent_cli: stopping 3 robot(s) after 127 ticks
+2026-12-21 00:34:15,418 INFO robot_agent.agent_cli: r1: published 127 poses
+2026-12-21 00:34:15,418 INFO robot_agent.agent_cli: r_2-b: published 126 poses
+2026-12-21 00:34:15,418 INFO robot_agent.agent_cli: r3: published 0 poses
+2026-12-21 00:34:15,419 INFO robot_agent.agent_cli: r4: published 12 poses and more
+"""
+
+
+def test_published_counts_come_from_each_robot_s_closing_line() -> None:
+    got = {rid: int(n) for rid, n in _PUBLISHED_RE.findall(LOG)}
+    assert got == {"r1": 127, "r_2-b": 126, "r3": 0}
+
+
+def test_the_benchmark_watches_every_tenth_robot_from_the_first() -> None:
+    scenario = load_scenario(SCENARIO)
+    ids = watched_robots(scenario, 100)
+    assert len(ids) == 100 // WATCH_EVERY
+    assert ids[0] == scenario.robots[0].robot_id
+    assert watched_robots(scenario, 5) == [scenario.robots[0].robot_id]
+
+
+def test_report_shows_a_dash_for_a_figure_a_run_lacks() -> None:
+    config = {
+        "command": "edgefleet bench fleet --robots 10",
+        "host": "h (2 CPUs)",
+        "processes": "min(N, 2 CPUs)",
+        "robot_nice": 5,
+        "net_priority": 10,
+        "rate_hz": 10.0,
+        "pose_rate_hz": 10.0,
+        "scenario": "s.toml",
+        "duration_s": 60,
+    }
+    text = markdown([{"robots": 10, "pose_loss": 0.0}], config)
+    row = next(line for line in text.splitlines() if line.startswith("| 10 |"))
+    assert row.count("|") == len(COLUMNS) + 1
+    assert " - |" in row
+    assert "SCHED_FIFO 10" in text
