@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from edge_server.edge_cli import add_planner_nice_flag
+from edgefleet.demo import add_robot_nice_flag
 
 NET_PRIORITY = 10  # bench fleet's --net-priority: Zenoh network threads under SCHED_FIFO 10
 
@@ -110,13 +111,7 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         default=180,
         help="each robot's range-sensor beams (default 180)",
     )
-    p.add_argument(
-        "--robot-nice",
-        type=int,
-        default=5,
-        help="the robot processes' nice (default 5, as `edgefleet measure`): the simulated robots share "
-        "the cores with the router and the edge they load, and yield them to those first",
-    )
+    add_robot_nice_flag(p)
     add_planner_nice_flag(p, help="the edge's planner process nice (default 10, the edge's own default)")
     p.add_argument(
         "--net-priority",

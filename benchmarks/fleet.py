@@ -33,7 +33,7 @@ import msgpack
 from benchmarks.cli import NET_PRIORITY
 from benchmarks.hostprobe import WakeProbe
 from edge_server.metrics import Histogram, counts_between
-from edgefleet.demo import Children, free_port
+from edgefleet.demo import ROBOT_NICE, Children, free_port
 from shared.codec import DecodeError, decode
 from shared.keys import Keys
 from shared.messages import Pose
@@ -551,7 +551,7 @@ def run(args: argparse.Namespace) -> int:
         + f" --duration {args.duration:g} --pose-rate-hz {args.pose_rate_hz:g}"
         + f" --others-from {args.others_from} --sensor-beams {args.sensor_beams}"
         + ("" if args.processes is None else f" --processes {args.processes}")
-        + ("" if args.robot_nice == 5 else f" --robot-nice {args.robot_nice}")
+        + ("" if args.robot_nice == ROBOT_NICE else f" --robot-nice {args.robot_nice}")
         + ("" if args.planner_nice == 10 else f" --planner-nice {args.planner_nice}")
         + ("" if args.net_priority == NET_PRIORITY else f" --net-priority {args.net_priority}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",

@@ -35,6 +35,7 @@ from edgefleet.certs import CLIENT_CN, EDGE_CN, ROUTER_CN, create_pki, identitie
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
+ROBOT_NICE = 5  # the simulated robots' processes yield the shared cores to the router, edge and links
 ZENOH_CONFIGS = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 CLIENT_MTLS_CONFIG = ZENOH_CONFIGS / "client-mtls.json5"
 
@@ -112,6 +113,20 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def add_robot_nice_flag(p: argparse.ArgumentParser) -> None:
+    """`--robot-nice 0-19` (default ROBOT_NICE): the tools that run simulated robots beside the edge."""
+    p.add_argument(
+        "--robot-nice",
+        type=int,
+        default=ROBOT_NICE,
+        choices=range(0, 20),
+        metavar="0-19",
+        help=f"how much the simulated robots' processes lower their CPU priority (default {ROBOT_NICE}): "
+        "on a floor each robot has its own computer, here they share the cores with the router and the "
+        "edge they load, and yield them to those first",
+    )
 
 
 @dataclass

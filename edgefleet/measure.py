@@ -22,11 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from edgefleet.demo import ROBOT_NICE, add_robot_nice_flag
+
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
 MODES = ("edge", "central")
-ROBOT_NICE = 5  # the simulated robots' processes yield the shared cores to the router, edge and links
 STARTUP_TIMEOUT_S = 120.0  # cold processes import torch and zenoh: slow on a loaded 2-core machine
 POLL_S = 0.05
 
@@ -75,15 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="where the robots learn the other robots' positions: the edge's fleet view (default, as in "
         "the demo), or every robot's pose key (each robot then receives all N - 1 pose streams)",
     )
-    p.add_argument(
-        "--robot-nice",
-        type=int,
-        default=ROBOT_NICE,
-        choices=range(0, 20),
-        metavar="0-19",
-        help=f"how much the simulated robots' processes lower their CPU priority (default {ROBOT_NICE}): "
-        "on a floor each robot has its own computer, here they share the edge's cores",
-    )
+    add_robot_nice_flag(p)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fleet", default="measure")
