@@ -13,6 +13,7 @@ from pathlib import Path
 
 from edge_server.edge_cli import add_planner_nice_flag
 from edgefleet.demo import add_robot_nice_flag
+from shared.transport import add_net_priority_flag
 
 NET_PRIORITY = 10  # bench fleet's --net-priority: Zenoh network threads under SCHED_FIFO 10
 
@@ -113,12 +114,9 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_robot_nice_flag(p)
     add_planner_nice_flag(p, help="the edge's planner process nice (default 10, the edge's own default)")
-    p.add_argument(
-        "--net-priority",
-        type=int,
+    add_net_priority_flag(
+        p,
         default=NET_PRIORITY,
-        choices=range(0, 100),
-        metavar="0-99",
         help=f"`--net-priority` of the router, the edge and the robot processes: their Zenoh network "
         f"threads under SCHED_FIFO at this priority (default {NET_PRIORITY}; 0: normal priority; needs "
         "CAP_SYS_NICE, else each process warns and keeps normal priority). This benchmark's own "

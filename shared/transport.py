@@ -126,14 +126,18 @@ def add_connection_flags(parser: argparse.ArgumentParser, *, default_mode: Mode 
         metavar="FILE",
         help="user/password auth: this identity's password (router mode: the user:password dictionary)",
     )
-    g.add_argument(
-        "--net-priority",
-        type=int,
+    add_net_priority_flag(
+        g,
         default=0,
-        choices=range(0, 100),
-        metavar="0-99",
         help="run this process's Zenoh network threads under SCHED_FIFO at this priority, so a message "
         "is sent or taken in at once on a busy host (needs CAP_SYS_NICE; default 0: normal priority)",
+    )
+
+
+def add_net_priority_flag(g: argparse._ActionsContainer, *, default: int, help: str) -> None:
+    """`--net-priority 0-99`: every program's (`add_connection_flags`) and the benchmarks' that pass it on."""
+    g.add_argument(
+        "--net-priority", type=int, default=default, choices=range(0, 100), metavar="0-99", help=help
     )
 
 
