@@ -495,12 +495,12 @@ class ZenohTransport:
 
 # The names Zenoh gives its runtime's threads: app(lication), acc(ept), tx, rx, net.
 _NETWORK_THREAD = re.compile(r"(?:app|acc|tx|rx|net)-\d+")
-_raised_threads: set[int] = set()
 
 
 def prioritize_network_threads(priority: int) -> int:
     """Put this process's Zenoh network threads under SCHED_FIFO at `priority` (1-99); returns how many
-    it raised now (threads raised before are skipped; the threads a raised one starts inherit it).
+    it raised now (threads already at that priority are skipped; the threads a raised one starts
+    inherit it).
 
     On a host whose cores are busy (a robot's control loop, the edge's planner) a thread that wakes for a
     message can wait tens of milliseconds for a core, and a message crosses several (the sender's tx,
@@ -511,22 +511,26 @@ def prioritize_network_threads(priority: int) -> int:
     (CAP_SYS_NICE) it logs a warning and leaves them as they are."""
     if not 1 <= priority <= 99:
         raise ValueError(f"network thread priority must be in [1, 99], got {priority}")
-    raised = 0
+    raised = found = 0
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError as err:  # not Linux
         log.warning("cannot list this process's threads (%s): network threads keep their priority", err)
         return 0
     for tid in tids:
-        if tid in _raised_threads:
-            continue
         try:
             with open(f"/proc/self/task/{tid}/comm") as f:
                 name = f.read().strip()
             if not _NETWORK_THREAD.fullmatch(name):
                 continue
+            found += 1
+            if (
+                os.sched_getscheduler(tid) == os.SCHED_FIFO
+                and os.sched_getparam(tid).sched_priority == priority
+            ):
+                continue  # raised by an earlier session of this process
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-        except FileNotFoundError:  # the thread ended
+        except (FileNotFoundError, ProcessLookupError):  # the thread ended
             continue
         except PermissionError as err:
             log.warning(
@@ -536,11 +540,10 @@ def prioritize_network_threads(priority: int) -> int:
                 err,
             )
             return raised
-        _raised_threads.add(tid)
         raised += 1
     if raised:
         log.info("%d Zenoh network threads at SCHED_FIFO priority %d", raised, priority)
-    elif not _raised_threads:
+    elif not found:
         log.warning("found no Zenoh network threads to raise (named %s)", _NETWORK_THREAD.pattern)
     return raised
 
