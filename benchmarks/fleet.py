@@ -62,7 +62,7 @@ WATCH_EVERY = 10  # the benchmark's own subscriber watches r1, r11, r21, ...
 class PoseWatch:
     """This benchmark's own subscriber to the poses of a sample of the robots (`robot_ids`; every tenth:
     decoding every pose here would take CPU from the processes it measures), drained by a thread: how
-    many poses of each arrived here, and their newest seq. A lost pose of a watched robot that arrived
+    many poses of each arrived here. A lost pose of a watched robot that arrived
     here and not at the edge was lost between the router and the edge; one that arrived at neither,
     before the router.
 
@@ -75,7 +75,6 @@ class PoseWatch:
     def __init__(self, transport: ZenohTransport, keys: Keys, robot_ids: list[str]) -> None:
         self.inbox: Inbox[Received] = Inbox(maxlen=500_000)
         self.robot_ids = list(robot_ids)
-        self.last_seq: dict[str, int] = {}
         self.seen: dict[str, int] = {}
         self.ages = {part: Histogram() for part in _AGE_PARTS}
         self._lock = threading.Lock()  # drain() runs on the thread and on the caller's
@@ -105,8 +104,6 @@ class PoseWatch:
             if sample.routed_ns is not None:
                 self.ages["to_router"].add((sample.routed_ns - pose.stamp_ns) / 1e9)
                 self.ages["from_router"].add((sample.received_ns - sample.routed_ns) / 1e9)
-            if pose.seq > self.last_seq.get(pose.robot_id, 0):
-                self.last_seq[pose.robot_id] = pose.seq
 
     def snapshot(self) -> dict[str, list[list[int]]]:
         """The age histograms' counts now: a mark to measure a window from (`age_report`)."""
@@ -170,11 +167,28 @@ def _progress(n: int, elapsed_s: float, total_s: float, quiet: bool) -> None:
     sys.stderr.flush()
 
 
-def watched_robots(scenario: Any, n: int) -> list[str]:
-    """The robots PoseWatch subscribes to: every WATCH_EVERY-th of the N, from the first."""
+def fleet_ids(scenario: Any, n: int) -> list[str]:
+    """r1..rN as `edgefleet robot --count N` names them."""
     from robot_agent.agent_cli import robot_ids
 
-    return robot_ids(scenario, ids=None, count=n)[::WATCH_EVERY]
+    return robot_ids(scenario, ids=None, count=n)
+
+
+def published_counts(robot_logs: list[str], ids: list[str]) -> dict[str, int]:
+    """Each robot's count of the poses it published, from its process's closing log lines; ValueError
+    naming the robots of `ids` that logged none (a process that did not stop cleanly): without it their
+    loss cannot be counted."""
+    counts = {rid: int(n) for text in robot_logs for rid, n in _PUBLISHED_RE.findall(text)}
+    missing = [rid for rid in ids if rid not in counts]
+    if missing:
+        shown = ", ".join(missing[:5]) + (", ..." if len(missing) > 5 else "")
+        raise ValueError(f"{len(missing)} robot(s) logged no pose count as they stopped ({shown})")
+    return {rid: counts[rid] for rid in ids}
+
+
+def watched_robots(scenario: Any, n: int) -> list[str]:
+    """The robots PoseWatch subscribes to: every WATCH_EVERY-th of the N, from the first."""
+    return fleet_ids(scenario, n)[::WATCH_EVERY]
 
 
 def robot_groups(scenario: Any, n: int, processes: int) -> list[list[str]]:
@@ -182,9 +196,7 @@ def robot_groups(scenario: Any, n: int, processes: int) -> list[list[str]]:
     `--count N` names them, split into contiguous near-equal shares, each with the seed and start cells
     its robots would have in one `--count N` process (`--seed`: its first robot's index; `--spawn-offset`:
     the robots the scenario does not list in the earlier shares)."""
-    from robot_agent.agent_cli import robot_ids
-
-    ids = robot_ids(scenario, ids=None, count=n)
+    ids = fleet_ids(scenario, n)
     listed = {r.robot_id for r in scenario.robots}
     k = max(1, min(processes, n))
     bounds = [round(i * n / k) for i in range(k + 1)]
@@ -294,10 +306,10 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         robot_logs = [
             (children.log_dir / f"robots-{k + 1}.log").read_text(errors="replace") for k in range(len(robots))
         ]
-        # each robot's own count, from its closing log line; a watched one's newest seq seen here if not
-        published = {rid: int(count) for t in robot_logs for rid, count in _PUBLISHED_RE.findall(t)}
-        for rid, seq in watch.last_seq.items():
-            published[rid] = max(published.get(rid, 0), seq)
+        try:
+            published = published_counts(robot_logs, fleet_ids(scenario, n))
+        except ValueError as err:
+            raise RuntimeError(f"{err} (logs: {children.log_dir})") from err
         lost = {rid: max(0, seq - received.get(rid, 0)) for rid, seq in published.items()}
         overruns = [loop_overruns(t) for t in robot_logs]
         rates = [_tick_rate_hz(t) for t in robot_logs]

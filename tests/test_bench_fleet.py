@@ -3,7 +3,9 @@ logs, the robots its own subscriber watches, and the report with figures missing
 
 from __future__ import annotations
 
-from benchmarks.fleet import _PUBLISHED_RE, COLUMNS, WATCH_EVERY, markdown, watched_robots
+import pytest
+
+from benchmarks.fleet import _PUBLISHED_RE, COLUMNS, WATCH_EVERY, markdown, published_counts, watched_robots
 from benchmarks.fleet import DEFAULT_SCENARIO as SCENARIO
 from shared.maps.scenario import load_scenario
 
@@ -18,6 +20,12 @@ LOG = """2026-12-21 00:34:15,417 INFO robot_agent.agent_cli: stopping 3 robot(s)
 def test_published_counts_come_from_each_robot_s_closing_line() -> None:
     got = {rid: int(n) for rid, n in _PUBLISHED_RE.findall(LOG)}
     assert got == {"r1": 127, "r_2-b": 126, "r3": 0}
+
+
+def test_a_robot_without_its_count_is_an_error_naming_it() -> None:
+    assert published_counts([LOG], ["r1", "r3"]) == {"r1": 127, "r3": 0}
+    with pytest.raises(ValueError, match=r"1 robot\(s\) logged no pose count as they stopped \(r4\)"):
+        published_counts([LOG], ["r1", "r4"])
 
 
 def test_the_benchmark_watches_every_tenth_robot_from_the_first() -> None:
