@@ -21,6 +21,7 @@ import concurrent.futures
 import logging
 import multiprocessing
 import os
+import signal
 from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING, Any
@@ -41,6 +42,9 @@ _state: dict[str, Any] = {}
 
 
 def _init(planner: str, grid: OccupancyGrid, clear: Event, nice: int, threads: int) -> None:
+    # Ctrl-C reaches the terminal's whole process group: the edge stops its worker itself (`shutdown`),
+    # and a worker interrupted mid-read would only print a KeyboardInterrupt traceback into the edge's log.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if nice:
         os.nice(nice)
     if threads > 0:

@@ -79,6 +79,7 @@ class Proc:
     argv: list[str]
     popen: subprocess.Popen[bytes]
     log_path: Path
+    ready_path: Path | None = None  # a held process (`Fleet.start_robots(held=True)`): its preload is done
 
     def alive(self) -> bool:
         return self.popen.poll() is None
@@ -88,6 +89,29 @@ class Proc:
             return self.log_path.read_text(errors="replace")[-n_chars:]
         except OSError:
             return ""
+
+    def release(self, timeout_s: float = STARTUP_S) -> None:
+        """Let a held process start: wait until its imports are done, then send it the go line."""
+        assert self.ready_path is not None and self.popen.stdin is not None, f"{self.name} is not held"
+        ready = self.ready_path
+        wait_for(lambda: ready.exists() or not self.alive(), timeout_s, f"{self.name}'s imports")
+        assert self.alive(), f"{self.name} exited while held:\n{self.log_tail()}"
+        self.popen.stdin.write(b"go\n")
+        self.popen.stdin.close()
+
+
+# What a held robot process imports before it waits (see tests/held_start.py).
+ROBOT_PRELOAD = ",".join(
+    (
+        "zenoh",
+        "numpy",
+        "skfuzzy",
+        "robot_agent.agent",
+        "robot_agent.fleet",
+        "shared.transport",
+        "shared.maps.scenario",
+    )
+)
 
 
 def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
@@ -122,20 +146,33 @@ class Fleet:
         return f"tcp/127.0.0.1:{self.port}"
 
     # ---- processes --------------------------------------------------------------------------------
-    def spawn(self, name: str, *args: str) -> Proc:
-        """Start `python -m edgefleet ARGS` in its own process group, output to `<log_dir>/<name>.log`."""
+    def spawn(self, name: str, *args: str, preload: str | None = None) -> Proc:
+        """Start `python -m edgefleet ARGS` in its own process group, output to `<log_dir>/<name>.log`.
+        With `preload` (comma-separated modules) the process is held: it imports them and waits for
+        `Proc.release()` before it runs (tests/held_start.py)."""
         log_path = self.log_dir / f"{name}.log"
         k = 1
         while log_path.exists():  # a restarted process keeps the earlier log
             k += 1
             log_path = self.log_dir / f"{name}-{k}.log"
-        argv = [sys.executable, "-m", "edgefleet", *args]
+        ready_path = None
+        if preload is None:
+            argv = [sys.executable, "-m", "edgefleet", *args]
+        else:
+            ready_path = log_path.with_suffix(".ready")
+            argv = [sys.executable, "-m", "tests.held_start", str(ready_path), preload, "--", *args]
         env = {**os.environ, "RERUN_ANALYTICS": "0", "PYTHONUNBUFFERED": "1"}
         with open(log_path, "wb") as out:
             popen = subprocess.Popen(
-                argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, env=env
+                argv,
+                cwd=ROOT,
+                stdin=None if preload is None else subprocess.PIPE,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env=env,
             )
-        proc = Proc(name, argv, popen, log_path)
+        proc = Proc(name, argv, popen, log_path, ready_path)
         self.procs.append(proc)
         return proc
 
@@ -151,8 +188,11 @@ class Fleet:
         """An edge server (not waited for: see `wait_edge`)."""
         return self.spawn(name, "edge", "--scenario", str(scenario), "--connect", self.endpoint, *args)
 
-    def start_robots(self, *ids: str, scenario: Path = CROSSING, args: tuple[str, ...] = ()) -> Proc:
-        """One robot process running the agents `ids` (not waited for: see `wait_poses`)."""
+    def start_robots(
+        self, *ids: str, scenario: Path = CROSSING, args: tuple[str, ...] = (), held: bool = False
+    ) -> Proc:
+        """One robot process running the agents `ids` (not waited for: see `wait_poses`). `held`: it only
+        imports, and starts at `Proc.release()`."""
         id_args = [a for rid in ids for a in ("--id", rid)]
         return self.spawn(
             "robot-" + "-".join(ids),
@@ -163,6 +203,7 @@ class Fleet:
             self.endpoint,
             *id_args,
             *args,
+            preload=ROBOT_PRELOAD if held else None,
         )
 
     def kill(self, proc: Proc, sig: int = signal.SIGKILL) -> None:
@@ -214,6 +255,9 @@ class Fleet:
         self.sessions.clear()
         for proc in reversed(self.procs):
             stop_process(proc.popen)
+            if proc.popen.stdin is not None:
+                with contextlib.suppress(OSError):
+                    proc.popen.stdin.close()
 
     def logs(self) -> str:
         """The tail of every process's log, for failure messages."""

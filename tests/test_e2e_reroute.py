@@ -47,6 +47,10 @@ def test_hidden_obstacle_seen_by_a_reroutes_b_before_b_reaches_it(fleet: Fleet) 
     seen_zone = crate.inflated(SEEN_MARGIN_M)
 
     fleet.start_router()
+    # a's process starts now but is held after its imports: a joins only once b has its first route, and
+    # then within a fraction of a second. A cold start at that moment took tens of seconds on a loaded
+    # 2-core CI machine, long enough for b to drive up to the crate and see it first.
+    robot_a = fleet.start_robots("a", args=SENSOR, held=True)
     watch = fleet.session()
     routes: Inbox[Received] = Inbox()
     poses: Inbox[Received] = Inbox()
@@ -69,7 +73,8 @@ def test_hidden_obstacle_seen_by_a_reroutes_b_before_b_reaches_it(fleet: Fleet) 
     assert np.allclose(first.waypoints[-1], b.goal, atol=0.05), first.waypoints[-1]
     assert _crosses(blocked_for_b, first.waypoints), f"b's first route does not cross the crate: {first}"
 
-    fleet.start_robots("a", args=SENSOR)  # only now: b's first route was planned without a's evidence
+    robot_a.release()  # only now: b's first route was planned without a's evidence
+    released = time.monotonic()
     b_pose: Pose | None = None
     deadline = time.monotonic() + STARTUP_S + REROUTE_S
     avoiding: Route | None = None
@@ -81,7 +86,10 @@ def test_hidden_obstacle_seen_by_a_reroutes_b_before_b_reaches_it(fleet: Fleet) 
             assert isinstance(sight, Sightings)
             hits = np.asarray(sight.hits, dtype=float).reshape(-1, 2)
             seen = hits[seen_zone.contains(hits, tol_m=0.0)] if len(hits) else hits
-            assert not len(seen), f"b itself saw the crate at {seen.tolist()} before it was rerouted"
+            assert not len(seen), (
+                f"b itself saw the crate at {seen.tolist()} before it was rerouted, "
+                f"{time.monotonic() - released:.1f} s after a was released\n{fleet.logs()}"
+            )
         for sample in poses.drain():
             pose = decode_for_key(sample.key, sample.payload)
             assert isinstance(pose, Pose)

@@ -64,6 +64,16 @@ def test_the_worker_runs_below_the_loops_priority(worker: PlannerWorker) -> None
     assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0) + 5
 
 
+def test_the_worker_ignores_sigint_which_ctrl_c_sends_the_whole_group(
+    worker: PlannerWorker, crossing: Scenario
+) -> None:
+    os.kill(worker.pid.result(timeout=TIMEOUT_S), signal.SIGINT)
+    problem = [PlanProblem((4.0, 6.0), (36.0, 6.0))]
+    fut = worker.submit(_world(crossing), 8, problem, max_iterations=None, time_budget_s=None, seed=0)
+    [res] = fut.result(timeout=TIMEOUT_S)
+    assert res.ok  # the same worker, still planning: the edge stops it with shutdown(), not the signal
+
+
 def test_a_held_worker_waits_between_its_iterations_until_released(crossing: Scenario) -> None:
     w = PlannerWorker("sa", crossing.grid, nice=0, threads=1)
     try:
