@@ -35,6 +35,7 @@ bench: $(VENV)/.dev
 	$(VENV)/bin/edgefleet bench plan --limit 100 --slow-sample 30 --table1-problems 4 --out docs/benchmarks
 	$(VENV)/bin/edgefleet bench batching --repeats 3 --out docs/benchmarks
 	$(VENV)/bin/edgefleet bench control --json docs/benchmarks/control.json
+	$(VENV)/bin/edgefleet bench tick --json docs/benchmarks/tick.json
 	$(VENV)/bin/edgefleet bench fleet --robots 10,25,50,100 --duration 60 --pose-rate-hz 10 --out docs/benchmarks
 	$(VENV)/bin/edgefleet bench callbacks --json docs/benchmarks/callbacks.json
 	$(VENV)/bin/edgefleet sim --path straight --seeds 10 --json docs/benchmarks/tracking-straight.json --plot docs/benchmarks/tracking-straight.png

@@ -155,6 +155,16 @@ def _callback_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the results to FILE as JSON")
 
 
+def _tick_arguments(p: argparse.ArgumentParser) -> None:
+    default = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-large.toml"
+    p.add_argument("--scenario", type=Path, default=default, help="scenario TOML (warehouse-large)")
+    p.add_argument("--robots", type=_positive_int, default=100, help="robots per fleet (default 100)")
+    p.add_argument("--warmup", type=_positive_int, default=100, help="rounds with the edges planning (100)")
+    p.add_argument("--rounds", type=_positive_int, default=150, help="timed rounds per fleet (default 150)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the results to FILE as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
     "batching": (
@@ -176,6 +186,11 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]
         "benchmarks.callbacks",
         "Zenoh put to Python callback latency while the receiver's main thread computes",
         _callback_arguments,
+    ),
+    "tick": (
+        "benchmarks.tick",
+        "a robot's control tick: the compiled kernels against their numpy twins, fleets compared tick by tick",
+        _tick_arguments,
     ),
     "fleet": (
         "benchmarks.fleet",

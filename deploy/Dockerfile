@@ -24,7 +24,8 @@ COPY edgefleet ./edgefleet
 COPY benchmarks ./benchmarks
 COPY scenarios ./scenarios
 COPY deploy ./deploy
-RUN pip install . && python -c "import edgefleet.cli, zenoh, cryptography"
+# the robot's compiled kernels are built into numba's cache here, so a container's robots start warm
+RUN pip install . && python -c "import edgefleet.cli, zenoh, cryptography; from robot_agent import kernels; kernels.warm_up()"
 
 # An unprivileged user; /certs is where the compose file mounts the credentials volume.
 RUN useradd --create-home --uid 1000 edgefleet && mkdir /certs && chown edgefleet:edgefleet /certs

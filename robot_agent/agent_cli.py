@@ -132,6 +132,7 @@ def robot_ids(scenario: Any, *, ids: list[str] | None, count: int | None) -> lis
 
 def run(args: argparse.Namespace) -> int:
     # heavy imports here, so `edgefleet --help` stays fast
+    from robot_agent import kernels
     from robot_agent.agent import AgentConfig, RobotAgent
     from robot_agent.fleet import run_loop, spawn_starts
     from shared.gcpause import freeze_startup_heap
@@ -177,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
     if args.control == "central":
         log.info("central control: pose and scan every tick, wheel commands from `edgefleet central`")
 
+    kernels.warm_up()  # compiled (or loaded from numba's cache) now, not in the first tick
     init_logging()
     prompt_callbacks()
     stop = threading.Event()

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from robot_agent import kernels
 from robot_agent.kinematics import wrap_angle, wrap_angles
 
 FloatArray = npt.NDArray[np.float64]
@@ -265,21 +266,6 @@ def _obstacle_points(percept: Percept) -> tuple[FloatArray, FloatArray]:
     return np.empty(0), np.empty(0)
 
 
-def _in_corridor(
-    d_m: FloatArray,
-    phi_rad: FloatArray,
-    heading_rad: FloatArray | float,
-    half_width_m: float,
-    length_m: float,
-) -> npt.NDArray[np.bool_]:
-    """Which points lie in the rectangle swept along each heading: (P,) for a scalar heading, (C, P) for
-    (C, 1) headings."""
-    rel = phi_rad - heading_rad
-    along = d_m * np.cos(rel)
-    lateral = d_m * np.sin(rel)
-    return (along > 0.0) & (along <= length_m) & (np.abs(lateral) <= half_width_m)
-
-
 @functools.lru_cache(maxsize=8)
 def _heading_grid(n: int) -> FloatArray:
     """(n,) evenly spaced headings over the circle, wrapped (read-only: shared by every call)."""
@@ -310,8 +296,7 @@ def free_heading_rad(percept: Percept, cfg: BehaviourConfig, *, side: int = 0) -
     # a point farther than the corridor's far corners lies in no candidate's corridor
     near = d <= math.hypot(length_m, cfg.corridor_half_width_m)
     d, phi = d[near], phi[near]
-    blocked = _in_corridor(d[None, :], phi[None, :], candidates[:, None], cfg.corridor_half_width_m, length_m)
-    free = ~blocked.any(axis=1)
+    free = kernels.corridors_free(d, phi, candidates, cfg.corridor_half_width_m, length_m)
     if not free.any():
         return None
     offset = wrap_angles(candidates - goal_bearing)
@@ -353,7 +338,7 @@ def arbitrate(percept: Percept, cfg: BehaviourConfig, *, side: int = 0) -> Behav
 
     d, phi = _obstacle_points(percept)
     half_width = cfg.corridor_half_width_m
-    ahead = _in_corridor(d, phi, 0.0, half_width, math.inf)
+    ahead = kernels.in_corridor(d, phi, 0.0, half_width, math.inf)
     clearance_ahead_m = float(d[ahead].min()) if ahead.any() else math.inf
 
     has_scan = percept.ranges_m is not None and percept.angles_rad is not None
@@ -370,7 +355,7 @@ def arbitrate(percept: Percept, cfg: BehaviourConfig, *, side: int = 0) -> Behav
         v, w = avoid_obstacle(float(d[i]), float(phi[i]), cfg, side=1 if free >= 0.0 else -1)
         return BehaviourCommand(v * _alignment(free, cfg), w, "avoid", _side_of(free, goal_bearing, side))
 
-    blocking = _in_corridor(d, phi, goal_bearing, half_width, min(goal_distance_m, cfg.lookahead_m))
+    blocking = kernels.in_corridor(d, phi, goal_bearing, half_width, min(goal_distance_m, cfg.lookahead_m))
     if blocking.any():
         v_limit = _turn_speed_limit(goal_distance_m, clearance_ahead_m, cfg)
         heading = free_heading_rad(percept, cfg, side=side) if has_scan else None

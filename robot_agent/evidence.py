@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from robot_agent import kernels
 from shared.maps.grid import OccupancyGrid
 from shared.messages import Sightings
 
@@ -58,25 +59,23 @@ class EvidenceFilter:
         self._reported: dict[tuple[int, int], int] = {}  # hit cell -> when it was last reported (ns)
         ring = [(math.cos(a), math.sin(a)) for a in np.arange(8) * (math.pi / 4)]
         self._ring = self.config.map_ring_m * np.array(ring)
+        self._along = np.asarray(self.config.map_probe_m, dtype=np.float64)
 
     def explained_by_map(self, points: FloatArray, directions: FloatArray) -> npt.NDArray[np.bool_]:
         """(P,) whether each hit point (P, 2) lies on a map obstacle: probed a little beyond the surface
         along its beam's unit direction (P, 2), or a little around it (`map_ring_m`), it falls in a
-        blocked cell or outside the map. All probes of all points are looked up in one pass."""
-        if not len(points):
-            return np.zeros(0, dtype=bool)
-        along = np.asarray(self.config.map_probe_m, dtype=np.float64)
-        probes = np.concatenate(
-            [
-                points[None, :, :] + along[:, None, None] * directions[None, :, :],
-                points[None, :, :] + self._ring[:, None, :],
-            ]
-        )  # (probes, P, 2)
-        cells = self.grid.world_to_cell(probes.reshape(-1, 2))
-        inside = self.grid.in_bounds(cells)
-        blocked = np.ones(len(cells), dtype=bool)  # outside the map is solid
-        blocked[inside] = self._blocked[cells[inside, 1], cells[inside, 0]]
-        return np.asarray(blocked.reshape(len(probes), len(points)).any(axis=0), dtype=np.bool_)
+        blocked cell or outside the map (`kernels.on_blocked_cells`)."""
+        g = self.grid
+        return kernels.on_blocked_cells(
+            points,
+            directions,
+            self._along,
+            self._ring,
+            self._blocked,
+            g.origin_x_m,
+            g.origin_y_m,
+            g.resolution_m,
+        )
 
     def update(
         self,

@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from robot_agent import kernels
+
 PATH_NAMES = ("straight", "s-curve", "figure-8")
 
 
@@ -117,20 +119,12 @@ class ReferencePath:
             hi = bisect.bisect_right(self._s_list, s0 + window_m)
             lo = max(0, min(lo, hint))
             hi = min(len(self._seg_len), max(hi, hint + 1))
-        a = self.points[lo:hi]
-        d = self._seg_dir[lo:hi]
-        ln = self._seg_len[lo:hi]
-        xy = np.array([x, y])
-        rel = xy - a
-        t = np.minimum(np.maximum(np.einsum("ij,ij->i", rel, d), 0.0), ln)  # clamped to the segment
-        off = xy - (a + d * t[:, None])
-        dist2 = off[:, 0] ** 2 + off[:, 1] ** 2
-        k = int(np.argmin(dist2))
-        i = lo + k
-        cross = float(d[k, 0] * rel[k, 1] - d[k, 1] * rel[k, 0])
-        dist = math.sqrt(float(dist2[k]))
+        i, t, dist2, cross = kernels.project_on_segments(
+            self.points, self._seg_dir, self._seg_len, lo, hi, x, y
+        )
+        dist = math.sqrt(dist2)
         lateral = math.copysign(dist, cross) if dist > 0 else 0.0
-        s = float(self.s[i] + t[k])
+        s = float(self.s[i] + t)
         return Projection(
             s_m=s,
             segment=i,

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from robot_agent import kernels
 from shared.geometry.shapes import (
     TOL_M,
     Circle,
@@ -22,7 +23,7 @@ from shared.geometry.shapes import (
     Obstacle,
     ObstacleSet,
     box_distances,
-    discs_ray_cast,
+    is_box,
 )
 from shared.maps.grid import OccupancyGrid
 
@@ -105,7 +106,15 @@ class SimWorld:
             ]
         self.map_obstacles: tuple[ConvexPolygon, ...] = tuple(map_obstacles)
         self._static: tuple[Obstacle, ...] = (*self.map_obstacles, *self.hidden_obstacles, *border)
-        self._static_set = ObstacleSet(self._static)
+        # the sensor's ray cast: boxes and discs in one compiled loop, any other shape through numpy
+        boxes = [o for o in self._static if isinstance(o, ConvexPolygon) and is_box(o)]
+        circles = [o for o in self._static if isinstance(o, Circle)]
+        others = [o for o in self._static if not any(o is x for x in (*boxes, *circles))]
+        self._ray_boxes = _bounds_array(boxes)
+        self._ray_circles = np.array([(c.center_x_m, c.center_y_m, c.radius_m) for c in circles]).reshape(
+            -1, 3
+        )
+        self._ray_others = ObstacleSet(others) if others else None
         self._static_bounds = _bounds_array(self._static)
         self._discs: FloatArray = np.zeros((0, 3))  # moving discs: rows (x_m, y_m, radius_m)
         # per cell of _LB_CELL_M over the map: a lower bound of the distance from any point of the cell
@@ -210,9 +219,12 @@ class SimWorld:
         if self._outside_map_m(float(o[0]), float(o[1])) > 0.0:
             return np.zeros(len(angles))
         dir_x, dir_y = np.cos(angles), np.sin(angles)
-        out = self._static_set.ray_cast_unit(o, dir_x, dir_y, max_range_m)
-        if len(self._discs):
-            out = np.minimum(out, discs_ray_cast(self._discs, o, dir_x, dir_y, max_range_m, tol_m=TOL_M))
+        discs = np.concatenate((self._ray_circles, self._discs)) if len(self._ray_circles) else self._discs
+        out = kernels.ray_cast_boxes_discs(
+            (o[0], o[1]), dir_x, dir_y, self._ray_boxes, discs, max_range_m, tol_m=TOL_M
+        )
+        if self._ray_others is not None:
+            out = np.minimum(out, self._ray_others.ray_cast_unit(o, dir_x, dir_y, max_range_m))
         return out
 
 

@@ -436,7 +436,7 @@ class ObstacleSet:
         self._poly_hp = hp
         self._poly_bounds = np.array([p.bounds() for p in polys], dtype=np.float64).reshape(-1, 4)
         # axis-aligned rectangles (a grid map's merged cells, the border): rays meet them by slabs
-        self._poly_is_box = np.array([_is_box(p) for p in polys], dtype=bool)
+        self._poly_is_box = np.array([is_box(p) for p in polys], dtype=bool)
         self._circles = np.array(
             [(c.center_x_m, c.center_y_m, c.radius_m) for c in circles], dtype=np.float64
         ).reshape(-1, 3)
@@ -580,7 +580,7 @@ class ObstacleSet:
         return out
 
 
-def _is_box(polygon: ConvexPolygon) -> bool:
+def is_box(polygon: ConvexPolygon) -> bool:
     """Whether the polygon is an axis-aligned rectangle (its 4 vertices are its bounding box's corners)."""
     v = polygon.vertices
     if len(v) != 4:
@@ -650,6 +650,28 @@ def discs_ray_cast(
     _check_range(max_range_m)
     c = np.asarray(discs, dtype=np.float64).reshape(-1, 3)
     return _discs_ray(_as_point(origin, "origin"), dir_x, dir_y, c, tol_m, max_range_m)
+
+
+def boxes_ray_cast(
+    bounds: npt.ArrayLike,
+    origin: npt.ArrayLike,
+    dir_x: FloatArray,
+    dir_y: FloatArray,
+    max_range_m: float,
+    *,
+    tol_m: float = TOL_M,
+) -> FloatArray:
+    """(K,) metres along each ray from `origin` (2,) along the unit directions (dir_x, dir_y) (K,) each,
+    to the nearest of the closed axis-aligned boxes `bounds` (B, 4) rows [x_lo, y_lo, x_hi, y_hi] within
+    reach of the origin; inf when none lies within `max_range_m`, 0 from inside one. The result of
+    `ObstacleSet.ray_cast_unit` on the same rectangles (its dense path), without building the set."""
+    _check_range(max_range_m)
+    o = _as_point(origin, "origin")
+    b = np.asarray(bounds, dtype=np.float64).reshape(-1, 4)
+    b = b[_box_distance_le(b, o, max_range_m + 2.0 * tol_m)]
+    if not len(b):
+        return np.full(len(dir_x), np.inf)
+    return _slab_ray(o, dir_x, dir_y, b, tol_m, max_range_m)
 
 
 def box_distances(bounds: FloatArray, x_m: float, y_m: float) -> FloatArray:
