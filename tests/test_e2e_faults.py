@@ -20,7 +20,7 @@ import pytest
 from shared.codec import MAX_PAYLOAD_BYTES, DecodeError, decode_for_key, encode
 from shared.keys import RobotTopic
 from shared.messages import Goal, Message, Pose, Route, Sightings, Status
-from shared.transport import Inbox, Received, ZenohTransport
+from shared.transport import Inbox, Publisher, Received, ZenohTransport
 from tests.fleet import KEYS, STARTUP_S, Fleet, wait_for
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
@@ -209,7 +209,15 @@ def test_malformed_messages_on_every_subscribed_key_are_counted_and_dropped(
     assert before is not None
     rejected_before = {rid: s.payloads_rejected for rid, s in watch.statuses.items()}
 
-    put = watch.session.put
+    # Sent reliably (a publisher that waits under congestion): a plain put may be dropped on the way,
+    # as one of the 1 MiB payloads was once on a loaded CI machine, and then the edge cannot count it.
+    publishers: dict[str, Publisher] = {}
+
+    def put(key: str, payload: bytes) -> None:
+        if key not in publishers:
+            publishers[key] = watch.session.publisher(key)
+        publishers[key].put(payload)
+
     sent: dict[str, dict[str, bytes]] = {}
     for kind in ("pose", "sightings", "status", "goal"):  # what the edge subscribes to, for robot a
         sent[kind] = _bad_payloads(kind, "a", "b")
