@@ -107,9 +107,16 @@ class SimWorld:
         self.map_obstacles: tuple[ConvexPolygon, ...] = tuple(map_obstacles)
         self._static: tuple[Obstacle, ...] = (*self.map_obstacles, *self.hidden_obstacles, *border)
         # the sensor's ray cast: boxes and discs in one compiled loop, any other shape through numpy
-        boxes = [o for o in self._static if isinstance(o, ConvexPolygon) and is_box(o)]
-        circles = [o for o in self._static if isinstance(o, Circle)]
-        others = [o for o in self._static if not any(o is x for x in (*boxes, *circles))]
+        boxes: list[Obstacle] = []
+        circles: list[Circle] = []
+        others: list[Obstacle] = []
+        for o in self._static:  # one pass: a large map decomposes into thousands of rectangles
+            if isinstance(o, Circle):
+                circles.append(o)
+            elif isinstance(o, ConvexPolygon) and is_box(o):
+                boxes.append(o)
+            else:
+                others.append(o)
         self._ray_boxes = _bounds_array(boxes)
         self._ray_circles = np.array([(c.center_x_m, c.center_y_m, c.radius_m) for c in circles]).reshape(
             -1, 3
