@@ -52,6 +52,7 @@ def export_state(edge: EdgeServer, now: int) -> EdgeState:
         fusion=edge.fusion.export_state(),
         plans=plans,
         tasks=export_tasks(edge.tasks),
+        sightings=edge.metrics.sightings.marks(),  # same pass as the map: the marks never run ahead of it
     )
 
 
@@ -78,7 +79,9 @@ def restore_state(edge: EdgeServer, state: EdgeState) -> None:
         if plan.goal is not None and plan.waypoints is None and not plan.goal_reached_ns:
             plan.request(ReplanReason.GOAL)
         plans[ps.robot_id] = plan
+    edge.metrics.sightings.check(state.sightings)
     edge.fusion.restore_state(state.fusion)  # validates before it changes anything
+    edge.metrics.sightings.restore(state.sightings)
     edge.plans = plans
     restore_tasks(edge.tasks, state.tasks)
     edge.term = max(edge.term, state.term + 1)
@@ -125,10 +128,11 @@ class StateKeeper:
             )
             return
         log.info(
-            "resumed from %s: map v%d, %d robot plan(s), saved term %d -> term %d",
+            "resumed from %s: map v%d, %d robot plan(s), sightings of %d robot(s), saved term %d -> term %d",
             path,
             edge.fusion.version,
             len(edge.plans),
+            len(state.sightings),
             state.term,
             edge.term,
         )
@@ -140,6 +144,7 @@ class StateKeeper:
             edge.term,
             edge.fusion.version,
             edge.fusion.scans_integrated,
+            edge.metrics.sightings.taken,
             tuple(
                 (rid, p.seq, p.goal.goal_id if p.goal else "", p.goals_reached, p.goal_reached_ns)
                 for rid, p in edge.plans.items()

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from edge_server.ledger import SightingLedger
 from shared.messages import Pose, Status
 
 log = logging.getLogger(__name__)
@@ -365,108 +366,3 @@ class EdgeMetrics:
         )
         log.info("metrics: %s", line)
         return line
-
-
-@dataclass
-class _RobotSightings:
-    """One robot's sightings by `seq`: all up to `contiguous_seq` are in, and `above` holds those beyond."""
-
-    first_seq: int
-    contiguous_seq: int
-    highest_seq: int
-    newest_stamp_ns: int
-    above: set[int] = field(default_factory=set)
-    integrated: int = 0
-    duplicate: int = 0
-    recovered: int = 0
-    lost: int = 0
-    restarts: int = 0
-
-    def row(self) -> dict[str, int]:
-        missing = self.highest_seq - self.contiguous_seq - len(self.above)
-        return {
-            "first_seq": self.first_seq,
-            "contiguous_seq": self.contiguous_seq,
-            "highest_seq": self.highest_seq,
-            "missing": missing,
-            "integrated": self.integrated,
-            "duplicate": self.duplicate,
-            "recovered": self.recovered,
-            "lost": self.lost,
-            "restarts": self.restarts,
-        }
-
-
-class SightingLedger:
-    """Which sightings of each robot the edge has taken, by the robot's `Sightings.seq` (1, 2, ... per
-    robot process): a second copy is refused (`admit` False, counted in `duplicate`), one older than
-    `late_after_s` when it arrives (a replay after an outage or a link cut) is taken and counted in
-    `recovered`, and gaps are tracked (`missing`: not arrived yet). A gap older than `window` seqs is given
-    up (`lost`). A seq at or below those seen with a stamp newer than every one seen is a restarted robot
-    (its seq starts again): its record starts over. Memory: at most `window` seqs for each of at most
-    `max_robots` robots; sightings of robots beyond that are taken unchecked.
-    """
-
-    def __init__(self, *, window: int = 1024, late_after_s: float = 1.0, max_robots: int = 4096) -> None:
-        if window < 1 or max_robots < 1 or not (math.isfinite(late_after_s) and late_after_s >= 0):
-            raise ValueError(f"need window, max_robots >= 1, late_after_s >= 0, got {window}, {max_robots}")
-        self.window = window
-        self.late_after_ns = int(late_after_s * _NS_PER_S)
-        self.max_robots = max_robots
-        self._robots: dict[str, _RobotSightings] = {}
-        self.duplicate = 0
-        self.recovered = 0
-
-    def admit(self, robot_id: str, seq: int, stamp_ns: int, *, age_ns: int) -> bool:
-        """Whether sighting `seq` of `robot_id` (stamped `stamp_ns` on the robot's clock, `age_ns` old on
-        arrival) is new: True means integrate it."""
-        r = self._robots.get(robot_id)
-        restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
-        if r is None or restarted:
-            if r is None and len(self._robots) >= self.max_robots:
-                return True
-            prev = r
-            r = self._robots[robot_id] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns)
-            if prev is not None:
-                r.restarts = prev.restarts + 1
-                r.integrated, r.duplicate, r.recovered, r.lost = (
-                    prev.integrated,
-                    prev.duplicate,
-                    prev.recovered,
-                    prev.lost + prev.highest_seq - prev.contiguous_seq - len(prev.above),
-                )
-        if seq <= r.contiguous_seq or seq in r.above:
-            r.duplicate += 1
-            self.duplicate += 1
-            return False
-        r.above.add(seq)
-        r.highest_seq = max(r.highest_seq, seq)
-        r.newest_stamp_ns = max(r.newest_stamp_ns, stamp_ns)
-        if r.highest_seq - r.contiguous_seq > self.window:  # give the oldest gaps up
-            floor = r.highest_seq - self.window
-            kept = {s for s in r.above if s > floor}
-            r.lost += floor - r.contiguous_seq - (len(r.above) - len(kept))
-            r.above, r.contiguous_seq = kept, floor
-        while r.contiguous_seq + 1 in r.above:
-            r.contiguous_seq += 1
-            r.above.discard(r.contiguous_seq)
-        r.integrated += 1
-        if age_ns > self.late_after_ns:
-            r.recovered += 1
-            self.recovered += 1
-        return True
-
-    def marks(self) -> dict[str, tuple[int, int]]:
-        """robot id -> (contiguous_seq, newest_stamp_ns): what a restarted edge needs to refuse the
-        history replay of sightings it already holds (persist it with the fused map)."""
-        return {rid: (r.contiguous_seq, r.newest_stamp_ns) for rid, r in self._robots.items()}
-
-    def restore(self, marks: dict[str, tuple[int, int]]) -> None:
-        """Start from saved `marks`: sightings up to each contiguous_seq count as taken."""
-        for rid, (contiguous_seq, stamp_ns) in list(marks.items())[: self.max_robots]:
-            self._robots[rid] = _RobotSightings(contiguous_seq + 1, contiguous_seq, contiguous_seq, stamp_ns)
-
-    def snapshot(self) -> dict[str, dict[str, int]]:
-        """robot id -> {"first_seq", "contiguous_seq", "highest_seq", "missing", "integrated",
-        "duplicate", "recovered", "lost", "restarts"} (first_seq: the first one this edge took)."""
-        return {rid: r.row() for rid, r in sorted(self._robots.items())}

@@ -28,7 +28,8 @@ class EdgeOutputs:
         """The metrics snapshot (`EdgeMetrics.snapshot`) plus the fleet and plan state, plain types only;
         "clock" holds each robot's reported {"offset_ns", "rtt_ns"} (edge clock − robot clock);
         "sightings_duplicate" counts sightings refused as copies, "sightings_recovered" those taken late
-        (replayed after an outage), and "sightings" is the per-robot `SightingLedger.snapshot`."""
+        (replayed after an outage), "sightings_fetches" the repairs asked of the robots' caches, and
+        "sightings" is the per-robot `SightingLedger.snapshot`."""
         edge = self.edge
         snap = edge.metrics.snapshot(now)
         snap["edge"] = {
@@ -59,6 +60,7 @@ class EdgeOutputs:
         }
         snap["sightings_duplicate"] = edge.metrics.sightings.duplicate
         snap["sightings_recovered"] = edge.metrics.sightings.recovered
+        snap["sightings_fetches"] = edge.metrics.sightings.fetches
         snap["sightings"] = edge.metrics.sightings.snapshot()
         return snap
 

@@ -1,7 +1,8 @@
 """The edge's durable state: one file holding the fused map, every robot's goal and route and the task
 generator's position, so an edge restarted after a crash resumes where it was.
 
-File layout: a 24-byte header, then the payload (an `EdgeState` as MessagePack).
+File layout: a 24-byte header, then the payload (an `EdgeState` as MessagePack). Schema 2 added the
+sightings marks (which sightings the saved map holds); schema 1 files still load, without them.
 
     magic     8 bytes   b"EFSTATE\\n"
     schema    u16 LE    SCHEMA_VERSION of the payload
@@ -29,11 +30,14 @@ from typing import BinaryIO
 import msgspec
 
 from edge_server.fusion.occupancy import FusionState
+from edge_server.ledger import SightingMark
 from edge_server.tasks import TaskGenerator
 from shared.messages import Goal
 
 MAGIC = b"EFSTATE\n"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_SCHEMAS = (1, 2)
+"""Version 1 files (no sightings marks) still load: the edge takes every sighting again, as it did."""
 _HEADER = struct.Struct("<8sHHQI")
 HEADER_BYTES = _HEADER.size  # 24
 MAX_STATE_BYTES = 1 << 30
@@ -86,6 +90,7 @@ class EdgeState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     plans: list[PlanState] = []
     tasks: TaskState = TaskState()
     schema: int = SCHEMA_VERSION
+    sightings: dict[str, SightingMark] = {}  # the sightings the fused map holds (edge_server.ledger)
 
 
 _ENCODER = msgspec.msgpack.Encoder()
@@ -107,8 +112,10 @@ def decode_state(data: bytes, path: Path) -> EdgeState:
     magic, schema, _flags, length, crc = _HEADER.unpack_from(data)
     if magic != MAGIC:
         raise StateFileError(path, f"not an edgefleet state file (magic {magic!r}, expected {MAGIC!r})")
-    if schema != SCHEMA_VERSION:
-        raise StateFileError(path, f"schema version {schema}; this edge reads version {SCHEMA_VERSION}")
+    if schema not in READABLE_SCHEMAS:
+        raise StateFileError(
+            path, f"schema version {schema}; this edge reads versions {', '.join(map(str, READABLE_SCHEMAS))}"
+        )
     payload = data[HEADER_BYTES:]
     if len(payload) < length:
         raise StateFileError(path, f"truncated: payload of {len(payload)} bytes, the header says {length}")
@@ -122,7 +129,7 @@ def decode_state(data: bytes, path: Path) -> EdgeState:
         state = _DECODER.decode(payload)
     except msgspec.DecodeError as err:  # a valid checksum over a payload this schema does not describe
         raise StateFileError(path, f"payload does not decode: {err}") from None
-    if state.schema != SCHEMA_VERSION:
+    if state.schema != schema:
         raise StateFileError(path, f"payload schema version {state.schema}, header {schema}")
     return state
 
@@ -229,6 +236,7 @@ def adopt_goal(gen: TaskGenerator, goal: Goal) -> None:
 __all__ = [
     "HEADER_BYTES",
     "MAGIC",
+    "READABLE_SCHEMAS",
     "SCHEMA_VERSION",
     "EdgeState",
     "PlanState",

@@ -87,6 +87,7 @@ class EdgeConfig:
     state_period_s: float = 1.0  # the state is saved at most this often (and on stop)
     standby: bool = False  # start as a standby: follow the active edge, take over when its token goes
     standby_grace_s: float = 1.0  # a standby waits this long after start before it may take over
+    repair_period_s: float = 0.25  # how often the sightings ledger's gaps are looked at (edge_server.ledger)
 
 
 class EdgeServer:
@@ -195,6 +196,8 @@ class EdgeServer:
         """One pass of the loop: ingest, fuse, plan, publish."""
         now = self.clock_ns()
         self._ingest(now)
+        if self.due("repair", now, self.cfg.repair_period_s):
+            self.repair_sightings(now)
         self.roles.ingest_peers(now)
         if not self.active and not self.roles.standby_step(now):
             self.durable.save_if_due(now)
@@ -247,6 +250,17 @@ class EdgeServer:
         """Become the active edge: a new term above every term seen, the role's handles, and every
         robot's followed route re-sent at once from where the robot is (`Roles.take_over`)."""
         self.roles.take_over(now)
+
+    def repair_sightings(self, now: int) -> None:
+        """Ask the robots' caches again for the sightings the ledger still misses (edge_server.ledger:
+        zenoh-ext's subscriber can drop older samples it gets after a newer one); they come back into
+        the sightings inbox, and the ledger takes each once."""
+        for rid, newest in self.metrics.sightings.repairs_due(now):
+            log.info("%s: asking its cache for its last %d sightings (some are missing)", rid, newest)
+            try:
+                self.transport.fetch_history(self.keys.sightings(rid), self._sightings, newest=newest)
+            except Exception as err:  # a closing session: the next period tries again
+                log.warning("%s: cannot ask its cache for its sightings: %s", rid, err)
 
     # ---- input ------------------------------------------------------------------------------------
     def _ingest(self, now: int) -> None:

@@ -30,6 +30,7 @@ from typing import Any
 import msgspec
 
 from edge_server import edge_cli
+from edge_server.ledger import held_after
 from edgefleet.chaos_scenarios import FAULTS, Fault, FaultWindow, GroundTruth
 from edgefleet.demo import Children, free_port
 from edgefleet.monitor import FleetMonitor
@@ -52,6 +53,9 @@ log = logging.getLogger(__name__)
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
 SCENARIOS = tuple(FAULTS)
 POLL_S = 0.05
+SIGHTINGS_SETTLE_S = 4.0
+"""Before the sightings are compared, the edge gets this long to close its ledger's gaps (its repairs ask
+the robots' caches, about 1.5 s after a gap opens)."""
 EXIT_UNAVAILABLE = 3
 
 
@@ -441,17 +445,15 @@ def _run(rig: ChaosRig, fault: Fault, result: dict[str, Any], t_start: int) -> N
     result["ok"] = not problems
 
 
-def _edge_sightings(snap: dict[str, Any], rid: str, *, after_seq: int) -> tuple[int, str]:
-    """How many of `rid`'s sightings with seq > `after_seq` the edge integrated, and from which counter:
-    the reliable-sightings counters (`sightings` → robot → `integrated`, `first_seq`) where the edge has
-    them, else the sightings messages it received (all of them: exact only for `after_seq` 0)."""
-    reliable = (snap.get("sightings") or {}).get(rid)
-    if isinstance(reliable, dict) and isinstance(reliable.get("integrated"), int):
-        integrated = int(reliable["integrated"])
-        first = reliable.get("first_seq")
-        if isinstance(first, int) and first > 0:  # those up to `after_seq` it took before the fault
-            integrated -= max(0, min(after_seq, int(reliable.get("highest_seq", after_seq))) - first + 1)
-        return max(0, integrated), "integrated"
+def _edge_sightings(snap: dict[str, Any], rid: str, *, after_seq: int, up_to_seq: int) -> tuple[int, str]:
+    """How many of `rid`'s sightings with seq in (`after_seq`, `up_to_seq`] the edge holds, and from
+    which counters: its sightings ledger's row (`sightings` → robot: floor, highest seq, gaps; what a
+    restarted edge resumed from its state file counts as held, and what it gave up does not) where the
+    edge has one, else the sightings messages it received (all of them: exact only for `after_seq` 0)."""
+    row = (snap.get("sightings") or {}).get(rid)
+    if isinstance(row, dict) and isinstance(row.get("floor"), int):
+        held = held_after(row, after_seq, up_to_seq) - int(row.get("lost", 0))
+        return max(0, held), "held"
     traffic = ((snap.get("robots") or {}).get(rid) or {}).get("traffic") or {}
     messages = (traffic.get("sightings") or {}).get("messages")
     return (int(messages) if messages is not None else 0), "received"
@@ -463,6 +465,17 @@ def _sightings(rig: ChaosRig, fault: Fault, window: FaultWindow) -> dict[str, An
     the edge that is active now integrated. A restarted or standby edge is held to the sightings published
     from the fault on; an edge that ran throughout to all of them."""
     assert rig.monitor is not None
+
+    def no_gaps() -> bool:  # the edge's repairs need the robots running: their caches answer them
+        snap = rig.metrics(timeout_s=0.3)
+        rows = (snap or {}).get("sightings") or {}
+        return snap is not None and all(
+            int(row.get("missing", 0)) == 0 for row in rows.values() if isinstance(row, dict)
+        )
+
+    t_settle = time.time_ns()
+    settled = rig.wait(no_gaps, SIGHTINGS_SETTLE_S)
+    settle_s = round((time.time_ns() - t_settle) / 1e9, 3)
     live = [r for r in rig.robot_ids if rig.robot_alive(r)]
     for rid in live:
         rig.signal_robot(rid, signal.SIGSTOP)
@@ -493,28 +506,29 @@ def _sightings(rig: ChaosRig, fault: Fault, window: FaultWindow) -> dict[str, An
             "seen_by_observer": rig.monitor.sightings_seen.get(rid, 0),
         }
         if snap is not None:
-            integrated, method = _edge_sightings(snap, rid, after_seq=base)
+            held, method = _edge_sightings(snap, rid, after_seq=base, up_to_seq=published_now.get(rid, 0))
             methods.add(method)
-            entry["integrated"] = integrated
-            entry["lost"] = max(0, published - integrated)
+            entry["held"] = held
+            entry["lost"] = max(0, published - held)
             if isinstance(edge := (snap.get("sightings") or {}).get(rid), dict):
                 entry["edge"] = edge
             lost_total += entry["lost"]
         per_robot[rid] = entry
     out: dict[str, Any] = {
         "sightings": per_robot,
+        "sightings_settle_s": settle_s if settled else None,
         "sightings_counted_from": "the edge restarted or failed over: sightings from the fault on"
         if new_edge
         else "the same edge throughout: every sighting of the run",
     }
     if snap is None:
         out["sightings_note"] = "the edge did not answer after the robots froze: nothing to compare with"
-    elif methods == {"integrated"}:
+    elif methods == {"held"}:
         out["sightings_lost"] = lost_total
     else:
         out["sightings_lost_measured"] = lost_total
         out["sightings_note"] = (
-            "the edge's metrics have no reliable-sightings counters (sightings/<robot>/integrated) yet: "
+            "the edge's metrics have no sightings ledger rows (sightings/<robot>/floor) yet: "
             "sightings_lost stays null; sightings_lost_measured compares the robots' published seqs with "
             "the sightings messages the active edge received"
         )

@@ -5,7 +5,7 @@ Reliable keys behave as zenoh-ext's do: a reliable publisher keeps its last `his
 bus, a new reliable subscriber gets them first (history), and `MemoryTransport.set_link(False)` cuts one
 participant off (its puts fill its caches but reach nobody, it receives nothing) until
 `set_link(True)`, when reliable subscribers with recovery get what they missed, in order, once
-(liveliness tokens and queries do not see the cut).
+(liveliness tokens and queries do not see the cut). `fetch_history` answers from the caches at once.
 """
 
 from __future__ import annotations
@@ -238,6 +238,18 @@ class MemoryTransport:
             sub.open = False
 
         return self._keep(_Closer(close))
+
+    def fetch_history(self, key: str, inbox: Inbox[Received], *, newest: int) -> None:
+        if newest < 1:
+            raise ValueError(f"newest must be >= 1 sample, got {newest}")
+        with self.bus.lock:
+            if not self.link_up:
+                return
+            now = time.time_ns()
+            for c in self.bus.caches:
+                if c.key == key and c.owner.link_up:
+                    for _sn, payload in list(c.samples)[-newest:]:
+                        inbox.push(Received(c.key, payload, now))
 
     def declare_token(self, key: str) -> Handle:
         with self.bus.lock:

@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+FETCH_TIMEOUT_S = 2.0  # a `fetch_history` query's: the replies that come later are not waited for
 RELIABLE_HEARTBEAT_S = 0.5  # how soon a subscriber learns it missed a reliable publisher's last sample
 
 T = TypeVar("T")
@@ -305,6 +306,12 @@ class Transport(Protocol):
         the message's own sequence number."""
         ...
 
+    def fetch_history(self, key: str, inbox: Inbox[Received], *, newest: int) -> None:
+        """Ask the caches of the reliable publishers on `key` for their newest `newest` samples again;
+        they arrive in `inbox` (later: this returns at once), as Received on `key`. For repairs a
+        `subscribe_reliable` subscriber did not make: de-duplicate by the message's sequence number."""
+        ...
+
     def declare_token(self, key: str) -> Handle:
         """A liveliness token: alive while the handle (or the transport) stays open."""
         ...
@@ -447,6 +454,23 @@ class ZenohTransport:
             recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True) if recovery else None,
         )
         return self._keep(_ZenohReliableSubscriber(sub, key_expr))
+
+    def fetch_history(self, key: str, inbox: Inbox[Received], *, newest: int) -> None:
+        if newest < 1:
+            raise ValueError(f"newest must be >= 1 sample, got {newest}")
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                inbox.push(Received(str(reply.ok.key_expr), _bytes(reply.ok.payload), time.time_ns()))
+
+        # the caches' queryables sit under the key (module docstring); they reply on the key itself
+        self.session.get(
+            f"{key}/@adv/pub/**?_max={newest}",
+            on_reply,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            accept_replies=zenoh.ReplyKeyExpr.ANY,
+            timeout=FETCH_TIMEOUT_S,
+        )
 
     def declare_token(self, key: str) -> Handle:
         return self._keep(_ZenohHandle(self.session.liveliness().declare_token(key)))

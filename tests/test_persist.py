@@ -10,11 +10,14 @@ import zlib
 from pathlib import Path
 from typing import BinaryIO
 
+import msgspec
 import numpy as np
 import pytest
+from msgspec.structs import replace as msgspec_replace
 
 from edge_server import persist
 from edge_server.fusion import FusedMap
+from edge_server.ledger import SightingMark
 from edge_server.persist import (
     HEADER_BYTES,
     MAGIC,
@@ -69,6 +72,7 @@ def _state(fused: FusedMap | None = None) -> EdgeState:
         fusion=fused.export_state(),
         plans=plans,
         tasks=TaskState(goal_count={"r1": 2}),
+        sightings={"r1": SightingMark(1, 40, 4_000, above=[43]), "r2": SightingMark(3, 9, 900, below=[1])},
     )
 
 
@@ -81,6 +85,23 @@ def test_round_trip(tmp_path: Path) -> None:
     data = path.read_bytes()
     assert data.startswith(MAGIC) and len(data) == HEADER_BYTES + struct.unpack_from("<Q", data, 12)[0]
     assert [p.name for p in tmp_path.iterdir()] == ["edge.state"]  # no temporary file left
+
+
+def test_a_schema_1_file_loads_without_sightings_marks(tmp_path: Path) -> None:
+    """Files saved before the marks existed (schema 1: the same payload without `sightings`)."""
+    state = _state()
+    fields = msgspec.to_builtins(state, builtin_types=(bytes,))
+    del fields["sightings"]
+    fields["schema"] = 1
+    payload = msgspec.msgpack.encode(fields)
+    path = tmp_path / "old.state"
+    path.write_bytes(struct.pack("<8sHHQI", MAGIC, 1, 0, len(payload), zlib.crc32(payload)) + payload)
+    old = load_state(path)
+    assert old.sightings == {} and old.fusion == state.fusion and old.plans == state.plans
+    fields["schema"] = 2  # a payload that says another version than its header
+    payload = msgspec.msgpack.encode(fields)
+    head = struct.pack("<8sHHQI", MAGIC, 1, 0, len(payload), zlib.crc32(payload))
+    _expect_error(tmp_path / "s", head + payload, "payload schema version 2, header 1")
 
 
 def _expect_error(path: Path, data: bytes, *words: str) -> None:
@@ -209,6 +230,8 @@ def test_an_edge_resumes_its_map_goals_and_routes_with_a_higher_term(tmp_path: P
         goals = {rid: p.goal for rid, p in old.plans.items()}
         old_term = old.term
         old.stop()
+        marks = old.metrics.sightings.marks()
+        assert marks["a"].contiguous_seq == fleet.agents["a"].evidence.seq >= 1
         assert path.exists()
 
         new = EdgeServer(fleet.bus.transport(), scenario, old.cfg, clock_ns=lambda: fleet.now)
@@ -218,6 +241,7 @@ def test_an_edge_resumes_its_map_goals_and_routes_with_a_higher_term(tmp_path: P
         assert new.fusion.discovered_obstacles() == obstacles
         assert {rid: p.goal for rid, p in new.plans.items()} == goals
         assert new.term > old_term  # the fake clock stands still: saved term + 1
+        assert new.metrics.sightings.marks() == marks  # the sightings the resumed map holds
         _routes(fleet)
         fleet.step(0.5)
         sent = [r for r in _routes(fleet) if r.robot_id == "b"]
@@ -264,6 +288,27 @@ def test_a_state_for_another_map_is_set_aside(tmp_path: Path, caplog: pytest.Log
             edge = EdgeServer(fleet.bus.transport(), scenario, EdgeConfig(state_path=path))
         assert any("40x40" in r.getMessage() for r in caplog.records)
         assert edge.fusion.version == 1 and not edge.plans
+        edge.stop()
+    finally:
+        fleet.close()
+
+
+def test_a_state_with_inconsistent_sightings_marks_is_set_aside(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    scenario = load_scenario(DATA / "crossing.toml")
+    fleet = Fleet(scenario, tasks=False)
+    path = tmp_path / "edge.state"
+    try:
+        edge = EdgeServer(fleet.bus.transport(), scenario, EdgeConfig(state_path=path))
+        good = edge.export_state(0)
+        edge.stop()
+        bad = msgspec_replace(good, sightings={"a": SightingMark(5, 3, 1)})  # floor above its run
+        save_state(path, bad)
+        with caplog.at_level(logging.ERROR, logger="edge_server.durable"):
+            edge = EdgeServer(fleet.bus.transport(), scenario, EdgeConfig(state_path=path))
+        assert any("sightings mark of robot 'a'" in r.getMessage() for r in caplog.records)
+        assert edge.metrics.sightings.marks() == {} and not path.exists()
         edge.stop()
     finally:
         fleet.close()

@@ -11,19 +11,20 @@ from __future__ import annotations
 import signal
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from edge_server.metrics import SightingLedger
+from edge_server.ledger import SightingLedger, SightingMark, held_after
 from edge_server.server import EdgeConfig, EdgeServer
 from robot_agent.agent import RobotAgent
 from shared.codec import DecodeError, decode_for_key, encode
 from shared.linkemu import LinkEmulator
 from shared.maps.scenario import load_scenario
-from shared.membus import MemoryBus
+from shared.membus import MemoryBus, MemoryTransport
 from shared.messages import Sightings
-from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
+from shared.transport import ConnectionConfig, Handle, Inbox, Received, ZenohTransport, open_transport
 from tests.fleet import KEYS, STARTUP_S, Fleet, free_port, wait_for
 
 pytestmark = pytest.mark.timeout(90)
@@ -113,20 +114,94 @@ def test_ledger_takes_each_sighting_once_and_tracks_gaps() -> None:
 
     # a restarted edge that saved its marks refuses the replayed history it already holds
     again = SightingLedger()
-    again.restore({"r1": (5, 500)})
+    again.restore({"r1": SightingMark(1, 5, 500)})
     assert not again.admit("r1", 5, 500, age_ns=fresh)
     assert again.admit("r1", 6, 600, age_ns=fresh)
+
+
+def test_ledger_marks_round_trip_exactly_what_was_held() -> None:
+    fresh = 10_000_000
+    ledger = SightingLedger(window=64)
+    for seq in (3, 4, 5, 8, 9, 12):  # began at 3; gaps 6-7 and 10-11
+        assert ledger.admit("r1", seq, seq * 100, age_ns=fresh)
+    assert ledger.admit("r1", 1, 100, age_ns=fresh)  # a backfill under the floor, not adjacent to it
+    marks = ledger.marks()
+    assert marks["r1"] == SightingMark(3, 5, 1200, [8, 9, 12], [1])
+    again = SightingLedger(window=64)
+    again.restore(marks)
+    for seq in range(1, 13):
+        held = seq in (1, 3, 4, 5, 8, 9, 12)
+        assert again.admit("r1", seq, seq * 100, age_ns=fresh) is not held, seq
+    row = again.snapshot()["r1"]
+    assert (row["restored"], row["integrated"], row["duplicate"], row["missing"]) == (7, 5, 7, 0)
+    assert (row["floor"], row["contiguous_seq"], row["first_seq"]) == (1, 12, 6)
+
+    for bad in (
+        SightingMark(0, 5, 1),  # floor below 1
+        SightingMark(7, 5, 1),  # floor above the run
+        SightingMark(1, 5, 1, above=[6]),  # adjacent: the run would have taken it
+        SightingMark(1, 5, 1, above=[9, 9]),
+        SightingMark(1, 5, 1, above=[5 + 2 + 64]),  # beyond the window
+        SightingMark(4, 5, 1, below=[3]),  # adjacent to the floor
+    ):
+        with pytest.raises(ValueError, match="r1"):
+            again.check({"r1": bad})
+    assert again.snapshot()["r1"]["contiguous_seq"] == 12  # nothing changed
+
+
+def test_ledger_asks_again_for_a_gap_that_stays_open_and_for_a_late_start() -> None:
+    fresh = 10_000_000
+    ledger = SightingLedger(grace_s=1.0, retry_s=2.0, max_fetches=3)
+    t = 1_000 * S_NS
+    ledger.restore({"r1": SightingMark(1, 4, 400)})
+    assert ledger.admit("r1", 7, 700, age_ns=fresh)  # 5-6 never came (delivered after 7, dropped)
+    assert ledger.repairs_due(t) == []  # the subscriber's own recovery gets its chance first
+    assert ledger.repairs_due(t + S_NS // 2) == []
+    assert ledger.repairs_due(t + S_NS) == [("r1", 7 - 5 + 1 + 16)]
+    assert ledger.repairs_due(t + 2 * S_NS) == []  # retry_s apart
+    assert ledger.repairs_due(t + 3 * S_NS) == [("r1", 19)]
+    assert ledger.repairs_due(t + 5 * S_NS) == [("r1", 19)]
+    assert ledger.repairs_due(t + 7 * S_NS) == []  # max_fetches for this gap: given up asking
+    assert ledger.snapshot()["r1"]["gaps"] == [[5, 6]]
+    assert ledger.admit("r1", 5, 500, age_ns=5 * S_NS) and ledger.admit("r1", 6, 600, age_ns=5 * S_NS)
+    assert ledger.snapshot()["r1"]["missing"] == 0 and ledger.fetches == 3
+    assert ledger.repairs_due(t + 9 * S_NS) == []  # closed: nothing to ask for; a restored floor of 1
+
+    # a record that began above 1 (its first sample dropped on the way): one backfill, after the grace
+    assert ledger.admit("r2", 2, 200, age_ns=fresh)
+    assert ledger.repairs_due(t) == []
+    assert ledger.repairs_due(t + S_NS) == [("r2", 2 + 16)]
+    assert ledger.repairs_due(t + 10 * S_NS) == []  # once
+    assert ledger.admit("r2", 1, 100, age_ns=fresh)
+    assert ledger.snapshot()["r2"]["floor"] == 1
+
+
+def test_held_after_counts_what_the_row_holds_in_a_range() -> None:
+    fresh = 10_000_000
+    ledger = SightingLedger()
+    ledger.restore({"r1": SightingMark(1, 4, 400)})
+    for seq in (7, 8, 10):
+        ledger.admit("r1", seq, seq * 100, age_ns=fresh)
+    row = ledger.snapshot()["r1"]
+    assert row["gaps"] == [[5, 6], [9, 9]]
+    assert held_after(row, 0, 10) == 7  # 1-4 restored, 7, 8, 10
+    assert held_after(row, 4, 10) == 3
+    assert held_after(row, 4, 12) == 3  # 11 and 12: never arrived
+    assert held_after(row, 2, 4) == 2
+    assert held_after(row, 10, 10) == 0
+    ledger.admit("r2", 5, 500, age_ns=fresh)  # began at 5: 1-4 unknown count as not held
+    assert held_after(ledger.snapshot()["r2"], 0, 5) == 1
 
 
 class _Rig:
     """The crossing scenario's edge and robots on one MemoryBus, on a fake clock near the wall clock."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, state_path: Path | None = None) -> None:
         scenario = load_scenario(DATA / "crossing.toml")
         self.bus = MemoryBus()
         self.now = time.time_ns()
         self.edge_transport = self.bus.transport()
-        cfg = EdgeConfig(plan_iterations=30, tasks=False)
+        cfg = EdgeConfig(plan_iterations=30, tasks=False, state_path=state_path)
         self.edge = EdgeServer(self.edge_transport, scenario, cfg, clock_ns=lambda: self.now)
         self.robot_transport = self.bus.transport()
         self.agent = RobotAgent("a", scenario, self.robot_transport, seed=1)
@@ -192,6 +267,71 @@ def test_memory_sightings_made_while_the_link_is_down_reach_the_edge(rig: _Rig) 
     row = rig.row()
     assert row["first_seq"] == 1 and row["contiguous_seq"] == rig.agent.evidence.seq
     assert rig.edge.snapshot(rig.now)["fleet"]["discovered_obstacles"] >= 1  # the crate, from history
+
+
+class _DroppingInbox(Inbox[Received]):
+    """Forwards to `inbox`, except the first copy of each sighting seq in `drop`: what zenoh-ext's
+    subscriber does to samples it receives after a newer one (edge_server.ledger)."""
+
+    def __init__(self, inbox: Inbox[Received], drop: set[int]) -> None:
+        super().__init__()
+        self.inbox, self.drop = inbox, drop
+
+    def push(self, item: Received) -> None:
+        msg = decode_for_key(item.key, item.payload)
+        if isinstance(msg, Sightings) and msg.seq in self.drop:
+            self.drop.discard(msg.seq)
+            return
+        self.inbox.push(item)
+
+
+class _DroppingTransport(MemoryTransport):
+    def __init__(self, bus: MemoryBus, drop: set[int]) -> None:
+        super().__init__(bus)
+        self.drop = drop
+
+    def subscribe_reliable(
+        self, key_expr: str, inbox: Inbox[Received], *, history: bool = True, recovery: bool = True
+    ) -> Handle:
+        wrapped = _DroppingInbox(inbox, self.drop)
+        return super().subscribe_reliable(key_expr, wrapped, history=history, recovery=recovery)
+
+
+@pytest.mark.parametrize("repairs", [True, False])
+def test_memory_restarted_edge_resumes_its_marks_and_repairs_what_its_subscriber_dropped(
+    tmp_path: Path, repairs: bool
+) -> None:
+    rig = _Rig(state_path=tmp_path / "state.bin")
+    try:
+        rig.step(5.0)
+        saved = rig.agent.evidence.seq
+        assert rig.row()["contiguous_seq"] == saved >= 2
+        rig.edge.stop()  # saves the state: the map and the marks of seqs 1..saved
+        for _ in range(160):  # 8 s with no edge: the robot keeps sighting into its cache
+            rig.now += TICK_NS
+            rig.agent.tick(rig.now)
+        made = rig.agent.evidence.seq
+        assert made >= saved + 3
+        dropped = {saved + 1, saved + 2}
+        cfg = replace(rig.edge.cfg, repair_period_s=0.25 if repairs else 1e6)
+        rig.edge = EdgeServer(
+            _DroppingTransport(rig.bus, set(dropped)), rig.edge.scenario, cfg, clock_ns=lambda: rig.now
+        )
+        rig.step(0.1)
+        row = rig.row()
+        assert (row["restored"], row["first_seq"], row["duplicate"]) == (saved, saved + 1, saved)
+        assert row["gaps"] == [[saved + 1, saved + 2]]
+        rig.step(2.0)
+        row = rig.row()
+        if not repairs:
+            assert row["missing"] == 2 and row["fetches"] == 0
+            return
+        assert (row["missing"], row["fetches"]) == (0, 1)
+        assert row["contiguous_seq"] == rig.agent.evidence.seq
+        # each sighting once: the restored ones are refused again, the repaired ones are fused once
+        assert row["integrated"] == rig.agent.evidence.seq - saved == rig.edge.fusion.scans_integrated
+    finally:
+        rig.close()
 
 
 # --- real Zenoh sessions --------------------------------------------------------------------------------
@@ -274,6 +414,28 @@ def test_zenoh_a_late_publisher_is_asked_for_its_history(net: _Net) -> None:
     time.sleep(0.3)
     _collect(inbox, got)()
     assert got == list(range(10))
+
+
+def test_zenoh_fetch_history_asks_one_publishers_cache_for_its_newest_samples(net: _Net) -> None:
+    robot, other, edge = net.client(), net.client(), net.client()
+    pub = robot.reliable_publisher(KEY, history=64)
+    other_pub = other.reliable_publisher(KEY.replace("r1", "r2"), history=64)
+    for i in range(30):
+        pub.put(str(i).encode())
+        other_pub.put(b"-1")
+    time.sleep(0.2)
+    inbox: Inbox[Received] = Inbox()
+    edge.fetch_history(KEY, inbox, newest=5)  # returns at once: the replies come into the inbox
+    got: list[int] = []
+    assert wait_for_count(_collect(inbox, got), 5)
+    time.sleep(0.3)
+    replies = inbox.drain()
+    assert got + [int(r.payload) for r in replies] == list(range(25, 30))
+    with pytest.raises(ValueError):
+        edge.fetch_history(KEY, inbox, newest=0)
+    edge.fetch_history("edgefleet/t/robot/nobody/sightings", inbox, newest=5)
+    time.sleep(0.3)
+    assert len(inbox) == 0
 
 
 def test_zenoh_samples_put_during_a_link_cut_arrive_exactly_once(net: _Net) -> None:
