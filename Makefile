@@ -38,6 +38,7 @@ bench: $(VENV)/.dev
 	$(VENV)/bin/edgefleet bench tick --json docs/benchmarks/tick.json
 	$(VENV)/bin/edgefleet bench fleet --robots 10,25,50,100 --duration 60 --pose-rate-hz 10 --out docs/benchmarks
 	$(VENV)/bin/edgefleet bench callbacks --json docs/benchmarks/callbacks.json
+	$(VENV)/bin/edgefleet bench history --json docs/benchmarks/history.json
 	$(VENV)/bin/edgefleet sim --path straight --seeds 10 --json docs/benchmarks/tracking-straight.json --plot docs/benchmarks/tracking-straight.png
 	$(VENV)/bin/edgefleet sim --path s-curve --speed 0.5 --rate 20 --noise-v 0.05 --noise-w 0.1 --slip 0.3 --slip-tau 1.0 --seeds 10 --json docs/benchmarks/tracking-s-curve.json --plot docs/benchmarks/tracking-s-curve.png
 

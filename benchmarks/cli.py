@@ -165,6 +165,27 @@ def _tick_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _history_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trials", type=_positive_int, default=30, help="new subscribers, one after the other (30)"
+    )
+    p.add_argument("--rate-hz", type=_positive_float, default=50.0, help="the publisher's put rate (50)")
+    p.add_argument("--collect-s", type=_positive_float, default=1.0, help="each trial collects this long (1)")
+    p.add_argument(
+        "--repair-s", type=_positive_float, default=1.0, help="then waits this long on a repair (1)"
+    )
+    p.add_argument("--gap-s", type=float, default=0.2, help="pause between trials (0.2)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the results to FILE as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
     "batching": (
@@ -191,6 +212,11 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]
         "benchmarks.tick",
         "a robot's control tick: the compiled kernels against their numpy twins, fleets compared tick by tick",
         _tick_arguments,
+    ),
+    "history": (
+        "benchmarks.history",
+        "zenoh-ext history to a new subscriber: samples it misses, and fetch_history's repair of them",
+        _history_arguments,
     ),
     "fleet": (
         "benchmarks.fleet",

@@ -8,6 +8,7 @@ processes (the edge SIGKILLed while a robot keeps sighting, then restarted).
 
 from __future__ import annotations
 
+import json
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -534,3 +535,16 @@ def _seqs(samples: list[Received]) -> list[int]:
         if isinstance(msg, Sightings):
             out.append(msg.seq)
     return out
+
+
+def test_bench_history_runs_trials_and_checks_the_repair(tmp_path: Path) -> None:
+    """`edgefleet bench history`, short: every trial delivers, and nothing stays missing after a repair."""
+    from benchmarks import history
+    from edgefleet.cli import build_parser
+
+    out = tmp_path / "history.json"
+    argv = ["bench", "history", "--trials", "3", "--collect-s", "0.5", "--repair-s", "0.5", "--quiet"]
+    assert history.run(build_parser().parse_args([*argv, "--json", str(out)])) == 0
+    result = json.loads(out.read_text())
+    assert len(result["trials"]) == 3 and result["trials_still_missing_after_repair"] == 0
+    assert all(t["delivered"] >= 10 for t in result["trials"])  # 0.5 s at 50 Hz, at least the live ones
