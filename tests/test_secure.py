@@ -345,6 +345,10 @@ def test_a_late_edge_gets_a_robots_sightings_history_through_the_router(mtls: Ne
     live = sighting("r1", 3)
     pub.put(live)
     assert [s.payload for s in wait_for(inbox, lambda s: True, ARRIVE_S)] == [live]
+    # the edge's own repair (edge_server.ledger) asks r1's cache again: the same rules let it through
+    edge.fetch_history(KEYS.sightings("r1"), inbox, newest=2)  # type: ignore[arg-type]
+    got = wait_for(inbox, lambda s: s.payload == live, ARRIVE_S)
+    assert [(s.key, s.payload) for s in got] == [(KEYS.sightings("r1"), p) for p in (sent[-1], live)]
 
 
 def test_a_robot_cannot_serve_or_read_another_robots_sightings_history(mtls: Net) -> None:
