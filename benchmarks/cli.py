@@ -182,6 +182,11 @@ def _history_arguments(p: argparse.ArgumentParser) -> None:
         "--repair-s", type=_positive_float, default=1.0, help="then waits this long on a repair (1)"
     )
     p.add_argument("--gap-s", type=float, default=0.2, help="pause between trials (0.2)")
+    p.add_argument(
+        "--no-history",
+        action="store_true",
+        help="subscribe without history: every trial misses the samples put before it, for the repair",
+    )
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the results to FILE as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

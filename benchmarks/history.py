@@ -7,6 +7,8 @@ does, subscribes reliably and collects for `--collect-s`: every sample from 0 on
 history, then the live ones). A trial that misses some asks the publisher's cache for them with
 `fetch_history`, as the edge's ledger does, and counts what is still missing after that. Exit status 1
 when the repair left any sample missing: that is the check; the misses themselves are zenoh-ext's.
+`--no-history` subscribes without history (and recovery), so every trial misses what was put before it and the repair
+has all of it to fetch (the repair path, checked every trial).
 """
 
 from __future__ import annotations
@@ -57,11 +59,12 @@ class _Publisher:
         self._thread.join(timeout=5.0)
 
 
-def _trial(endpoint: str, collect_s: float, repair_s: float) -> dict[str, Any]:
+def _trial(endpoint: str, collect_s: float, repair_s: float, *, history: bool) -> dict[str, Any]:
     edge = open_transport(ConnectionConfig(connect=(endpoint,), lease_s=1.0))
     try:
         inbox: Inbox[Received] = Inbox(maxlen=HISTORY)
-        edge.subscribe_reliable("edgefleet/bench/robot/*/sightings", inbox)
+        # without history, without recovery too: its heartbeat queries would fetch the history itself
+        edge.subscribe_reliable("edgefleet/bench/robot/*/sightings", inbox, history=history, recovery=history)
         time.sleep(collect_s)
         got = _numbers(inbox)
         if not got:
@@ -93,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         time.sleep(0.5)
         for _ in tqdm(range(args.trials), desc="trials", unit="trial", disable=args.quiet):
-            trials.append(_trial(endpoint, args.collect_s, args.repair_s))
+            trials.append(_trial(endpoint, args.collect_s, args.repair_s, history=not args.no_history))
             time.sleep(args.gap_s)
     finally:
         pub.stop()
@@ -110,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             "rate_hz": args.rate_hz,
             "collect_s": args.collect_s,
             "repair_s": args.repair_s,
+            "history": not args.no_history,
         },
         "trials_missing_samples": len(missed),
         "samples_missed": sum(t["missed"] for t in missed),

@@ -1,13 +1,15 @@
-"""Which sightings of each robot the edge holds, by the robot's `Sightings.seq` (1, 2, ... per robot
-process): the de-duplication behind "no lost sightings", the marks a restarted edge resumes from, and the
-gaps it asks the robots' caches to fill again.
+"""Which sightings of each robot the edge holds, by the robot's `Sightings.seq` (1, 2, ... within one run
+of the robot process, `Sightings.run_ns`): the de-duplication behind "no lost sightings", the marks a
+restarted edge resumes from, and the gaps it asks the robots' caches to fill again.
 
-A robot's record: every seq in [floor, contiguous_seq] is held, and those in `above` (beyond a gap) and
-`below` (under the floor, brought by a backfill). A second copy of a held seq is refused (`admit` False,
-counted in `duplicate`); one older than `late_after_s` when it arrives (a replay after an outage or a link
-cut) is taken and counted in `recovered`. A gap older than `window` seqs is given up (`lost`). A seq at or
-below those seen with a stamp newer than every one seen is a restarted robot (its seq starts again): its
-record starts over.
+A robot's record: every seq in [floor, contiguous_seq] is held but the given-up ranges, and those in
+`above` (beyond a gap) and `below` (under the floor, brought by a backfill). A second copy of a held seq
+is refused (`admit` False, counted in `duplicate`); one older than `late_after_s` when it arrives (a
+replay after an outage or a link cut) is taken and counted in `recovered`. A gap more than `window` seqs
+behind is given up (`lost`, its range kept: a late copy is refused as `stale`, never counted as held). A
+newer `run_ns` is a restarted robot, whose seqs start again: its record starts over (a late sighting of
+the earlier run is taken unchecked, `old_run`). Where either side's run is unknown (0), a seq at or below
+those seen with a stamp newer than every one seen is taken for a restart.
 
 Marks (`marks` / `restore`): the records as they were when the edge saved its map, persisted with it in
 the same snapshot (edge_server.persist), so an edge restarted from the file refuses the history replay of
@@ -16,17 +18,20 @@ what the saved map already holds and takes what it does not.
 Repairs (`repairs_due`): zenoh-ext's subscriber fetches what it misses from the robots' caches, but it
 delivers each publisher's samples in order and drops, unannounced, any it receives after a newer one
 (measured here: an edge restarted while a robot kept sighting received that robot's seqs 7.. live while
-the history query for 5..6 was still out, and never got 5..6). So the ledger watches its own gaps: a gap
-that stays open `grace_s` (the subscriber's own recovery had its chance), or a record that began above
-seq 1 (a first sample dropped), is asked for again from the robot's cache (`Transport.fetch_history`),
-up to `max_fetches` times `retry_s` apart; what arrives goes through `admit` like any sighting.
+the history query for 5..6 was still out, and never got 5..6; `edgefleet bench history`). So the ledger
+watches its own gaps: the newest gap, once open `grace_s` (the subscriber's own recovery had its chance),
+is asked for again from the robot's cache (`Transport.fetch_history`), up to `max_fetches` times `retry_s`
+apart (a new gap gets its own grace and tries); a record that began above seq 1 where the robot's cache
+(`cache_depth`) may still hold what lies under it gets one backfill. At most `max_fetches_per_call`
+fetches a call, the robots taking turns. What arrives goes through `admit` like any sighting.
 
-Memory: at most `window` seqs above and below for each of at most `max_robots` robots; sightings of robots
-beyond that are taken unchecked.
+Memory: at most `window` seqs above and below and `MAX_GIVEN_UP` given-up ranges for each of at most
+`max_robots` robots; sightings of robots beyond that are taken unchecked.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -34,9 +39,13 @@ from typing import Any
 
 import msgspec
 
+from shared.transport import SIGHTINGS_HISTORY
+
 log = logging.getLogger(__name__)
 
 _NS_PER_S = 1_000_000_000
+MAX_GIVEN_UP = 32
+"""Given-up seq ranges kept per robot (the newest); `given_up_count` counts them all."""
 MAX_GAPS_REPORTED = 16
 """`snapshot` lists at most this many gaps per robot (the oldest); `missing` counts them all."""
 FETCH_MARGIN = 16
@@ -44,33 +53,43 @@ FETCH_MARGIN = 16
 
 
 class SightingMark(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """One robot's record as saved: seqs [floor, contiguous_seq], `above` and `below` are held, and
-    `newest_stamp_ns` is the newest stamp among them (a restarted robot's are newer)."""
+    """One robot's record as saved: of its run `run_ns` (0: unknown), seqs [floor, contiguous_seq] but the
+    `given_up` ranges, `above` and `below` are held; `newest_stamp_ns` is the newest stamp among them
+    (a restarted robot's are newer) and `given_up_count` counts the given-up seqs, listed or not."""
 
     floor: int
     contiguous_seq: int
     newest_stamp_ns: int
     above: list[int] = []
     below: list[int] = []
+    run_ns: int = 0
+    given_up: list[tuple[int, int]] = []
+    given_up_count: int = 0
 
 
 @dataclass
 class _RobotSightings:
-    floor: int  # the run of held seqs starts here: [floor, contiguous_seq]
+    floor: int  # the run of held seqs starts here: [floor, contiguous_seq], less the given-up ranges
     contiguous_seq: int
     highest_seq: int
     newest_stamp_ns: int
     first_seq: int  # the first seq this edge took itself (restored: the one after the saved run)
+    run_ns: int = 0  # the robot process's run (Sightings.run_ns; 0: unknown)
     above: set[int] = field(default_factory=set)  # held, beyond a gap
     below: set[int] = field(default_factory=set)  # held, under the floor (a backfill), not adjacent to it
+    given_up: list[tuple[int, int]] = field(default_factory=list)  # newest MAX_GIVEN_UP ranges
+    given_up_count: int = 0  # seqs given up in this run, listed or not
     integrated: int = 0
     duplicate: int = 0
+    stale: int = 0  # refused: given up, or too far under the floor to track
+    old_run: int = 0  # taken unchecked: a late sighting of an earlier run of the robot
     recovered: int = 0
-    lost: int = 0
+    lost: int = 0  # given up, all runs
     restarts: int = 0
     restored: int = 0  # seqs held from the saved state
     fetches: int = 0
-    # repairs: when the current gap was first seen (0: none), fetches for it, the last one; the backfill
+    # repairs: the newest gap's first seq when it was first seen, when, the fetches since; the backfill
+    gap_key: int = 0
     gap_seen_ns: int = 0
     gap_fetches: int = 0
     last_fetch_ns: int = 0
@@ -80,20 +99,17 @@ class _RobotSightings:
     def missing(self) -> int:
         return self.highest_seq - self.contiguous_seq - len(self.above)
 
-    def gaps(self, limit: int = MAX_GAPS_REPORTED) -> list[list[int]]:
-        """The oldest `limit` gaps above the floor, as [first, last] seq ranges."""
+    def gaps(self, limit: int | None = MAX_GAPS_REPORTED) -> list[list[int]]:
+        """The oldest `limit` (None: all) gaps above the run, as [first, last] seq ranges."""
         out: list[list[int]] = []
         expect = self.contiguous_seq + 1
         for s in sorted(self.above):
-            if len(out) >= limit:
+            if limit is not None and len(out) >= limit:
                 break
             if s > expect:
                 out.append([expect, s - 1])
             expect = s + 1
         return out
-
-    def lowest_missing(self) -> int:
-        return self.contiguous_seq + 1
 
     def row(self) -> dict[str, Any]:
         return {
@@ -104,8 +120,13 @@ class _RobotSightings:
             "highest_seq": self.highest_seq,
             "missing": self.missing(),
             "gaps": self.gaps(),
+            "given_up": [list(g) for g in self.given_up],
+            "given_up_count": self.given_up_count,
+            "run_ns": self.run_ns,
             "integrated": self.integrated,
             "duplicate": self.duplicate,
+            "stale": self.stale,
+            "old_run": self.old_run,
             "recovered": self.recovered,
             "lost": self.lost,
             "restarts": self.restarts,
@@ -113,12 +134,18 @@ class _RobotSightings:
             "fetches": self.fetches,
         }
 
+    def given_up_at(self, seq: int) -> bool:
+        return any(a <= seq <= b for a, b in self.given_up)
+
     def holds(self, seq: int) -> bool:
-        return self.floor <= seq <= self.contiguous_seq or seq in self.above or seq in self.below
+        if self.floor <= seq <= self.contiguous_seq:
+            return not self.given_up_at(seq)
+        return seq in self.above or seq in self.below
 
 
 class SightingLedger:
-    """The module docstring says what it tracks; `admit` for every sighting, `repairs_due` every so often."""
+    """The module docstring says what it tracks; `admit` for every sighting, `repairs_due` every so often.
+    `cache_depth`: how many sightings a robot's cache keeps (a backfill deeper than that finds nothing)."""
 
     def __init__(
         self,
@@ -129,11 +156,13 @@ class SightingLedger:
         grace_s: float = 1.0,
         retry_s: float = 2.0,
         max_fetches: int = 3,
+        max_fetches_per_call: int = 8,
+        cache_depth: int = SIGHTINGS_HISTORY,
     ) -> None:
-        if window < 1 or max_robots < 1 or max_fetches < 0:
+        if min(window, max_robots, max_fetches_per_call, cache_depth) < 1 or max_fetches < 0:
             raise ValueError(
-                f"need window, max_robots >= 1 and max_fetches >= 0, "
-                f"got {window}, {max_robots}, {max_fetches}"
+                "need window, max_robots, max_fetches_per_call, cache_depth >= 1 and max_fetches >= 0, "
+                f"got {window}, {max_robots}, {max_fetches_per_call}, {cache_depth}, {max_fetches}"
             )
         for name, v in (("late_after_s", late_after_s), ("grace_s", grace_s), ("retry_s", retry_s)):
             if not (math.isfinite(v) and v >= 0):
@@ -144,34 +173,49 @@ class SightingLedger:
         self.grace_ns = int(grace_s * _NS_PER_S)
         self.retry_ns = int(retry_s * _NS_PER_S)
         self.max_fetches = max_fetches
+        self.max_fetches_per_call = max_fetches_per_call
+        self.cache_depth = cache_depth
         self._robots: dict[str, _RobotSightings] = {}
         self.duplicate = 0
         self.recovered = 0
         self.fetches = 0
         self.taken = 0  # sightings admitted, all robots: changes whenever `marks` does
 
-    def admit(self, robot_id: str, seq: int, stamp_ns: int, *, age_ns: int) -> bool:
-        """Whether sighting `seq` of `robot_id` (stamped `stamp_ns` on the robot's clock, `age_ns` old on
-        arrival) is new: True means integrate it."""
+    def admit(self, robot_id: str, seq: int, stamp_ns: int, *, age_ns: int, run_ns: int = 0) -> bool:
+        """Whether sighting `seq` of `robot_id`'s run `run_ns` (0: unknown), stamped `stamp_ns` on the
+        robot's clock and `age_ns` old on arrival, is new: True means integrate it."""
         r = self._robots.get(robot_id)
-        restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
+        if r is not None and run_ns and r.run_ns and run_ns != r.run_ns:
+            restarted = run_ns > r.run_ns
+            if not restarted:  # a late one of an earlier run: its record is gone, take it as it is
+                r.old_run += 1
+                return self._took(r, age_ns)
+        else:  # a run unknown on either side: a lower seq with a newer stamp is a new run
+            restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
+        if seq < 1:  # robots count from 1: nothing to track it by
+            return True if r is None else self._took(r, age_ns)
         if r is None or restarted:
             if r is None and len(self._robots) >= self.max_robots:
                 return True
             prev = r
-            r = self._robots[robot_id] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq)
+            r = self._robots[robot_id] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
             if prev is not None:
                 r.restarts = prev.restarts + 1
-                r.integrated, r.duplicate, r.recovered, r.fetches = (
+                r.integrated, r.duplicate, r.stale, r.old_run = (
                     prev.integrated,
                     prev.duplicate,
-                    prev.recovered,
-                    prev.fetches,
+                    prev.stale,
+                    prev.old_run,
                 )
+                r.recovered, r.fetches = prev.recovered, prev.fetches
                 r.lost = prev.lost + prev.missing()
-        if r.holds(seq) or seq < r.floor - self.window:
+                log.info("%s restarted (its sightings count from %d again)", robot_id, seq)
+        if r.holds(seq):
             r.duplicate += 1
             self.duplicate += 1
+            return False
+        if seq < r.floor - self.window or (seq <= r.contiguous_seq and seq >= r.floor):
+            r.stale += 1  # too deep to track, or given up: refused (counted, never fused twice)
             return False
         if seq < r.floor:  # a backfill: under the run this record began with
             r.below.add(seq)
@@ -182,14 +226,14 @@ class SightingLedger:
             r.above.add(seq)
             r.highest_seq = max(r.highest_seq, seq)
             if r.highest_seq - r.contiguous_seq > self.window:  # give the oldest gaps up
-                floor = r.highest_seq - self.window
-                kept = {s for s in r.above if s > floor}
-                r.lost += floor - r.contiguous_seq - (len(r.above) - len(kept))
-                r.above, r.contiguous_seq = kept, floor
+                self._give_up(r, r.highest_seq - self.window)
             while r.contiguous_seq + 1 in r.above:
                 r.contiguous_seq += 1
                 r.above.discard(r.contiguous_seq)
         r.newest_stamp_ns = max(r.newest_stamp_ns, stamp_ns)
+        return self._took(r, age_ns)
+
+    def _took(self, r: _RobotSightings, age_ns: int) -> bool:
         r.integrated += 1
         self.taken += 1
         if age_ns > self.late_after_ns:
@@ -197,16 +241,44 @@ class SightingLedger:
             self.recovered += 1
         return True
 
+    @staticmethod
+    def _give_up(r: _RobotSightings, to_seq: int) -> None:
+        """Move the run's end to `to_seq`: the seqs up to it that are not held are given up."""
+
+        def add(a: int, b: int) -> None:
+            if r.given_up and r.given_up[-1][1] == a - 1:
+                r.given_up[-1] = (r.given_up[-1][0], b)
+            else:
+                r.given_up.append((a, b))
+
+        start = r.contiguous_seq + 1
+        for s in sorted(x for x in r.above if x <= to_seq):
+            if s > start:
+                add(start, s - 1)
+            start = s + 1
+        if to_seq >= start:
+            add(start, to_seq)
+        count = to_seq - r.contiguous_seq - sum(1 for x in r.above if x <= to_seq)
+        r.given_up_count += count
+        r.lost += count
+        del r.given_up[:-MAX_GIVEN_UP]
+        r.above = {x for x in r.above if x > to_seq}
+        r.contiguous_seq = to_seq
+
     # ---- repairs -----------------------------------------------------------------------------------
     def repairs_due(self, now_ns: int) -> list[tuple[str, int]]:
-        """(robot id, newest samples to ask its cache for) for each robot whose gap has stayed open
-        `grace_s` (again every `retry_s`, at most `max_fetches` times a gap), and once for a record that
-        began above seq 1 (its first samples may have been dropped). Counts the fetches it hands out."""
+        """(robot id, newest samples to ask its cache for), at most `max_fetches_per_call` of them: each
+        robot whose newest gap has stayed open `grace_s` (again every `retry_s`, at most `max_fetches`
+        times; a new gap starts again), and once a record that began above seq 1 where the robot's cache
+        may still hold what is under it (its first samples may have been dropped on the way)."""
         due: list[tuple[str, int]] = []
         for rid, r in self._robots.items():
+            if len(due) >= self.max_fetches_per_call:
+                break
             if r.missing() > 0:
-                if r.gap_seen_ns == 0:
-                    r.gap_seen_ns, r.gap_fetches = now_ns, 0
+                newest_gap = r.gaps(None)[-1][0]
+                if newest_gap != r.gap_key:
+                    r.gap_key, r.gap_seen_ns, r.gap_fetches = newest_gap, now_ns, 0
                 if (
                     r.gap_fetches < self.max_fetches
                     and now_ns - r.gap_seen_ns >= self.grace_ns
@@ -215,23 +287,24 @@ class SightingLedger:
                     r.gap_fetches += 1
                     if r.gap_fetches == self.max_fetches:
                         log.warning(
-                            "%s: sightings %s still missing: last try from its cache",
-                            rid,
-                            _ranges(r.gaps(4)),
+                            "%s: sightings %s still missing: last try from its cache", rid, _ranges(r.gaps(4))
                         )
-                    due.append((rid, r.highest_seq - r.lowest_missing() + 1 + FETCH_MARGIN))
+                    newest = min(r.highest_seq - r.contiguous_seq, self.cache_depth) + FETCH_MARGIN
+                    due.append((rid, newest))
                     r.last_fetch_ns = now_ns
                 continue
-            r.gap_seen_ns = 0
-            if r.floor > 1 and not r.backfill_tried:
+            r.gap_key = 0
+            oldest_cached = r.highest_seq - self.cache_depth + 1
+            if r.floor > max(1, oldest_cached) and not r.backfill_tried:
                 if r.backfill_seen_ns == 0:
                     r.backfill_seen_ns = now_ns  # the grace starts at the first look
                 elif now_ns - r.backfill_seen_ns >= self.grace_ns:
                     r.backfill_tried = True
-                    due.append((rid, r.highest_seq + FETCH_MARGIN))
+                    due.append((rid, min(r.highest_seq, self.cache_depth) + FETCH_MARGIN))
                     r.last_fetch_ns = now_ns
         for rid, _ in due:
-            self._robots[rid].fetches += 1
+            self._robots[rid] = r = self._robots.pop(rid)  # to the end: the others come first next call
+            r.fetches += 1
         self.fetches += len(due)
         return due
 
@@ -240,7 +313,16 @@ class SightingLedger:
         """robot id -> its record as a `SightingMark`: what a restarted edge needs to refuse the history
         replay of sightings it already holds (persist it with the fused map, in the same snapshot)."""
         return {
-            rid: SightingMark(r.floor, r.contiguous_seq, r.newest_stamp_ns, sorted(r.above), sorted(r.below))
+            rid: SightingMark(
+                r.floor,
+                r.contiguous_seq,
+                r.newest_stamp_ns,
+                sorted(r.above),
+                sorted(r.below),
+                r.run_ns,
+                list(r.given_up),
+                r.given_up_count,
+            )
             for rid, r in self._robots.items()
         }
 
@@ -248,6 +330,13 @@ class SightingLedger:
         """Start from saved `marks` (replacing every record): the seqs they hold count as taken. Raises
         ValueError, changing nothing, when a mark is inconsistent (`check` first to validate alone)."""
         self._robots = self._records(marks)
+        if len(marks) > self.max_robots:
+            log.warning(
+                "the state holds the sightings of %d robots, this edge tracks %d: the others' are taken "
+                "unchecked",
+                len(marks),
+                self.max_robots,
+            )
 
     def check(self, marks: dict[str, SightingMark]) -> None:
         """Raise ValueError when `restore(marks)` would: a mark that contradicts itself."""
@@ -257,27 +346,36 @@ class SightingLedger:
         records: dict[str, _RobotSightings] = {}
         for rid, m in list(marks.items())[: self.max_robots]:
             above, below = set(m.above), set(m.below)
+            c = m.contiguous_seq
+            listed = sum(b - a + 1 for a, b in m.given_up)
             if not (
-                1 <= m.floor <= m.contiguous_seq + 1
-                and all(m.contiguous_seq + 1 < s <= m.contiguous_seq + 1 + self.window for s in above)
-                and all(m.floor - self.window <= s < m.floor - 1 for s in below)
+                1 <= m.floor <= c + 1
+                and m.run_ns >= 0
+                and all(c + 1 < s <= c + self.window for s in above)
+                and all(max(1, m.floor - self.window) <= s < m.floor - 1 for s in below)
                 and len(above) == len(m.above)
                 and len(below) == len(m.below)
+                and len(m.given_up) <= MAX_GIVEN_UP
+                and all(m.floor <= a <= b <= c for a, b in m.given_up)
+                and all(b1 < a2 for (_, b1), (a2, _) in itertools.pairwise(m.given_up))
+                and listed <= m.given_up_count <= c - m.floor + 1
             ):
                 raise ValueError(f"sightings mark of robot {rid!r} is inconsistent: {m}")
-            highest = max(above, default=m.contiguous_seq)
-            r = _RobotSightings(m.floor, m.contiguous_seq, highest, m.newest_stamp_ns, m.contiguous_seq + 1)
+            highest = max(above, default=c)
+            r = _RobotSightings(m.floor, c, highest, m.newest_stamp_ns, c + 1, m.run_ns)
             r.above, r.below = above, below
-            r.restored = m.contiguous_seq - m.floor + 1 + len(above) + len(below)
+            r.given_up, r.given_up_count = [(a, b) for a, b in m.given_up], m.given_up_count
+            r.restored = c - m.floor + 1 - m.given_up_count + len(above) + len(below)
             r.backfill_tried = True  # the saved edge had its chance
             records[rid] = r
         return records
 
     def snapshot(self) -> dict[str, dict[str, Any]]:
-        """robot id -> {"first_seq", "floor", "below", "contiguous_seq", "highest_seq", "missing", "gaps",
-        "integrated", "duplicate", "recovered", "lost", "restarts", "restored", "fetches"}: `first_seq`
-        the first seq this edge took itself; held are [floor, contiguous_seq], `below` more under the
-        floor, and everything up to highest_seq but the `gaps` (the oldest ones, [first, last])."""
+        """robot id -> its row: `first_seq` the first seq this edge took itself; held are [floor,
+        contiguous_seq] but the `given_up` ranges (`given_up_count` seqs in all, listed or not), `below`
+        more under the floor, and everything up to highest_seq but the `gaps` (the oldest ones, [first,
+        last]; `missing` counts them all); `stale` counts refused sightings it could not check, `old_run`
+        late ones of an earlier run, taken unchecked."""
         return {rid: r.row() for rid, r in sorted(self._robots.items())}
 
 
@@ -287,22 +385,29 @@ def _ranges(gaps: list[list[int]]) -> str:
 
 def held_after(row: dict[str, Any], after_seq: int, up_to_seq: int) -> int:
     """How many of the seqs in (after_seq, up_to_seq] a ledger `snapshot` row says the edge holds:
-    everything from its floor to its highest seq but its gaps (a row with more gaps than it lists
-    counts the unlisted ones as missing too). Seqs under the floor count as missing even where a
-    backfill brought some (`below` is a count): this errs towards loss, never away from it."""
+    everything from its floor to its highest seq but its gaps and given-up ranges. Where the row
+    counts more of either than it lists, the unlisted ones count as missing in the range too, and seqs
+    under the floor count as missing even where a backfill brought some (`below` is a count): this
+    errs towards loss, never away from it."""
     lo, hi = after_seq + 1, up_to_seq
     if hi < lo:
         return 0
     floor, highest = int(row["floor"]), int(row["highest_seq"])
     held = max(0, min(hi, highest) - max(lo, floor) + 1)
-    listed = 0
-    for a, b in row.get("gaps", []):
-        listed += int(b) - int(a) + 1
-        held -= max(0, min(hi, int(b)) - max(lo, int(a)) + 1)
-    unlisted = int(row["missing"]) - listed
-    if unlisted > 0:
-        held -= min(unlisted, held)
+    for ranges, total in ((row.get("gaps", []), row["missing"]), (row["given_up"], row["given_up_count"])):
+        listed = 0
+        for a, b in ranges:
+            listed += int(b) - int(a) + 1
+            held -= max(0, min(hi, int(b)) - max(lo, int(a)) + 1)
+        held -= min(max(0, int(total) - listed), max(0, held))
     return max(0, held)
 
 
-__all__ = ["FETCH_MARGIN", "MAX_GAPS_REPORTED", "SightingLedger", "SightingMark", "held_after"]
+__all__ = [
+    "FETCH_MARGIN",
+    "MAX_GAPS_REPORTED",
+    "MAX_GIVEN_UP",
+    "SightingLedger",
+    "SightingMark",
+    "held_after",
+]

@@ -316,7 +316,9 @@ class EdgeServer:
             case Sightings():
                 # its age on the edge's clock (the robot's clock offset corrects the stamp)
                 age_ns = sample.received_ns - (msg.stamp_ns + self.clock_offsets.get(rid, (0, -1))[0])
-                if not self.metrics.sightings.admit(rid, msg.seq, msg.stamp_ns, age_ns=age_ns):
+                if not self.metrics.sightings.admit(
+                    rid, msg.seq, msg.stamp_ns, age_ns=age_ns, run_ns=msg.run_ns
+                ):
                     return  # a copy: a replayed history, or a robot that sent it twice
                 # A late one (recovered after an outage) counts as fresh evidence: its decay starts now.
                 others = [(x, y, r_m) for r, x, y, r_m in robots if r != rid]

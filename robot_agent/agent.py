@@ -39,7 +39,7 @@ from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
 from shared.messages import FleetView, Message, Pose, RobotMode, Route, Status, WheelCommand
 from shared.participant import Declarations, RejectLog
-from shared.transport import Inbox, Publisher, Received, Transport
+from shared.transport import SIGHTINGS_HISTORY, Inbox, Publisher, Received, Transport
 
 log = logging.getLogger(__name__)
 
@@ -96,7 +96,7 @@ class AgentConfig:
     cmd_inbox_len: int = 64
     # sightings kept on board for an edge that missed them (down, restarting, a cut link): 256 messages
     # are a minute at the evidence filter's 4 Hz cap, several minutes at a parked robot's keep-alive rate
-    sightings_history: int = 256
+    sightings_history: int = SIGHTINGS_HISTORY
     # where the other robots' positions come from: every robot's pose key ("poses"), or the edge's
     # FleetView ("edge": for routers whose access rules let a robot read no other robot's keys)
     others_from: Literal["poses", "edge"] = "poses"

@@ -13,6 +13,7 @@ keep payloads small.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,8 +49,17 @@ class EvidenceConfig:
 class EvidenceFilter:
     """Turns scans into `Sightings` with new evidence, or None when nothing is due."""
 
-    def __init__(self, robot_id: str, grid: OccupancyGrid, config: EvidenceConfig | None = None) -> None:
+    def __init__(
+        self,
+        robot_id: str,
+        grid: OccupancyGrid,
+        config: EvidenceConfig | None = None,
+        *,
+        run_ns: int | None = None,
+    ) -> None:
+        """`run_ns`: this run's id in every Sightings (default: the wall clock now)."""
         self.robot_id = robot_id
+        self.run_ns = time.time_ns() if run_ns is None else run_ns
         self.grid = grid
         self._blocked = grid.blocked()
         self.config = config or EvidenceConfig()
@@ -129,6 +139,7 @@ class EvidenceFilter:
             origin_y_m=round(float(y), _MM),
             hits=_rounded(ends[new_hits]),
             free_ends=free_ends,
+            run_ns=self.run_ns,
         )
 
     def _unreported(

@@ -261,7 +261,7 @@ def validate(msg: Message) -> None:
             )
         case Sightings():
             _robot_id(msg.robot_id)
-            _non_negative(seq=msg.seq, stamp_ns=msg.stamp_ns)
+            _non_negative(seq=msg.seq, stamp_ns=msg.stamp_ns, run_ns=msg.run_ns)
             _finite(origin_x_m=msg.origin_x_m, origin_y_m=msg.origin_y_m)
             _points("hits", msg.hits, MAX_SIGHTING_POINTS)
             _points("free_ends", msg.free_ends, MAX_SIGHTING_POINTS)

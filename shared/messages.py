@@ -51,6 +51,7 @@ class Sightings(_Message, tag="sightings", frozen=True):
     hits: list[tuple[float, float]] = []
     free_ends: list[tuple[float, float]] = []
     version: int = SCHEMA_VERSION
+    run_ns: int = 0  # when the robot process's evidence began (wall ns): `seq` counts within one run
 
 
 class Status(_Message, tag="status", frozen=True):

@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+SIGHTINGS_HISTORY = 256  # sightings a robot keeps for the edge (robot_agent AgentConfig.sightings_history)
 FETCH_TIMEOUT_S = 2.0  # a `fetch_history` query's: the replies that come later are not waited for
 RELIABLE_HEARTBEAT_S = 0.5  # how soon a subscriber learns it missed a reliable publisher's last sample
 

@@ -683,9 +683,10 @@ def test_bad_robot_id(robot_id: str) -> None:
 
 
 def test_out_of_range() -> None:
-    pose, _, status, _, route, full, delta, scan, cmd = base_messages()
+    pose, sightings, status, _, route, full, delta, scan, cmd = base_messages()
     cases: list[tuple[bytes, str]] = [
         (replaced(pose, seq=-1), "$.seq"),
+        (replaced(sightings, run_ns=-1), "$.run_ns"),
         (replaced(pose, stamp_ns=-5), "$.stamp_ns"),
         (replaced(route, released=5), "$.released"),
         (replaced(route, released=-1), "$.released"),

@@ -88,18 +88,10 @@ def test_round_trip(tmp_path: Path) -> None:
 
 
 def test_a_schema_1_file_loads_without_sightings_marks(tmp_path: Path) -> None:
-    """Files saved before the marks existed (schema 1: the same payload without `sightings`)."""
-    state = _state()
-    fields = msgspec.to_builtins(state, builtin_types=(bytes,))
-    del fields["sightings"]
-    fields["schema"] = 1
-    payload = msgspec.msgpack.encode(fields)
-    path = tmp_path / "old.state"
-    path.write_bytes(struct.pack("<8sHHQI", MAGIC, 1, 0, len(payload), zlib.crc32(payload)) + payload)
-    old = load_state(path)
-    assert old.sightings == {} and old.fusion == state.fusion and old.plans == state.plans
-    fields["schema"] = 2  # a payload that says another version than its header
-    payload = msgspec.msgpack.encode(fields)
+    """tests/data/state-schema1.bin: `_state()` saved by the edge of c17e432, before the marks existed."""
+    old = load_state(DATA / "state-schema1.bin")
+    assert old == msgspec_replace(_state(), sightings={}, schema=1)
+    payload = msgspec.msgpack.encode(msgspec_replace(old, schema=2))  # a payload that says another version
     head = struct.pack("<8sHHQI", MAGIC, 1, 0, len(payload), zlib.crc32(payload))
     _expect_error(tmp_path / "s", head + payload, "payload schema version 2, header 1")
 

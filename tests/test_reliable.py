@@ -142,7 +142,7 @@ def test_ledger_marks_round_trip_exactly_what_was_held() -> None:
         SightingMark(7, 5, 1),  # floor above the run
         SightingMark(1, 5, 1, above=[6]),  # adjacent: the run would have taken it
         SightingMark(1, 5, 1, above=[9, 9]),
-        SightingMark(1, 5, 1, above=[5 + 2 + 64]),  # beyond the window
+        SightingMark(1, 5, 1, above=[5 + 64 + 1]),  # beyond the window
         SightingMark(4, 5, 1, below=[3]),  # adjacent to the floor
     ):
         with pytest.raises(ValueError, match="r1"):
@@ -175,6 +175,83 @@ def test_ledger_asks_again_for_a_gap_that_stays_open_and_for_a_late_start() -> N
     assert ledger.repairs_due(t + 10 * S_NS) == []  # once
     assert ledger.admit("r2", 1, 100, age_ns=fresh)
     assert ledger.snapshot()["r2"]["floor"] == 1
+
+
+def test_ledger_given_up_seqs_are_never_held_not_even_after_a_restore() -> None:
+    fresh = 10_000_000
+    ledger = SightingLedger(window=8)
+    for seq in (1, 2, *range(5, 13)):  # 3-4 missing; 12 - 8: the run moves to 4, giving 3-4 up
+        ledger.admit("r1", seq, seq * 100, age_ns=fresh)
+    row = ledger.snapshot()["r1"]
+    assert (row["given_up"], row["given_up_count"], row["lost"], row["contiguous_seq"]) == (
+        [[3, 4]],
+        2,
+        2,
+        12,
+    )
+    assert held_after(row, 0, 12) == 10
+    assert not ledger.admit("r1", 3, 300, age_ns=5 * S_NS)  # too late: refused, and not as a copy
+    assert (ledger.snapshot()["r1"]["stale"], ledger.snapshot()["r1"]["duplicate"]) == (1, 0)
+    again = SightingLedger(window=8)
+    again.restore(ledger.marks())
+    row = again.snapshot()["r1"]
+    assert (row["restored"], held_after(row, 0, 12), row["given_up"]) == (10, 10, [[3, 4]])
+    assert not again.admit("r1", 4, 400, age_ns=5 * S_NS) and again.snapshot()["r1"]["stale"] == 1
+    with pytest.raises(ValueError, match="r1"):  # a given-up range outside the run
+        again.check({"r1": SightingMark(1, 5, 1, given_up=[(4, 6)], given_up_count=3)})
+
+
+def test_ledger_a_seq_0_is_taken_unchecked_and_keeps_the_marks_loadable() -> None:
+    ledger = SightingLedger()
+    assert ledger.admit("r1", 1, 100, age_ns=0)
+    assert ledger.admit("r1", 0, 50, age_ns=0)  # robots count from 1: nothing to check it against
+    assert ledger.snapshot()["r1"]["floor"] == 1
+    SightingLedger().restore(ledger.marks())
+    with pytest.raises(ValueError, match="r1"):
+        ledger.check({"r1": SightingMark(3, 5, 1, below=[0])})
+
+
+def test_ledger_tells_runs_apart_by_run_ns() -> None:
+    fresh = 10_000_000
+    ledger = SightingLedger()
+    for seq in range(1, 41):
+        ledger.admit("r1", seq, 1_000 + seq, age_ns=fresh, run_ns=1_000)
+    # restarted while the edge was away, and the first the edge hears of the new run is above 40
+    assert ledger.admit("r1", 45, 9_045, age_ns=fresh, run_ns=9_000)
+    row = ledger.snapshot()["r1"]
+    assert (row["restarts"], row["floor"], row["run_ns"]) == (1, 45, 9_000)
+    assert ledger.admit("r1", 3, 9_003, age_ns=fresh, run_ns=9_000)  # the new run's 3: not a copy
+    assert ledger.admit("r1", 41, 1_041, age_ns=fresh, run_ns=1_000)  # a late one of the old run
+    assert ledger.snapshot()["r1"]["old_run"] == 1 and ledger.snapshot()["r1"]["run_ns"] == 9_000
+    assert not ledger.admit("r1", 45, 9_045, age_ns=fresh, run_ns=9_000)
+
+
+def test_ledger_a_new_gap_gets_its_own_grace_and_tries() -> None:
+    fresh = 10_000_000
+    ledger = SightingLedger(grace_s=1.0, retry_s=2.0, max_fetches=1)
+    t = 1_000 * S_NS
+    for seq in (1, 2, 4):
+        ledger.admit("r1", seq, seq, age_ns=fresh)
+    assert ledger.repairs_due(t) == []
+    assert [r for r, _ in ledger.repairs_due(t + S_NS)] == ["r1"]
+    assert ledger.repairs_due(t + 4 * S_NS) == []  # 3 stays missing: its one try is spent
+    ledger.admit("r1", 7, 7, age_ns=fresh)  # a new gap, 5-6
+    assert ledger.repairs_due(t + 4 * S_NS) == []  # not at once: its own grace
+    assert [r for r, _ in ledger.repairs_due(t + 5 * S_NS)] == ["r1"]
+
+
+def test_ledger_backfills_only_what_a_cache_can_still_hold_and_spreads_the_fetches() -> None:
+    ledger = SightingLedger(grace_s=0.0, cache_depth=256, max_fetches_per_call=3)
+    for i in range(10):  # a fresh edge beside long-running robots: history from seq 700 up
+        for seq in range(700, 957):
+            ledger.admit(f"old{i}", seq, seq, age_ns=S_NS)
+    for i in range(5):  # robots whose first sighting (seq 1) was dropped on the way
+        ledger.admit(f"young{i}", 2, 2, age_ns=0)
+    t = 1_000 * S_NS
+    assert ledger.repairs_due(t) == []  # the grace starts at the first look
+    due = ledger.repairs_due(t + 1) + ledger.repairs_due(t + 2) + ledger.repairs_due(t + 3)
+    assert sorted(due) == [(f"young{i}", 2 + 16) for i in range(5)]  # 3, then 2; none of the old
+    assert ledger.repairs_due(t + 4) == []
 
 
 def test_held_after_counts_what_the_row_holds_in_a_range() -> None:
@@ -538,13 +615,16 @@ def _seqs(samples: list[Received]) -> list[int]:
 
 
 def test_bench_history_runs_trials_and_checks_the_repair(tmp_path: Path) -> None:
-    """`edgefleet bench history`, short: every trial delivers, and nothing stays missing after a repair."""
+    """`edgefleet bench history`, short, without history so that every trial misses what was put before
+    it: fetch_history (the edge's repair) brings all of it back over real Zenoh."""
     from benchmarks import history
     from edgefleet.cli import build_parser
 
     out = tmp_path / "history.json"
     argv = ["bench", "history", "--trials", "3", "--collect-s", "0.5", "--repair-s", "0.5", "--quiet"]
-    assert history.run(build_parser().parse_args([*argv, "--json", str(out)])) == 0
+    assert history.run(build_parser().parse_args([*argv, "--no-history", "--json", str(out)])) == 0
     result = json.loads(out.read_text())
-    assert len(result["trials"]) == 3 and result["trials_still_missing_after_repair"] == 0
+    assert len(result["trials"]) == 3 and result["trials_missing_samples"] == 3
+    assert result["samples_missed"] >= 3 * 20  # 0.5 s at 50 Hz before each, at least
+    assert result["trials_still_missing_after_repair"] == 0
     assert all(t["delivered"] >= 10 for t in result["trials"])  # 0.5 s at 50 Hz, at least the live ones
