@@ -142,7 +142,11 @@ def test_same_scenario_same_controller_same_perturbations_give_the_on_board_traj
             for _ in range(400):
                 r.tick()
                 poses.append(r.agent.robot.pose)
-            sightings = [decode(s.payload, expected=Sightings) for s in r.taken("sightings")]
+            # each evidence filter stamps its own run (run_ns): the rest must be the same
+            sightings = [
+                msgspec.structs.replace(decode(s.payload, expected=Sightings), run_ns=0)
+                for s in r.taken("sightings")
+            ]
             runs.append((poses, sightings, r.agent.max_lateral_dev_m, r.agent.distance_m))
         finally:
             r.close()
