@@ -7,9 +7,10 @@ A robot's record: every seq in [floor, contiguous_seq] is held but the given-up 
 is refused (`admit` False, counted in `duplicate`); one older than `late_after_s` when it arrives (a
 replay after an outage or a link cut) is taken and counted in `recovered`. A gap more than `window` seqs
 behind is given up (`lost`, its range kept: a late copy is refused as `stale`, never counted as held). A
-newer `run_ns` is a restarted robot, whose seqs start again: its record starts over (a late sighting of
-the earlier run is taken unchecked, `old_run`). Where either side's run is unknown (0), a seq at or below
-those seen with a stamp newer than every one seen is taken for a restart.
+`run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over (a
+late sighting of one of its last `EARLIER_RUNS` runs is taken unchecked, `old_run`). Runs are told apart,
+never ordered: a rebooted robot's clock may have stepped back. Where either side's run is unknown (0), a
+seq at or below those seen with a stamp newer than every one seen is taken for a restart.
 
 Marks (`marks` / `restore`): the records as they were when the edge saved its map, persisted with it in
 the same snapshot (edge_server.persist), so an edge restarted from the file refuses the history replay of
@@ -44,6 +45,8 @@ from shared.transport import SIGHTINGS_HISTORY
 log = logging.getLogger(__name__)
 
 _NS_PER_S = 1_000_000_000
+EARLIER_RUNS = 4
+"""Runs of a robot remembered before its current one: a late sighting of one is not a restart."""
 MAX_GIVEN_UP = 32
 """Given-up seq ranges kept per robot (the newest); `given_up_count` counts them all."""
 MAX_GAPS_REPORTED = 16
@@ -75,6 +78,7 @@ class _RobotSightings:
     newest_stamp_ns: int
     first_seq: int  # the first seq this edge took itself (restored: the one after the saved run)
     run_ns: int = 0  # the robot process's run (Sightings.run_ns; 0: unknown)
+    earlier_runs: list[int] = field(default_factory=list)  # the robot's last EARLIER_RUNS runs before it
     above: set[int] = field(default_factory=set)  # held, beyond a gap
     below: set[int] = field(default_factory=set)  # held, under the floor (a backfill), not adjacent to it
     given_up: list[tuple[int, int]] = field(default_factory=list)  # newest MAX_GIVEN_UP ranges
@@ -186,10 +190,11 @@ class SightingLedger:
         robot's clock and `age_ns` old on arrival, is new: True means integrate it."""
         r = self._robots.get(robot_id)
         if r is not None and run_ns and r.run_ns and run_ns != r.run_ns:
-            restarted = run_ns > r.run_ns
-            if not restarted:  # a late one of an earlier run: its record is gone, take it as it is
+            # never ordered by value: a rebooted robot's clock may have stepped back
+            if run_ns in r.earlier_runs:  # a late one of an earlier run: its record is gone
                 r.old_run += 1
                 return self._took(r, age_ns)
+            restarted = True
         else:  # a run unknown on either side: a lower seq with a newer stamp is a new run
             restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
         if seq < 1:  # robots count from 1: nothing to track it by
@@ -209,6 +214,7 @@ class SightingLedger:
                 )
                 r.recovered, r.fetches = prev.recovered, prev.fetches
                 r.lost = prev.lost + prev.missing()
+                r.earlier_runs = [*prev.earlier_runs, prev.run_ns][-EARLIER_RUNS:] if prev.run_ns else []
                 log.info("%s restarted (its sightings count from %d again)", robot_id, seq)
         if r.holds(seq):
             r.duplicate += 1

@@ -52,6 +52,7 @@ class Sightings(_Message, tag="sightings", frozen=True):
     free_ends: list[tuple[float, float]] = []
     version: int = SCHEMA_VERSION
     run_ns: int = 0  # when the robot process's evidence began (wall ns): `seq` counts within one run
+    # (an id: runs are told apart by it, never ordered; 0: unknown)
 
 
 class Status(_Message, tag="status", frozen=True):

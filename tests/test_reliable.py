@@ -224,6 +224,12 @@ def test_ledger_tells_runs_apart_by_run_ns() -> None:
     assert ledger.admit("r1", 41, 1_041, age_ns=fresh, run_ns=1_000)  # a late one of the old run
     assert ledger.snapshot()["r1"]["old_run"] == 1 and ledger.snapshot()["r1"]["run_ns"] == 9_000
     assert not ledger.admit("r1", 45, 9_045, age_ns=fresh, run_ns=9_000)
+    # rebooted with its clock stepped back: a smaller run_ns, and stamps below the old ones, still a new run
+    assert ledger.admit("r1", 1, 500, age_ns=fresh, run_ns=400)
+    row = ledger.snapshot()["r1"]
+    assert (row["restarts"], row["floor"], row["run_ns"], row["old_run"]) == (2, 1, 400, 1)
+    assert ledger.admit("r1", 46, 9_046, age_ns=fresh, run_ns=9_000)  # late, of the run before
+    assert ledger.snapshot()["r1"]["old_run"] == 2 and ledger.snapshot()["r1"]["run_ns"] == 400
 
 
 def test_ledger_a_new_gap_gets_its_own_grace_and_tries() -> None:
