@@ -58,7 +58,8 @@ FETCH_MARGIN = 16
 class SightingMark(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """One robot's record as saved: of its run `run_ns` (0: unknown), seqs [floor, contiguous_seq] but the
     `given_up` ranges, `above` and `below` are held; `newest_stamp_ns` is the newest stamp among them
-    (a restarted robot's are newer) and `given_up_count` counts the given-up seqs, listed or not."""
+    (a restarted robot's are newer), `given_up_count` counts the given-up seqs, listed or not, and
+    `earlier_runs` are the robot's runs before this one."""
 
     floor: int
     contiguous_seq: int
@@ -68,6 +69,7 @@ class SightingMark(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     run_ns: int = 0
     given_up: list[tuple[int, int]] = []
     given_up_count: int = 0
+    earlier_runs: list[int] = []
 
 
 @dataclass
@@ -328,6 +330,7 @@ class SightingLedger:
                 r.run_ns,
                 list(r.given_up),
                 r.given_up_count,
+                list(r.earlier_runs),
             )
             for rid, r in self._robots.items()
         }
@@ -365,12 +368,15 @@ class SightingLedger:
                 and all(m.floor <= a <= b <= c for a, b in m.given_up)
                 and all(b1 < a2 for (_, b1), (a2, _) in itertools.pairwise(m.given_up))
                 and listed <= m.given_up_count <= c - m.floor + 1
+                and len(m.earlier_runs) <= EARLIER_RUNS
+                and all(run > 0 for run in m.earlier_runs)
             ):
                 raise ValueError(f"sightings mark of robot {rid!r} is inconsistent: {m}")
             highest = max(above, default=c)
             r = _RobotSightings(m.floor, c, highest, m.newest_stamp_ns, c + 1, m.run_ns)
             r.above, r.below = above, below
             r.given_up, r.given_up_count = [(a, b) for a, b in m.given_up], m.given_up_count
+            r.earlier_runs = list(m.earlier_runs)
             r.restored = c - m.floor + 1 - m.given_up_count + len(above) + len(below)
             r.backfill_tried = True  # the saved edge had its chance
             records[rid] = r

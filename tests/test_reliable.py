@@ -230,6 +230,11 @@ def test_ledger_tells_runs_apart_by_run_ns() -> None:
     assert (row["restarts"], row["floor"], row["run_ns"], row["old_run"]) == (2, 1, 400, 1)
     assert ledger.admit("r1", 46, 9_046, age_ns=fresh, run_ns=9_000)  # late, of the run before
     assert ledger.snapshot()["r1"]["old_run"] == 2 and ledger.snapshot()["r1"]["run_ns"] == 400
+    again = SightingLedger()  # a restarted edge remembers the runs too
+    again.restore(ledger.marks())
+    assert again.marks()["r1"].earlier_runs == [1_000, 9_000]
+    assert again.admit("r1", 47, 9_047, age_ns=fresh, run_ns=9_000)
+    assert again.snapshot()["r1"]["run_ns"] == 400 and again.snapshot()["r1"]["old_run"] == 1
 
 
 def test_ledger_a_new_gap_gets_its_own_grace_and_tries() -> None:
