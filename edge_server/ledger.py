@@ -7,9 +7,10 @@ A robot's record: every seq in [floor, contiguous_seq] is held but the given-up 
 is refused (`admit` False, counted in `duplicate`); one older than `late_after_s` when it arrives (a
 replay after an outage or a link cut) is taken and counted in `recovered`. A gap more than `window` seqs
 behind is given up (`lost`, its range kept: a late copy is refused as `stale`, never counted as held). A
-`run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over (a
-late sighting of one of its last `EARLIER_RUNS` runs is taken unchecked, `old_run`). Runs are told apart,
-never ordered: a rebooted robot's clock may have stepped back. Where either side's run is unknown (0), a
+`run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over. A
+sighting of one of its last `EARLIER_RUNS` runs, or of an unseen run that looks old (late, and stamped
+before the newest one seen), is a late sighting of an earlier run: taken unchecked (`old_run`). Runs are
+told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either side's run is unknown (0), a
 seq at or below those seen with a stamp newer than every one seen is taken for a restart.
 
 Marks (`marks` / `restore`): the records as they were when the edge saved its map, persisted with it in
@@ -191,9 +192,16 @@ class SightingLedger:
         """Whether sighting `seq` of `robot_id`'s run `run_ns` (0: unknown), stamped `stamp_ns` on the
         robot's clock and `age_ns` old on arrival, is new: True means integrate it."""
         r = self._robots.get(robot_id)
+        run_ns = max(0, run_ns)
         if r is not None and run_ns and r.run_ns and run_ns != r.run_ns:
-            # never ordered by value: a rebooted robot's clock may have stepped back
-            if run_ns in r.earlier_runs:  # a late one of an earlier run: its record is gone
+            # never ordered by value: a rebooted robot's clock may have stepped back. A run not seen
+            # before is a restart when its sighting looks current (fresh, or stamped after every one
+            # seen); a late one of a run seen before, or of an unseen one that looks old, is a late
+            # sighting of an earlier run, whose record is gone: taken as it is
+            current = age_ns <= self.late_after_ns or stamp_ns > r.newest_stamp_ns
+            if run_ns in r.earlier_runs or not current:
+                if run_ns not in r.earlier_runs:
+                    r.earlier_runs = [*r.earlier_runs, run_ns][-EARLIER_RUNS:]
                 r.old_run += 1
                 return self._took(r, age_ns)
             restarted = True
@@ -216,7 +224,8 @@ class SightingLedger:
                 )
                 r.recovered, r.fetches = prev.recovered, prev.fetches
                 r.lost = prev.lost + prev.missing()
-                r.earlier_runs = [*prev.earlier_runs, prev.run_ns][-EARLIER_RUNS:] if prev.run_ns else []
+                runs = [*prev.earlier_runs, *([prev.run_ns] if prev.run_ns else [])]
+                r.earlier_runs = [x for x in runs if x != run_ns][-EARLIER_RUNS:]
                 log.info("%s restarted (its sightings count from %d again)", robot_id, seq)
         if r.holds(seq):
             r.duplicate += 1

@@ -230,11 +230,29 @@ def test_ledger_tells_runs_apart_by_run_ns() -> None:
     assert (row["restarts"], row["floor"], row["run_ns"], row["old_run"]) == (2, 1, 400, 1)
     assert ledger.admit("r1", 46, 9_046, age_ns=fresh, run_ns=9_000)  # late, of the run before
     assert ledger.snapshot()["r1"]["old_run"] == 2 and ledger.snapshot()["r1"]["run_ns"] == 400
+    # a late sighting of a run this edge never saw (it began before this edge did): not a restart
+    assert ledger.admit("r1", 7, 100, age_ns=5 * S_NS, run_ns=77)
+    row = ledger.snapshot()["r1"]
+    assert (row["run_ns"], row["restarts"], row["old_run"]) == (400, 2, 3)
+    assert not ledger.admit("r1", 1, 500, age_ns=fresh, run_ns=400)  # the current run still checked
+    assert ledger.marks()["r1"].earlier_runs == [1_000, 9_000, 77]
+    for run in (78, 79):  # remembered: the last EARLIER_RUNS only
+        ledger.admit("r1", 7, 100, age_ns=5 * S_NS, run_ns=run)
+    assert ledger.marks()["r1"].earlier_runs == [9_000, 77, 78, 79]
+    ledger.admit("r1", 48, 9_048, age_ns=fresh, run_ns=9_000)  # (so the restored edge below knows 9000)
     again = SightingLedger()  # a restarted edge remembers the runs too
     again.restore(ledger.marks())
-    assert again.marks()["r1"].earlier_runs == [1_000, 9_000]
+    assert again.marks()["r1"].earlier_runs == [9_000, 77, 78, 79]
     assert again.admit("r1", 47, 9_047, age_ns=fresh, run_ns=9_000)
     assert again.snapshot()["r1"]["run_ns"] == 400 and again.snapshot()["r1"]["old_run"] == 1
+    # a restart through runs unknown (0) keeps the runs seen, and never lists the current one
+    mixed = SightingLedger()
+    mixed.admit("r2", 5, 500, age_ns=fresh, run_ns=11)
+    mixed.admit("r2", 1, 600, age_ns=fresh, run_ns=22)  # restart: earlier [11]
+    mixed.admit("r2", 1, 700, age_ns=fresh)  # unknown run, newer stamp, lower seq: restart
+    assert mixed.marks()["r2"].earlier_runs == [11, 22]
+    mixed.admit("r2", 1, 800, age_ns=fresh, run_ns=33)  # the record's run is 0: the stamp rule
+    assert mixed.marks()["r2"].earlier_runs == [11, 22] and mixed.snapshot()["r2"]["run_ns"] == 33
 
 
 def test_ledger_a_new_gap_gets_its_own_grace_and_tries() -> None:
