@@ -10,8 +10,9 @@ behind is given up (`lost`, its range kept: a late copy is refused as `stale`, n
 `run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over. A
 sighting of one of its last `EARLIER_RUNS` runs, or of an unseen run that looks old (late, and stamped
 before the newest one seen), is a late sighting of an earlier run: taken unchecked (`old_run`). Runs are
-told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either side's run is unknown (0), a
-seq at or below those seen with a stamp newer than every one seen is taken for a restart.
+told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either side's
+run is unknown (0), a seq at or below those seen with a stamp newer than every one seen is taken for a
+restart.
 
 Marks (`marks` / `restore`): the records as they were when the edge saved its map, persisted with it in
 the same snapshot (edge_server.persist), so an edge restarted from the file refuses the history replay of
