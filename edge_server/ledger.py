@@ -232,7 +232,7 @@ class SightingLedger:
             r.duplicate += 1
             self.duplicate += 1
             return False
-        if seq < r.floor - self.window or (seq <= r.contiguous_seq and seq >= r.floor):
+        if seq < r.floor - self.window or r.given_up_at(seq):
             r.stale += 1  # too deep to track, or given up: refused (counted, never fused twice)
             return False
         if seq < r.floor:  # a backfill: under the run this record began with

@@ -259,7 +259,7 @@ class EdgeServer:
             log.info("%s: asking its cache for its last %d sightings (some are missing)", rid, newest)
             try:
                 self.transport.fetch_history(self.keys.sightings(rid), self._sightings, newest=newest)
-            except Exception as err:  # a closing session: the next period tries again
+            except Exception as err:  # a closing session: counted as a try; a later gap tries again
                 log.warning("%s: cannot ask its cache for its sightings: %s", rid, err)
 
     # ---- input ------------------------------------------------------------------------------------
