@@ -16,6 +16,7 @@ from edgefleet.demo import add_robot_nice_flag
 from shared.transport import add_net_priority_flag
 
 NET_PRIORITY = 10  # bench fleet's --net-priority: Zenoh network threads under SCHED_FIFO 10
+LOOP_PRIORITY = 5  # bench fleet's --loop-priority: the robots' control loops under SCHED_FIFO 5
 
 
 def _positive_int(text: str) -> int:
@@ -121,6 +122,15 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         f"threads under SCHED_FIFO at this priority (default {NET_PRIORITY}; 0: normal priority; needs "
         "CAP_SYS_NICE, else each process warns and keeps normal priority). This benchmark's own "
         "subscriber keeps normal priority",
+    )
+    p.add_argument(
+        "--loop-priority",
+        type=int,
+        default=LOOP_PRIORITY,
+        choices=range(0, 100),
+        metavar="0-99",
+        help=f"`--loop-priority` of the robot processes: their control loops under SCHED_FIFO at this "
+        f"priority, below --net-priority (default {LOOP_PRIORITY}; 0: normal priority)",
     )
     p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")

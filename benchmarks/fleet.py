@@ -30,7 +30,7 @@ from typing import Any
 
 import msgpack
 
-from benchmarks.cli import NET_PRIORITY
+from benchmarks.cli import LOOP_PRIORITY, NET_PRIORITY
 from benchmarks.hostprobe import WakeProbe
 from edge_server.metrics import Histogram, counts_between
 from edgefleet.demo import ROBOT_NICE, Children, free_port
@@ -246,6 +246,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         common += ["--pose-rate-hz", str(args.pose_rate_hz), "--rate-hz", str(rate_hz)]
         common += ["--others-from", args.others_from, "--sensor-beams", str(args.sensor_beams)]
         common += net
+        if args.loop_priority:
+            common += ["--loop-priority", str(args.loop_priority)]
         groups = robot_groups(scenario, n, args.processes or os.cpu_count() or 1)
         robots = [
             children.start(f"robots-{k + 1}", ["robot", *group, *common], nice=args.robot_nice)
@@ -313,6 +315,7 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         lost = {rid: max(0, seq - received.get(rid, 0)) for rid, seq in published.items()}
         overruns = [loop_overruns(t) for t in robot_logs]
         rates = [_tick_rate_hz(t) for t in robot_logs]
+        pose_rates = [_pose_rate_hz(t) for t in robot_logs]
         summaries = [s for s in (loop_summary(t) for t in robot_logs) if s is not None]
         row.update(
             {
@@ -353,6 +356,8 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
                 "robot_loop_overruns": sum(overruns),
                 "robot_tick_rate_hz": min((r for r in rates if r is not None), default=None),
                 "robot_tick_rate_hz_per_process": rates,
+                # poses per second of the robot that published the fewest
+                "robot_pose_rate_hz": min((r for r in pose_rates if r is not None), default=None),
                 # main-thread CPU of one robot's tick, the processes' mean weighted by their rounds
                 "robot_tick_cpu_ms": sum(s.tick_cpu_ms * s.rounds for s in summaries)
                 / max(1, sum(s.rounds for s in summaries))
@@ -387,11 +392,20 @@ def _tick_rate_hz(robot_log: str) -> float | None:
     return int(ticks.group(2)) / run_s if ticks is not None and run_s else None
 
 
+def _pose_rate_hz(robot_log: str) -> float | None:
+    """Poses per second of the robot of one process that published the fewest, from its log."""
+    counts = [int(n) for _, n in _PUBLISHED_RE.findall(robot_log)]
+    run_s = _robot_run_s(robot_log) if counts else None
+    return min(counts) / run_s if counts and run_s else None
+
+
 def _robot_run_s(text: str) -> float | None:
-    """Seconds the robot process's control loop ran: from its last 'started at' line (the last agent
-    made) to its 'stopping' line."""
+    """Seconds the robot process's control loop ran: from its 'control loop: N robot(s) at' line (before
+    that line existed: its last 'started at' line, the last agent made) to its 'stopping' line."""
     stamp = r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d{3}) "
-    starts = re.findall(stamp + r".*started at", text, re.M)
+    starts = re.findall(stamp + r".*control loop: \d+ robot\(s\) at", text, re.M) or re.findall(
+        stamp + r".*started at", text, re.M
+    )
     stops = re.findall(stamp + r".*stopping \d+ robot", text, re.M)
     if not starts or not stops:
         return None
@@ -425,7 +439,8 @@ COLUMNS = [
     ("bench_cpu_cores", "bench CPU (cores)", "{:.2f}"),
     ("edge_rss_peak_mib", "edge RSS peak MiB", "{:.0f}"),
     ("robot_cpu_cores", "robots CPU (cores)", "{:.2f}"),
-    ("robot_tick_rate_hz", "robot tick Hz", "{:.1f}"),
+    ("robot_tick_rate_hz", "robot tick Hz", "{:.2f}"),
+    ("robot_pose_rate_hz", "robot pose Hz (min)", "{:.2f}"),
     ("robot_tick_cpu_ms", "robot tick CPU ms", "{:.2f}"),
     ("robot_loop_overruns", "loop overruns", "{:d}"),
     ("watch_age_here_p99_ms", "age p99 at own sub ms", "{:.1f}"),
@@ -460,6 +475,12 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
                 f"{config['net_priority']} (`--net-priority`)."
                 if config.get("net_priority")
                 else "Every thread at normal priority (`--net-priority 0`)."
+            )
+            + (
+                f" The robots' control loops run under SCHED_FIFO {config['loop_priority']} "
+                "(`--loop-priority`)."
+                if config.get("loop_priority")
+                else " The robots' control loops run at normal priority (`--loop-priority 0`)."
             ),
             "",
             head,
@@ -478,6 +499,7 @@ def markdown(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
             "- CPU of the robots: all robot processes together; bench CPU: this benchmark's own process "
             "(its pose subscriber, the polls of the edge's metrics), which shares the host too.",
             "- robot tick Hz: control-loop rounds per second of the slowest robot process (its log); robot "
+            "pose Hz: poses per second of the robot that published the fewest (its own count); robot "
             "tick CPU: main-thread CPU of one robot's tick (the loops' closing summaries); loop overruns: "
             "rounds that took longer than one period, all processes together.",
             "- age at own sub: the same window's poses of every tenth robot at the benchmark's own pose "
@@ -545,6 +567,11 @@ def run(args: argparse.Namespace) -> int:
     if args.processes is not None and args.processes < 1:
         log.error("--processes must be at least 1, got %d", args.processes)
         return 2
+    if args.loop_priority and args.net_priority and args.loop_priority >= args.net_priority:
+        log.error(
+            "--loop-priority (%d) must be below --net-priority (%d)", args.loop_priority, args.net_priority
+        )
+        return 2
     scenario = load_scenario(args.scenario)
     args.out.mkdir(parents=True, exist_ok=True)
     prompt_callbacks()  # this process's pose subscriber stamps receipts as promptly as the edge's
@@ -565,7 +592,8 @@ def run(args: argparse.Namespace) -> int:
         + ("" if args.processes is None else f" --processes {args.processes}")
         + ("" if args.robot_nice == ROBOT_NICE else f" --robot-nice {args.robot_nice}")
         + ("" if args.planner_nice == 10 else f" --planner-nice {args.planner_nice}")
-        + ("" if args.net_priority == NET_PRIORITY else f" --net-priority {args.net_priority}"),
+        + ("" if args.net_priority == NET_PRIORITY else f" --net-priority {args.net_priority}")
+        + ("" if args.loop_priority == LOOP_PRIORITY else f" --loop-priority {args.loop_priority}"),
         "host": f"{platform.node() or 'this machine'} ({os.cpu_count()} CPUs)",
         "processes": f"--processes {args.processes}"
         if args.processes is not None
@@ -576,6 +604,7 @@ def run(args: argparse.Namespace) -> int:
         "sensor_beams": args.sensor_beams,
         "robot_nice": args.robot_nice,
         "net_priority": args.net_priority,
+        "loop_priority": args.loop_priority,
         "duration_s": args.duration,
         "scenario": Path(args.scenario).name,
     }

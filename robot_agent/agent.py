@@ -134,15 +134,21 @@ def build_brain(robot_id: str, scenario: Scenario, config: AgentConfig) -> Brain
 
 
 class _Every:
-    """A fixed-rate trigger on the tick clock (ns): due at most once per period, keeping its phase."""
+    """A fixed-rate trigger on the tick clock (ns): due at most once per period on average, keeping its
+    phase.
 
-    def __init__(self, rate_hz: float) -> None:
+    A tick up to `early_ns` before the next due time still counts, so tick jitter does not skip a sample:
+    half the control period (a tick half a period early is nearer this due time than the one before), at
+    most half this trigger's own period. Robots ticked in turn by one loop jitter by tens of
+    milliseconds, the last of a round the most."""
+
+    def __init__(self, rate_hz: float, tick_rate_hz: float) -> None:
         self.period_ns = int(1e9 / rate_hz)
+        self.early_ns = min(self.period_ns // 2, int(0.5e9 / tick_rate_hz))
         self.next_ns: int | None = None
 
     def due(self, now_ns: int) -> bool:
-        # a quarter period early still counts: tick jitter must not skip a sample
-        if self.next_ns is not None and now_ns < self.next_ns - self.period_ns // 4:
+        if self.next_ns is not None and now_ns < self.next_ns - self.early_ns:
             return False
         if self.next_ns is None or now_ns - self.next_ns >= self.period_ns:
             self.next_ns = now_ns  # first time, or a period or more behind: restart the phase here
@@ -205,8 +211,8 @@ class RobotAgent:
         self._last_tick_ns: int | None = None
         self._pose_seq = 0
         self._status_seq = 0
-        self._pose_every = _Every(cfg.pose_rate_hz)
-        self._status_every = _Every(cfg.status_rate_hz)
+        self._pose_every = _Every(cfg.pose_rate_hz, cfg.rate_hz)
+        self._status_every = _Every(cfg.status_rate_hz, cfg.rate_hz)
         self._last_status_mode: RobotMode | None = None
         self._last_status_ns = -_MIN_STATUS_GAP_NS
         self._avoiding_since_ns: int | None = None

@@ -91,6 +91,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="where other robots' positions come from: their pose keys (default), or the edge's fleet "
         "view (for a router whose access rules let a robot read only its own keys)",
     )
+    p.add_argument(
+        "--loop-priority",
+        type=int,
+        default=0,
+        choices=range(0, 100),
+        metavar="0-99",
+        help="run the control loop under SCHED_FIFO at this priority, as a real-time control loop, so it "
+        "keeps its rate on a busy host (needs CAP_SYS_NICE; below --net-priority, so the loop does not "
+        "hold up its own messages; default 0: normal priority)",
+    )
     add_connection_flags(p, default_mode="client")
 
 
@@ -113,6 +123,11 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--spawn-offset must be >= 0, got {args.spawn_offset}"
     if args.ids is not None and len(set(args.ids)) != len(args.ids):
         return f"--id values must differ, got {args.ids}"
+    if args.loop_priority and args.net_priority and args.loop_priority >= args.net_priority:
+        return (
+            f"--loop-priority ({args.loop_priority}) must be below --net-priority ({args.net_priority}): "
+            "a loop at or above them holds up the network threads that carry its own messages"
+        )
     return None
 
 
@@ -224,7 +239,9 @@ def run(args: argparse.Namespace) -> int:
         pinger = ClockPinger(transports[0], Keys(args.fleet).clock(), hand_clock)
         pinger.start()
         log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
-        ticks = run_loop(agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s)
+        ticks = run_loop(
+            agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s, priority=args.loop_priority
+        )
         log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
         for agent in agents:
             log.info("%s: published %d poses", agent.robot_id, agent.poses_published)

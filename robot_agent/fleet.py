@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -60,6 +61,29 @@ def spawn_starts(
     return starts
 
 
+REALTIME_IDLE_SHARE = 0.1  # of each period, the least a loop under SCHED_FIFO sleeps
+
+
+def raise_thread_priority(priority: int, what: str) -> bool:
+    """Put the calling thread under SCHED_FIFO at `priority` (1-99); False, with a warning naming `what`,
+    where that is not allowed (no CAP_SYS_NICE or RLIMIT_RTPRIO, not Linux): it keeps running at its
+    priority."""
+    if not 1 <= priority <= 99:
+        raise ValueError(f"real-time priority must be in [1, 99], got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:  # PermissionError; AttributeError: no sched_* (not Linux)
+        log.warning(
+            "cannot run %s under SCHED_FIFO %d (%s; needs CAP_SYS_NICE): it keeps normal priority",
+            what,
+            priority,
+            err,
+        )
+        return False
+    log.info("%s at SCHED_FIFO priority %d", what, priority)
+    return True
+
+
 def run_loop(
     agents: Sequence[RobotAgent],
     *,
@@ -67,6 +91,7 @@ def run_loop(
     stop: threading.Event,
     duration_s: float = 0.0,
     log_every_s: float = 10.0,
+    priority: int = 0,
 ) -> int:
     """Tick every agent at `rate_hz` until `stop` is set or `duration_s` (> 0) has passed; returns ticks.
 
@@ -74,8 +99,16 @@ def run_loop(
     at most every 10 s) is followed at once by the next, which keeps the schedule: a late round costs
     no tick as long as the rounds fit in their periods on average. A round that ends a whole period
     or more late starts the schedule again from then (no burst of catch-up rounds).
+
+    `priority` (1-99; 0 leaves the thread as it is) runs the loop's thread under SCHED_FIFO at that
+    priority, as a robot's real-time control loop runs: on a busy host a normal thread that wakes for
+    its next round can wait tens of milliseconds for a core. A raised loop still leaves
+    `REALTIME_IDLE_SHARE` of each period idle, a round late or not, so a loop that cannot keep up never
+    takes a whole core from the normal threads; it goes back to normal priority when it ends.
     """
     period_s = 1.0 / rate_hz
+    raised = priority > 0 and raise_thread_priority(priority, "the control loop")
+    log.info("control loop: %d robot(s) at %g Hz", len(agents), rate_hz)
     start = time.monotonic()
     deadline = start + duration_s if duration_s > 0 else math.inf
     next_tick = start
@@ -84,37 +117,42 @@ def run_loop(
     next_overrun_log = start
     ticks = 0
     tick_cpu_s = 0.0  # this thread's CPU time in the agents' ticks
-    while not stop.is_set():
-        now = time.monotonic()
-        if now >= deadline:
-            break
-        if now >= next_log:
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if now >= deadline:
+                break
+            if now >= next_log:
+                for agent in agents:
+                    _log_agent(agent)
+                next_log = now + log_every_s
+            cpu0 = time.thread_time()
             for agent in agents:
-                _log_agent(agent)
-            next_log = now + log_every_s
-        cpu0 = time.thread_time()
-        for agent in agents:
-            # each robot's tick is stamped when it runs: what it measures and publishes is of that moment
-            agent.tick(time.time_ns())
-        tick_cpu_s += time.thread_time() - cpu0
-        ticks += 1
-        next_tick += period_s
-        after = time.monotonic()
-        if after > next_tick:
-            overruns += 1
-            if after >= next_overrun_log:
-                log.warning(
-                    "control loop overran its %.0f ms period (%d times so far; this round took %.1f ms for "
-                    "%d robots)",
-                    period_s * 1e3,
-                    overruns,
-                    (after - now) * 1e3,
-                    len(agents),
-                )
-                next_overrun_log = after + 10.0
-            if after - next_tick >= period_s:  # a period or more behind: restart the phase here
-                next_tick = after
-        stop.wait(max(0.0, min(next_tick, deadline) - time.monotonic()))
+                # each robot's tick is stamped when it runs: what it measures and publishes is of then
+                agent.tick(time.time_ns())
+            tick_cpu_s += time.thread_time() - cpu0
+            ticks += 1
+            next_tick += period_s
+            after = time.monotonic()
+            if after > next_tick:
+                overruns += 1
+                if after >= next_overrun_log:
+                    log.warning(
+                        "control loop overran its %.0f ms period (%d times so far; this round took %.1f ms "
+                        "for %d robots)",
+                        period_s * 1e3,
+                        overruns,
+                        (after - now) * 1e3,
+                        len(agents),
+                    )
+                    next_overrun_log = after + 10.0
+                if after - next_tick >= period_s:  # a period or more behind: restart the phase here
+                    next_tick = after
+            wait_s = min(next_tick, deadline) - time.monotonic()
+            stop.wait(max(REALTIME_IDLE_SHARE * period_s, wait_s) if raised else max(0.0, wait_s))
+    finally:
+        if raised:  # back to normal for what this thread does next (closing the sessions)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if ticks and agents:
         log.info(
             "control loop: %d rounds, %.3f ms CPU per robot tick, %d overruns",
@@ -139,4 +177,4 @@ def _log_agent(agent: RobotAgent) -> None:
     )
 
 
-__all__ = ["run_loop", "spawn_starts"]
+__all__ = ["REALTIME_IDLE_SHARE", "raise_thread_priority", "run_loop", "spawn_starts"]

@@ -5,7 +5,17 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.fleet import _PUBLISHED_RE, COLUMNS, WATCH_EVERY, markdown, published_counts, watched_robots
+from benchmarks.fleet import (
+    _PUBLISHED_RE,
+    COLUMNS,
+    WATCH_EVERY,
+    _pose_rate_hz,
+    _robot_run_s,
+    _tick_rate_hz,
+    markdown,
+    published_counts,
+    watched_robots,
+)
 from benchmarks.fleet import DEFAULT_SCENARIO as SCENARIO
 from shared.maps.scenario import load_scenario
 
@@ -26,6 +36,23 @@ def test_a_robot_without_its_count_is_an_error_naming_it() -> None:
     assert published_counts([LOG], ["r1", "r3"]) == {"r1": 127, "r3": 0}
     with pytest.raises(ValueError, match=r"1 robot\(s\) logged no pose count as they stopped \(r4\)"):
         published_counts([LOG], ["r1", "r4"])
+
+
+RUN_LOG = """2026-12-21 00:33:00,100 INFO robot_agent.agent_cli: r1: started at (3.00, 2.00) heading 90 deg
+2026-12-21 00:33:00,500 INFO robot_agent.agent_cli: r3: started at (9.00, 2.00) heading 90 deg
+2026-12-21 00:33:02,500 INFO robot_agent.fleet: the control loop at SCHED_FIFO priority 5
+2026-12-21 00:33:02,500 INFO robot_agent.fleet: control loop: 3 robot(s) at 10 Hz
+2026-12-21 00:33:15,000 INFO x: control loop: 125 rounds, 0.5 ms CPU per robot tick, 0 overruns
+""" + LOG.replace("00:34:15", "00:33:15")
+
+
+def test_rates_count_from_the_loop_s_start_and_the_pose_rate_is_the_slowest_robot_s() -> None:
+    assert _robot_run_s(RUN_LOG) == pytest.approx(12.917, abs=2e-3)  # 02,500 to 15,417
+    assert _tick_rate_hz(RUN_LOG) == pytest.approx(127 / 12.917, rel=1e-3)
+    assert _pose_rate_hz(RUN_LOG) == pytest.approx(0 / 12.917)  # r3 published none
+    older = RUN_LOG.replace("control loop: 3 robot(s) at 10 Hz", "")  # before that line: the last agent
+    assert _robot_run_s(older) == pytest.approx(14.917, abs=2e-3)
+    assert _tick_rate_hz("no stop line") is None and _pose_rate_hz("no stop line") is None
 
 
 def test_the_benchmark_watches_every_tenth_robot_from_the_first() -> None:

@@ -184,3 +184,108 @@ def test_a_late_round_costs_no_tick_and_a_very_late_one_no_burst() -> None:
     gaps_ms = np.diff(very_late.stamps) / 1e6
     assert gaps_ms[2] >= 340  # the long tick
     assert np.all(gaps_ms[3:] >= 60)  # then a period apart, not a burst of rounds to catch up
+
+
+def _realtime_allowed() -> bool:
+    """Whether this process may put a thread under SCHED_FIFO (root or CAP_SYS_NICE), asked of a thread
+    that ends at once."""
+    import os
+    import threading
+
+    allowed: list[bool] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            allowed.append(True)
+        except OSError:
+            allowed.append(False)
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join(timeout=5)
+    return bool(allowed and allowed[0])
+
+
+@pytest.mark.skipif(not _realtime_allowed(), reason="needs CAP_SYS_NICE to run a thread under SCHED_FIFO")
+def test_a_raised_loop_runs_under_sched_fifo_leaves_idle_time_and_goes_back_to_normal(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Every round takes 1.5 periods: a loop at normal priority starts the next round at once; a raised
+    one still sleeps a tenth of a period between rounds, so it never holds a whole core. It ticks under
+    SCHED_FIFO and hands its thread back at normal priority."""
+    import os
+    import threading
+
+    from robot_agent.fleet import REALTIME_IDLE_SHARE, run_loop
+
+    policies: list[int] = []
+
+    class _Recorder(_Ticker):
+        def tick(self, now_ns: int) -> None:
+            policies.append(os.sched_getscheduler(0))
+            super().tick(now_ns)
+
+    slow = _Recorder("r1", lambda k: 0.15)
+    with caplog.at_level("INFO", logger="robot_agent.fleet"):
+        rounds = run_loop([slow], rate_hz=10.0, stop=threading.Event(), duration_s=0.8, priority=3)  # type: ignore[list-item]
+    assert rounds >= 3
+    assert set(policies) == {os.SCHED_FIFO}
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    gaps_s = np.diff(slow.stamps) / 1e9
+    assert np.all(gaps_s >= 0.15 + REALTIME_IDLE_SHARE * 0.1 - 1e-3), gaps_s
+    assert "the control loop at SCHED_FIFO priority 3" in caplog.text
+
+
+def test_a_loop_that_may_not_be_raised_warns_and_keeps_its_rate(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import os
+    import threading
+
+    from robot_agent.fleet import raise_thread_priority, run_loop
+
+    def refuse(*_: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    ticker = _Ticker("r1")
+    with caplog.at_level("INFO", logger="robot_agent.fleet"):
+        rounds = run_loop([ticker], rate_hz=20.0, stop=threading.Event(), duration_s=0.5, priority=5)  # type: ignore[list-item]
+    assert 5 <= rounds <= 11
+    assert "cannot run the control loop under SCHED_FIFO 5" in caplog.text
+    with pytest.raises(ValueError, match=r"\[1, 99\]"):
+        raise_thread_priority(0, "a loop")
+
+
+def test_a_loop_priority_at_or_above_the_network_threads_is_refused(
+    capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    from edgefleet.cli import main
+
+    argv = ["robot", "--count", "1", "--loop-priority", "10", "--net-priority", "10"]
+    assert main(argv) == 2
+    assert "--loop-priority (10) must be below --net-priority (10)" in caplog.text
+
+
+@pytest.mark.parametrize("first_late", [True, False])
+@pytest.mark.parametrize(("rate_hz", "tick_hz", "jitter_ms"), [(10.0, 10.0, 45.0), (10.0, 20.0, 20.0)])
+def test_pose_trigger_takes_every_due_tick_through_jitter_and_never_runs_fast(
+    rate_hz: float, tick_hz: float, jitter_ms: float, first_late: bool
+) -> None:
+    """Ticks on a fixed schedule, each late by up to `jitter_ms` (robots late in a round tick late):
+    the trigger fires once per period, not skipping one for a tick that came early against the last;
+    at a control rate twice the pose rate, every other tick, not the ticks between (the first tick,
+    which sets the phase, the latest of all or on time)."""
+    from robot_agent.agent import _Every
+
+    rng = np.random.default_rng(7)
+    every = _Every(rate_hz, tick_hz)
+    tick_ns = int(1e9 / tick_hz)
+    n = 2000
+    late = rng.uniform(0.0, jitter_ms * 1e6, size=n).astype(np.int64)
+    late[0] = int(jitter_ms * 1e6) if first_late else 0
+    fired = [k for k in range(n) if every.due(k * tick_ns + int(late[k]))]
+    per_period = round(tick_hz / rate_hz)
+    assert len(fired) == n // per_period
+    assert np.all(np.diff(fired) == per_period)
