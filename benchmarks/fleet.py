@@ -249,8 +249,12 @@ def run_one(n: int, args: argparse.Namespace, rate_hz: float, scenario: Any) -> 
         if args.loop_priority:
             common += ["--loop-priority", str(args.loop_priority)]
         groups = robot_groups(scenario, n, args.processes or os.cpu_count() or 1)
+        # the processes' control loops take turns: process k starts its rounds k/K of a period into each
+        phases = [
+            ["--loop-phase", f"{k / len(groups):.4f}"] if len(groups) > 1 else [] for k in range(len(groups))
+        ]
         robots = [
-            children.start(f"robots-{k + 1}", ["robot", *group, *common], nice=args.robot_nice)
+            children.start(f"robots-{k + 1}", ["robot", *group, *common, *phases[k]], nice=args.robot_nice)
             for k, group in enumerate(groups)
         ]
 

@@ -101,6 +101,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "keeps its rate on a busy host (needs CAP_SYS_NICE; below --net-priority, so the loop does not "
         "hold up its own messages; default 0: normal priority)",
     )
+    p.add_argument(
+        "--loop-phase",
+        type=float,
+        default=None,
+        metavar="F",
+        help="start each control round F periods (0 <= F < 1) after a whole multiple of the period on "
+        "the wall clock, so the loops of several robot processes on one host take turns (default: "
+        "start at once)",
+    )
     add_connection_flags(p, default_mode="client")
 
 
@@ -123,6 +132,8 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--spawn-offset must be >= 0, got {args.spawn_offset}"
     if args.ids is not None and len(set(args.ids)) != len(args.ids):
         return f"--id values must differ, got {args.ids}"
+    if args.loop_phase is not None and not (math.isfinite(args.loop_phase) and 0 <= args.loop_phase < 1):
+        return f"--loop-phase must be in [0, 1), got {args.loop_phase}"
     if args.loop_priority and args.net_priority and args.loop_priority >= args.net_priority:
         return (
             f"--loop-priority ({args.loop_priority}) must be below --net-priority ({args.net_priority}): "
@@ -240,7 +251,12 @@ def run(args: argparse.Namespace) -> int:
         pinger.start()
         log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
         ticks = run_loop(
-            agents, rate_hz=rate_hz, stop=stop, duration_s=args.duration_s, priority=args.loop_priority
+            agents,
+            rate_hz=rate_hz,
+            stop=stop,
+            duration_s=args.duration_s,
+            priority=args.loop_priority,
+            phase=args.loop_phase,
         )
         log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
         for agent in agents:

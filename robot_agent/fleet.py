@@ -92,6 +92,7 @@ def run_loop(
     duration_s: float = 0.0,
     log_every_s: float = 10.0,
     priority: int = 0,
+    phase: float | None = None,
 ) -> int:
     """Tick every agent at `rate_hz` until `stop` is set or `duration_s` (> 0) has passed; returns ticks.
 
@@ -105,13 +106,24 @@ def run_loop(
     its next round can wait tens of milliseconds for a core. A raised loop still leaves
     `REALTIME_IDLE_SHARE` of each period idle, a round late or not, so a loop that cannot keep up never
     takes a whole core from the normal threads; it goes back to normal priority when it ends.
+
+    `phase` (0 <= phase < 1) puts the rounds on a grid of the wall clock: each round starts `phase`
+    periods after a whole multiple of the period since the epoch, and a round a period or more late
+    waits for the next slot of that grid. Loops of one host given different phases (k / K for K
+    processes) take turns instead of holding every core at once, which under SCHED_FIFO leaves a core
+    to the normal threads (the router's, the edge's) while a loop runs. None (the default): the first
+    round starts at once, and a very late one starts the schedule again from then.
     """
+    if phase is not None and not (math.isfinite(phase) and 0.0 <= phase < 1.0):
+        raise ValueError(f"loop phase must be in [0, 1), got {phase}")
     period_s = 1.0 / rate_hz
     raised = priority > 0 and raise_thread_priority(priority, "the control loop")
     log.info("control loop: %d robot(s) at %g Hz", len(agents), rate_hz)
     start = time.monotonic()
     deadline = start + duration_s if duration_s > 0 else math.inf
     next_tick = start
+    if phase is not None:  # the first slot of the grid from now
+        next_tick += (phase * period_s - time.time()) % period_s
     next_log = start
     overruns = 0
     next_overrun_log = start
@@ -146,8 +158,13 @@ def run_loop(
                         len(agents),
                     )
                     next_overrun_log = after + 10.0
-                if after - next_tick >= period_s:  # a period or more behind: restart the phase here
-                    next_tick = after
+                if after - next_tick >= period_s:  # a period or more behind: no burst of catch-up rounds
+                    # restart the phase here, or on a phase grid wait for its next slot
+                    next_tick = (
+                        after
+                        if phase is None
+                        else next_tick + period_s * math.ceil((after - next_tick) / period_s)
+                    )
             wait_s = min(next_tick, deadline) - time.monotonic()
             stop.wait(max(REALTIME_IDLE_SHARE * period_s, wait_s) if raised else max(0.0, wait_s))
     finally:

@@ -289,3 +289,31 @@ def test_pose_trigger_takes_every_due_tick_through_jitter_and_never_runs_fast(
     per_period = round(tick_hz / rate_hz)
     assert len(fired) == n // per_period
     assert np.all(np.diff(fired) == per_period)
+
+
+@pytest.mark.parametrize("phase", [0.25, 0.75])
+def test_a_phased_loop_starts_its_rounds_on_the_wall_clock_grid_even_after_a_very_late_one(
+    phase: float,
+) -> None:
+    """Rounds at `phase` periods past each whole 100 ms of the wall clock, so two processes given 0 and
+    0.5 take turns; after a round 2.5 periods late the next waits for its slot on the grid."""
+    import threading
+
+    from robot_agent.fleet import run_loop
+
+    ticker = _Ticker("r1", lambda k: 0.25 if k == 3 else 0.001)
+    run_loop([ticker], rate_hz=10.0, stop=threading.Event(), duration_s=1.5, phase=phase)  # type: ignore[list-item]
+    stamps = np.array(ticker.stamps)
+    past_slot_ms = ((stamps - int(phase * 1e8)) % 100_000_000) / 1e6  # how late after its slot
+    assert len(stamps) >= 10
+    assert np.median(past_slot_ms) < 15, past_slot_ms  # on any other phase: 25 ms or more on the median
+    assert past_slot_ms[4] < 30 and np.diff(stamps)[3] >= 2.5e8, past_slot_ms  # after the long tick
+    with pytest.raises(ValueError, match=r"phase must be in \[0, 1\)"):
+        run_loop([ticker], rate_hz=10.0, stop=threading.Event(), duration_s=0.1, phase=1.0)  # type: ignore[list-item]
+
+
+def test_a_loop_phase_out_of_range_is_refused(caplog: pytest.LogCaptureFixture) -> None:
+    from edgefleet.cli import main
+
+    assert main(["robot", "--count", "1", "--loop-phase", "1.5"]) == 2
+    assert "--loop-phase must be in [0, 1), got 1.5" in caplog.text
