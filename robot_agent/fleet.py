@@ -117,13 +117,14 @@ def run_loop(
     if phase is not None and not (math.isfinite(phase) and 0.0 <= phase < 1.0):
         raise ValueError(f"loop phase must be in [0, 1), got {phase}")
     period_s = 1.0 / rate_hz
-    raised = priority > 0 and raise_thread_priority(priority, "the control loop")
-    log.info("control loop: %d robot(s) at %g Hz", len(agents), rate_hz)
     start = time.monotonic()
+    if phase is not None:  # the first slot of the grid from now
+        start += (phase * period_s - time.time()) % period_s
+        stop.wait(start - time.monotonic())
+    raised = priority > 0 and raise_thread_priority(priority, "the control loop")
+    log.info("control loop: %d robot(s) at %g Hz", len(agents), rate_hz)  # its first round now
     deadline = start + duration_s if duration_s > 0 else math.inf
     next_tick = start
-    if phase is not None:  # the first slot of the grid from now
-        next_tick += (phase * period_s - time.time()) % period_s
     next_log = start
     overruns = 0
     next_overrun_log = start
