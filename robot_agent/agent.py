@@ -138,13 +138,14 @@ class _Every:
     phase.
 
     A tick up to `early_ns` before the next due time still counts, so tick jitter does not skip a sample:
-    half the control period (a tick half a period early is nearer this due time than the one before), at
-    most half this trigger's own period. Robots ticked in turn by one loop jitter by tens of
-    milliseconds, the last of a round the most."""
+    a quarter period, or half the control period where that is more (as when the trigger's rate is the
+    control rate: robots ticked in turn by one loop jitter by tens of milliseconds, the last of a round
+    the most), at most half its own period (a tick half a period early is nearer this due time than the
+    one before)."""
 
     def __init__(self, rate_hz: float, tick_rate_hz: float) -> None:
         self.period_ns = int(1e9 / rate_hz)
-        self.early_ns = min(self.period_ns // 2, int(0.5e9 / tick_rate_hz))
+        self.early_ns = min(self.period_ns // 2, max(self.period_ns // 4, int(0.5e9 / tick_rate_hz)))
         self.next_ns: int | None = None
 
     def due(self, now_ns: int) -> bool:
