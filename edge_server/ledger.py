@@ -7,12 +7,16 @@ A robot's record: every seq in [floor, contiguous_seq] is held but the given-up 
 is refused (`admit` False, counted in `duplicate`); one older than `late_after_s` when it arrives (a
 replay after an outage or a link cut) is taken and counted in `recovered`. A gap more than `window` seqs
 behind is given up (`lost`, its range kept: a late copy is refused as `stale`, never counted as held). A
-`run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over. A
-sighting of one of its last `EARLIER_RUNS` runs, or of an unseen run that looks old (late, and stamped
-before the newest one seen), is a late sighting of an earlier run: taken unchecked (`old_run`). Runs are
-told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either side's
-run is unknown (0), a seq at or below those seen with a stamp newer than every one seen is taken for a
-restart.
+`run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over,
+and the one it replaces is kept as an earlier run's (at most `EARLIER_RUNS` of them). A sighting of an
+earlier run, or of an unseen run that looks old (late, and stamped before the newest one seen), is
+checked against that run's own record (made when the edge first meets the run) and counted in `old_run`
+when taken. An earlier run becomes the current one again, record and all, when it sends a fresh sighting
+while the current run has sent none for `late_after_s`: its first sightings here were late (a robot
+rebooted while the edge was down, whose clock stepped back, first heard of by its cache's replay). Runs
+are told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either
+side's run is unknown (0), a seq at or below those seen with a stamp newer than every one seen is taken
+for a restart.
 
 Marks (`marks` / `restore`): the records as they were when the edge saved its map, persisted with it in
 the same snapshot (edge_server.persist), so an edge restarted from the file refuses the history replay of
@@ -28,8 +32,10 @@ apart (a new gap gets its own grace and tries); a record that began above seq 1 
 (`cache_depth`) may still hold what lies under it gets one backfill. At most `max_fetches_per_call`
 fetches a call, the robots taking turns. What arrives goes through `admit` like any sighting.
 
-Memory: at most `window` seqs above and below and `MAX_GIVEN_UP` given-up ranges for each of at most
-`max_robots` robots; sightings of robots beyond that are taken unchecked.
+Memory: at most `window` seqs above and below and `MAX_GIVEN_UP` given-up ranges in each of at most
+1 + `EARLIER_RUNS` records for each of at most `max_robots` robots; sightings of robots beyond that are
+taken unchecked. The earlier runs' records are not saved with the marks, only their ids: a robot's
+cache holds its current run alone, so a restarted edge meets an earlier run only in stragglers.
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,7 +98,7 @@ class _RobotSightings:
     integrated: int = 0
     duplicate: int = 0
     stale: int = 0  # refused: given up, or too far under the floor to track
-    old_run: int = 0  # taken unchecked: a late sighting of an earlier run of the robot
+    old_run: int = 0  # taken: sightings of an earlier run of the robot (checked against its record)
     recovered: int = 0
     lost: int = 0  # given up, all runs
     restarts: int = 0
@@ -103,6 +111,7 @@ class _RobotSightings:
     last_fetch_ns: int = 0
     backfill_seen_ns: int = 0
     backfill_tried: bool = False
+    last_fresh_ns: int = 0  # the ledger's clock when this run last sent a fresh sighting (or began here)
 
     def missing(self) -> int:
         return self.highest_seq - self.contiguous_seq - len(self.above)
@@ -166,6 +175,7 @@ class SightingLedger:
         max_fetches: int = 3,
         max_fetches_per_call: int = 8,
         cache_depth: int = SIGHTINGS_HISTORY,
+        clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if min(window, max_robots, max_fetches_per_call, cache_depth) < 1 or max_fetches < 0:
             raise ValueError(
@@ -183,7 +193,10 @@ class SightingLedger:
         self.max_fetches = max_fetches
         self.max_fetches_per_call = max_fetches_per_call
         self.cache_depth = cache_depth
+        self._clock = clock
         self._robots: dict[str, _RobotSightings] = {}
+        # robot id -> run -> the record of one of its earlier runs (of its current record's earlier_runs)
+        self._earlier: dict[str, dict[int, _RobotSightings]] = {}
         self.duplicate = 0
         self.recovered = 0
         self.fetches = 0
@@ -194,17 +207,20 @@ class SightingLedger:
         robot's clock and `age_ns` old on arrival, is new: True means integrate it."""
         r = self._robots.get(robot_id)
         run_ns = max(0, run_ns)
+        fresh = age_ns <= self.late_after_ns
+        now_ns = self._clock()
         if r is not None and run_ns and r.run_ns and run_ns != r.run_ns:
             # never ordered by value: a rebooted robot's clock may have stepped back. A run not seen
             # before is a restart when its sighting looks current (fresh, or stamped after every one
-            # seen); a late one of a run seen before, or of an unseen one that looks old, is a late
-            # sighting of an earlier run, whose record is gone: taken as it is
-            current = age_ns <= self.late_after_ns or stamp_ns > r.newest_stamp_ns
-            if run_ns in r.earlier_runs or not current:
-                if run_ns not in r.earlier_runs:
-                    r.earlier_runs = [*r.earlier_runs, run_ns][-EARLIER_RUNS:]
-                r.old_run += 1
-                return self._took(r, age_ns)
+            # seen); a run seen before becomes current again when it sends a fresh sighting while the
+            # current run has sent none for `late_after_s` (its first sightings here were late). Any
+            # other is a late sighting of an earlier run, checked against that run's own record
+            if run_ns in r.earlier_runs:
+                current = fresh and now_ns - r.last_fresh_ns >= self.late_after_ns
+            else:
+                current = fresh or stamp_ns > r.newest_stamp_ns
+            if not current:
+                return self._admit_earlier(robot_id, r, seq, stamp_ns, age_ns, run_ns, now_ns)
             restarted = True
         else:  # a run unknown on either side: a lower seq with a newer stamp is a new run
             restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
@@ -213,28 +229,95 @@ class SightingLedger:
         if r is None or restarted:
             if r is None and len(self._robots) >= self.max_robots:
                 return True
-            prev = r
-            r = self._robots[robot_id] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
-            if prev is not None:
-                r.restarts = prev.restarts + 1
-                r.integrated, r.duplicate, r.stale, r.old_run = (
-                    prev.integrated,
-                    prev.duplicate,
-                    prev.stale,
-                    prev.old_run,
-                )
-                r.recovered, r.fetches = prev.recovered, prev.fetches
-                r.lost = prev.lost + prev.missing()
-                runs = [*prev.earlier_runs, *([prev.run_ns] if prev.run_ns else [])]
-                r.earlier_runs = [x for x in runs if x != run_ns][-EARLIER_RUNS:]
-                log.info("%s restarted (its sightings count from %d again)", robot_id, seq)
-        if r.holds(seq):
+            r = self._start_run(robot_id, r, seq, stamp_ns, run_ns, now_ns)
+        if fresh:
+            r.last_fresh_ns = now_ns
+        verdict = self._place(r, seq, stamp_ns)
+        if verdict == "duplicate":
             r.duplicate += 1
             self.duplicate += 1
             return False
-        if seq < r.floor - self.window or r.given_up_at(seq):
+        if verdict == "stale":
             r.stale += 1  # too deep to track, or given up: refused (counted, never fused twice)
             return False
+        return self._took(r, age_ns)
+
+    def _start_run(
+        self, robot_id: str, prev: _RobotSightings | None, seq: int, stamp_ns: int, run_ns: int, now_ns: int
+    ) -> _RobotSightings:
+        """Make run `run_ns` the robot's current one: its earlier record where it has one, else a record
+        that begins at `seq`; `prev`, the record it replaces, becomes an earlier one."""
+        earlier = self._earlier.setdefault(robot_id, {})
+        again = earlier.pop(run_ns, None) if prev is not None and run_ns else None
+        r = again if again is not None else _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
+        r.last_fresh_ns = now_ns
+        self._robots[robot_id] = r
+        if prev is None:
+            return r
+        r.restarts = prev.restarts + 1
+        r.integrated, r.duplicate, r.stale, r.old_run = (
+            prev.integrated,
+            prev.duplicate,
+            prev.stale,
+            prev.old_run,
+        )
+        r.recovered, r.fetches = prev.recovered, prev.fetches
+        r.lost = prev.lost + prev.missing()
+        runs = [*prev.earlier_runs, *([prev.run_ns] if prev.run_ns else [])]
+        r.earlier_runs = [x for x in runs if x != run_ns][-EARLIER_RUNS:]
+        if prev.run_ns:
+            earlier[prev.run_ns] = prev
+        for run in [x for x in earlier if x not in r.earlier_runs]:
+            del earlier[run]
+        if again is not None:  # its repairs start afresh: it was never repaired as an earlier run
+            r.gap_key = r.gap_seen_ns = r.gap_fetches = r.last_fetch_ns = r.backfill_seen_ns = 0
+            r.backfill_tried = False
+            log.info("%s: its run %d is its current one after all (a fresh sighting of it)", robot_id, run_ns)
+        else:
+            log.info("%s restarted (its sightings count from %d again)", robot_id, seq)
+        return r
+
+    def _admit_earlier(
+        self,
+        robot_id: str,
+        r: _RobotSightings,
+        seq: int,
+        stamp_ns: int,
+        age_ns: int,
+        run_ns: int,
+        now_ns: int,
+    ) -> bool:
+        """A sighting of run `run_ns`, an earlier run than current record `r`'s: checked against that run's
+        own record (made here if this edge has none: a run it never met, or met before it restarted),
+        counted on `r`."""
+        if run_ns not in r.earlier_runs:
+            r.earlier_runs = [*r.earlier_runs, run_ns][-EARLIER_RUNS:]
+        earlier = self._earlier.setdefault(robot_id, {})
+        for run in [x for x in earlier if x not in r.earlier_runs]:
+            del earlier[run]
+        if seq >= 1:
+            e = earlier.get(run_ns)
+            if e is None:
+                e = earlier[run_ns] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
+                e.last_fresh_ns = now_ns
+            verdict = self._place(e, seq, stamp_ns)
+            if verdict == "duplicate":
+                r.duplicate += 1
+                self.duplicate += 1
+                return False
+            if verdict == "stale":
+                r.stale += 1
+                return False
+        r.old_run += 1
+        return self._took(r, age_ns)
+
+    def _place(self, r: _RobotSightings, seq: int, stamp_ns: int) -> str:
+        """Enter `seq` (>= 1) in run record `r`: 'duplicate' (held already), 'stale' (given up, or too far
+        under the floor to track) or 'new' (entered)."""
+        if r.holds(seq):
+            return "duplicate"
+        if seq < r.floor - self.window or r.given_up_at(seq):
+            return "stale"
         if seq < r.floor:  # a backfill: under the run this record began with
             r.below.add(seq)
             while r.floor - 1 in r.below:
@@ -249,7 +332,7 @@ class SightingLedger:
                 r.contiguous_seq += 1
                 r.above.discard(r.contiguous_seq)
         r.newest_stamp_ns = max(r.newest_stamp_ns, stamp_ns)
-        return self._took(r, age_ns)
+        return "new"
 
     def _took(self, r: _RobotSightings, age_ns: int) -> bool:
         r.integrated += 1
@@ -349,6 +432,10 @@ class SightingLedger:
         """Start from saved `marks` (replacing every record): the seqs they hold count as taken. Raises
         ValueError, changing nothing, when a mark is inconsistent (`check` first to validate alone)."""
         self._robots = self._records(marks)
+        self._earlier = {}
+        now_ns = self._clock()
+        for r in self._robots.values():
+            r.last_fresh_ns = now_ns  # a run of the saved state is taken as current for a while yet
         if len(marks) > self.max_robots:
             log.warning(
                 "the state holds the sightings of %d robots, this edge tracks %d: the others' are taken "
@@ -397,7 +484,7 @@ class SightingLedger:
         contiguous_seq] but the `given_up` ranges (`given_up_count` seqs in all, listed or not), `below`
         more under the floor, and everything up to highest_seq but the `gaps` (the oldest ones, [first,
         last]; `missing` counts them all); `stale` counts refused sightings it could not check, `old_run`
-        late ones of an earlier run, taken unchecked."""
+        those of an earlier run taken (each checked against that run's record)."""
         return {rid: r.row() for rid, r in sorted(self._robots.items())}
 
 

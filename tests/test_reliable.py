@@ -255,6 +255,50 @@ def test_ledger_tells_runs_apart_by_run_ns() -> None:
     assert mixed.marks()["r2"].earlier_runs == [11, 22] and mixed.snapshot()["r2"]["run_ns"] == 33
 
 
+def test_ledger_keeps_a_record_per_run_so_a_run_first_met_late_is_still_de_duplicated() -> None:
+    """A robot rebooted while the edge was down, its clock stepped back, and the first the restarted
+    edge hears of the new run is its cache's replay: late, stamped before the old run's newest. That run
+    is taken for an earlier one, but it has its own record: a second copy is refused. Once it sends a
+    fresh sighting while the old run has sent none for `late_after_s`, it is the current run, record and
+    all; a late sighting of the old run then goes to the old run's record."""
+    from edge_server.ledger import EARLIER_RUNS
+
+    fresh, late = 10_000_000, 5 * S_NS
+    clock = [0]
+    saved = SightingLedger(clock=lambda: clock[0])
+    for seq in range(1, 11):
+        saved.admit("r1", seq, 50_000 + seq, age_ns=fresh, run_ns=7_000)  # run A, stamps up to 50,010
+    edge = SightingLedger(clock=lambda: clock[0])  # restarted from the state file
+    edge.restore(saved.marks())
+    for seq in range(1, 6):  # run B's history: late, and stamped before A's newest
+        assert edge.admit("r1", seq, 20_000 + seq, age_ns=late, run_ns=600)
+    assert not edge.admit("r1", 3, 20_003, age_ns=late, run_ns=600)  # a second copy: refused
+    row = edge.snapshot()["r1"]
+    assert (row["run_ns"], row["old_run"], row["duplicate"]) == (7_000, 5, 1)
+    clock[0] += S_NS // 2  # B's first live sighting within a second of the restart: A still counts
+    assert edge.admit("r1", 6, 20_006, age_ns=fresh, run_ns=600)
+    assert edge.snapshot()["r1"]["run_ns"] == 7_000
+    clock[0] += S_NS  # A silent for 1.5 s: B's next fresh sighting makes it current, with its record
+    assert edge.admit("r1", 7, 20_007, age_ns=fresh, run_ns=600)
+    row = edge.snapshot()["r1"]
+    assert (row["run_ns"], row["restarts"], row["floor"], row["contiguous_seq"]) == (600, 1, 1, 7)
+    assert not edge.admit("r1", 2, 20_002, age_ns=late, run_ns=600)  # still a copy
+    assert edge.admit("r1", 11, 50_011, age_ns=late, run_ns=7_000)  # A's last one, late: into A's record
+    assert not edge.admit("r1", 11, 50_011, age_ns=late, run_ns=7_000)
+    assert not edge.admit("r1", 4, 50_004, age_ns=late, run_ns=7_000)  # held since the restore
+    row = edge.snapshot()["r1"]
+    assert (row["run_ns"], row["old_run"]) == (600, 7) and edge.marks()["r1"].earlier_runs == [7_000]
+    # a just-restarted run's fresh news does not hand the record back to the run before: B is not silent
+    assert edge.admit("r1", 12, 50_012, age_ns=fresh, run_ns=7_000)
+    assert edge.snapshot()["r1"]["run_ns"] == 600
+    # at most EARLIER_RUNS earlier records, the newest runs'
+    for run in range(1, 2 * EARLIER_RUNS):
+        clock[0] += 2 * S_NS
+        edge.admit("r1", 1, 90_000 + run, age_ns=fresh, run_ns=run)
+    assert len(edge._earlier["r1"]) == EARLIER_RUNS
+    assert sorted(edge._earlier["r1"]) == sorted(edge.marks()["r1"].earlier_runs)
+
+
 def test_ledger_a_new_gap_gets_its_own_grace_and_tries() -> None:
     fresh = 10_000_000
     ledger = SightingLedger(grace_s=1.0, retry_s=2.0, max_fetches=1)
