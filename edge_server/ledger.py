@@ -12,7 +12,8 @@ and the one it replaces is kept as an earlier run's (at most `EARLIER_RUNS` of t
 earlier run, or of an unseen run that looks old (late, and stamped before the newest one seen), is
 checked against that run's own record (made when the edge first meets the run) and counted in `old_run`
 when taken. An earlier run becomes the current one again, record and all, when it sends a fresh sighting
-while the current run has sent none for `late_after_s`: its first sightings here were late (a robot
+while the current run has sent none for `run_silence_s` (longer than a robot's 2 s keepalive, so a
+current run that lives is never silent that long): its first sightings here were late (a robot
 rebooted while the edge was down, whose clock stepped back, first heard of by its cache's replay). Runs
 are told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either
 side's run is unknown (0), a seq at or below those seen with a stamp newer than every one seen is taken
@@ -34,8 +35,8 @@ fetches a call, the robots taking turns. What arrives goes through `admit` like 
 
 Memory: at most `window` seqs above and below and `MAX_GIVEN_UP` given-up ranges in each of at most
 1 + `EARLIER_RUNS` records for each of at most `max_robots` robots; sightings of robots beyond that are
-taken unchecked. The earlier runs' records are not saved with the marks, only their ids: a robot's
-cache holds its current run alone, so a restarted edge meets an earlier run only in stragglers.
+taken unchecked. The earlier runs' records are saved with the marks too: a run taken for an earlier one
+may be the robot's live run, whose cache a restarted edge meets again.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ log = logging.getLogger(__name__)
 
 _NS_PER_S = 1_000_000_000
 EARLIER_RUNS = 4
-"""Runs of a robot remembered before its current one: a late sighting of one is not a restart."""
+"""Runs of a robot remembered, each with its record, before its current one: a late sighting of one is
+not a restart, and is checked against that run's record."""
 MAX_GIVEN_UP = 32
 """Given-up seq ranges kept per robot (the newest); `given_up_count` counts them all."""
 MAX_GAPS_REPORTED = 16
@@ -68,8 +70,9 @@ FETCH_MARGIN = 16
 class SightingMark(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """One robot's record as saved: of its run `run_ns` (0: unknown), seqs [floor, contiguous_seq] but the
     `given_up` ranges, `above` and `below` are held; `newest_stamp_ns` is the newest stamp among them
-    (a restarted robot's are newer), `given_up_count` counts the given-up seqs, listed or not, and
-    `earlier_runs` are the robot's runs before this one."""
+    (a restarted robot's are newer), `given_up_count` counts the given-up seqs, listed or not,
+    `earlier_runs` are the robot's runs before this one, and `earlier` the records of those this edge
+    met (each a mark of its own, with no `earlier_runs` or `earlier`)."""
 
     floor: int
     contiguous_seq: int
@@ -80,6 +83,7 @@ class SightingMark(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     given_up: list[tuple[int, int]] = []
     given_up_count: int = 0
     earlier_runs: list[int] = []
+    earlier: list[SightingMark] = []
 
 
 @dataclass
@@ -175,6 +179,7 @@ class SightingLedger:
         max_fetches: int = 3,
         max_fetches_per_call: int = 8,
         cache_depth: int = SIGHTINGS_HISTORY,
+        run_silence_s: float = 3.0,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if min(window, max_robots, max_fetches_per_call, cache_depth) < 1 or max_fetches < 0:
@@ -182,7 +187,12 @@ class SightingLedger:
                 "need window, max_robots, max_fetches_per_call, cache_depth >= 1 and max_fetches >= 0, "
                 f"got {window}, {max_robots}, {max_fetches_per_call}, {cache_depth}, {max_fetches}"
             )
-        for name, v in (("late_after_s", late_after_s), ("grace_s", grace_s), ("retry_s", retry_s)):
+        for name, v in (
+            ("late_after_s", late_after_s),
+            ("grace_s", grace_s),
+            ("retry_s", retry_s),
+            ("run_silence_s", run_silence_s),
+        ):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"need {name} >= 0, got {v}")
         self.window = window
@@ -193,6 +203,7 @@ class SightingLedger:
         self.max_fetches = max_fetches
         self.max_fetches_per_call = max_fetches_per_call
         self.cache_depth = cache_depth
+        self.run_silence_ns = int(run_silence_s * _NS_PER_S)
         self._clock = clock
         self._robots: dict[str, _RobotSightings] = {}
         # robot id -> run -> the record of one of its earlier runs (of its current record's earlier_runs)
@@ -213,10 +224,10 @@ class SightingLedger:
             # never ordered by value: a rebooted robot's clock may have stepped back. A run not seen
             # before is a restart when its sighting looks current (fresh, or stamped after every one
             # seen); a run seen before becomes current again when it sends a fresh sighting while the
-            # current run has sent none for `late_after_s` (its first sightings here were late). Any
+            # current run has sent none for `run_silence_s` (its first sightings here were late). Any
             # other is a late sighting of an earlier run, checked against that run's own record
             if run_ns in r.earlier_runs:
-                current = fresh and now_ns - r.last_fresh_ns >= self.late_after_ns
+                current = fresh and now_ns - r.last_fresh_ns >= self.run_silence_ns
             else:
                 current = fresh or stamp_ns > r.newest_stamp_ns
             if not current:
@@ -300,7 +311,9 @@ class SightingLedger:
             if e is None:
                 e = earlier[run_ns] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
                 e.last_fresh_ns = now_ns
+            lost = e.lost
             verdict = self._place(e, seq, stamp_ns)
+            r.lost += e.lost - lost  # what that run's record gave up counts on the robot's row
             if verdict == "duplicate":
                 r.duplicate += 1
                 self.duplicate += 1
@@ -412,29 +425,20 @@ class SightingLedger:
     # ---- persistence -------------------------------------------------------------------------------
     def marks(self) -> dict[str, SightingMark]:
         """robot id -> its record as a `SightingMark`: what a restarted edge needs to refuse the history
-        replay of sightings it already holds (persist it with the fused map, in the same snapshot)."""
-        return {
-            rid: SightingMark(
-                r.floor,
-                r.contiguous_seq,
-                r.newest_stamp_ns,
-                sorted(r.above),
-                sorted(r.below),
-                r.run_ns,
-                list(r.given_up),
-                r.given_up_count,
-                list(r.earlier_runs),
-            )
-            for rid, r in self._robots.items()
-        }
+        replay of sightings it already holds (persist it with the fused map, in the same snapshot), the
+        records of the robot's earlier runs included."""
+        out = {}
+        for rid, r in self._robots.items():
+            earlier = self._earlier.get(rid, {})
+            out[rid] = _mark(r, [_mark(earlier[run]) for run in r.earlier_runs if run in earlier])
+        return out
 
     def restore(self, marks: dict[str, SightingMark]) -> None:
         """Start from saved `marks` (replacing every record): the seqs they hold count as taken. Raises
         ValueError, changing nothing, when a mark is inconsistent (`check` first to validate alone)."""
-        self._robots = self._records(marks)
-        self._earlier = {}
+        self._robots, self._earlier = self._records(marks)
         now_ns = self._clock()
-        for r in self._robots.values():
+        for r in [*self._robots.values(), *(e for runs in self._earlier.values() for e in runs.values())]:
             r.last_fresh_ns = now_ns  # a run of the saved state is taken as current for a while yet
         if len(marks) > self.max_robots:
             log.warning(
@@ -448,36 +452,43 @@ class SightingLedger:
         """Raise ValueError when `restore(marks)` would: a mark that contradicts itself."""
         self._records(marks)
 
-    def _records(self, marks: dict[str, SightingMark]) -> dict[str, _RobotSightings]:
+    def _records(
+        self, marks: dict[str, SightingMark]
+    ) -> tuple[dict[str, _RobotSightings], dict[str, dict[int, _RobotSightings]]]:
         records: dict[str, _RobotSightings] = {}
+        earlier: dict[str, dict[int, _RobotSightings]] = {}
         for rid, m in list(marks.items())[: self.max_robots]:
-            above, below = set(m.above), set(m.below)
-            c = m.contiguous_seq
-            listed = sum(b - a + 1 for a, b in m.given_up)
+            runs = [e.run_ns for e in m.earlier]
             if not (
-                1 <= m.floor <= c + 1
-                and m.run_ns >= 0
-                and all(c + 1 < s <= c + self.window for s in above)
-                and all(max(1, m.floor - self.window) <= s < m.floor - 1 for s in below)
-                and len(above) == len(m.above)
-                and len(below) == len(m.below)
-                and len(m.given_up) <= MAX_GIVEN_UP
-                and all(m.floor <= a <= b <= c for a, b in m.given_up)
-                and all(b1 < a2 for (_, b1), (a2, _) in itertools.pairwise(m.given_up))
-                and listed <= m.given_up_count <= c - m.floor + 1
+                self._consistent(m)
                 and len(m.earlier_runs) <= EARLIER_RUNS
                 and all(run > 0 for run in m.earlier_runs)
+                and len(set(runs)) == len(runs)
+                and all(run in m.earlier_runs for run in runs)
+                and all(self._consistent(e) and not e.earlier_runs and not e.earlier for e in m.earlier)
             ):
                 raise ValueError(f"sightings mark of robot {rid!r} is inconsistent: {m}")
-            highest = max(above, default=c)
-            r = _RobotSightings(m.floor, c, highest, m.newest_stamp_ns, c + 1, m.run_ns)
-            r.above, r.below = above, below
-            r.given_up, r.given_up_count = [(a, b) for a, b in m.given_up], m.given_up_count
+            r = records[rid] = _record(m)
             r.earlier_runs = list(m.earlier_runs)
-            r.restored = c - m.floor + 1 - m.given_up_count + len(above) + len(below)
-            r.backfill_tried = True  # the saved edge had its chance
-            records[rid] = r
-        return records
+            r.restored = m.contiguous_seq - m.floor + 1 - m.given_up_count + len(m.above) + len(m.below)
+            earlier[rid] = {e.run_ns: _record(e) for e in m.earlier}
+        return records, earlier
+
+    def _consistent(self, m: SightingMark) -> bool:
+        c = m.contiguous_seq
+        listed = sum(b - a + 1 for a, b in m.given_up)
+        return (
+            1 <= m.floor <= c + 1
+            and m.run_ns >= 0
+            and all(c + 1 < s <= c + self.window for s in m.above)
+            and all(max(1, m.floor - self.window) <= s < m.floor - 1 for s in m.below)
+            and len(set(m.above)) == len(m.above)
+            and len(set(m.below)) == len(m.below)
+            and len(m.given_up) <= MAX_GIVEN_UP
+            and all(m.floor <= a <= b <= c for a, b in m.given_up)
+            and all(b1 < a2 for (_, b1), (a2, _) in itertools.pairwise(m.given_up))
+            and listed <= m.given_up_count <= c - m.floor + 1
+        )
 
     def snapshot(self) -> dict[str, dict[str, Any]]:
         """robot id -> its row: `first_seq` the first seq this edge took itself; held are [floor,
@@ -486,6 +497,32 @@ class SightingLedger:
         last]; `missing` counts them all); `stale` counts refused sightings it could not check, `old_run`
         those of an earlier run taken (each checked against that run's record)."""
         return {rid: r.row() for rid, r in sorted(self._robots.items())}
+
+
+def _mark(r: _RobotSightings, earlier: list[SightingMark] | None = None) -> SightingMark:
+    """Record `r` as saved; an earlier run's (`earlier` None) without runs of its own."""
+    return SightingMark(
+        r.floor,
+        r.contiguous_seq,
+        r.newest_stamp_ns,
+        sorted(r.above),
+        sorted(r.below),
+        r.run_ns,
+        list(r.given_up),
+        r.given_up_count,
+        list(r.earlier_runs) if earlier is not None else [],
+        earlier or [],
+    )
+
+
+def _record(m: SightingMark) -> _RobotSightings:
+    """The record a consistent mark `m` saved (its runs and counters aside)."""
+    c = m.contiguous_seq
+    r = _RobotSightings(m.floor, c, max(m.above, default=c), m.newest_stamp_ns, c + 1, m.run_ns)
+    r.above, r.below = set(m.above), set(m.below)
+    r.given_up, r.given_up_count = [(a, b) for a, b in m.given_up], m.given_up_count
+    r.backfill_tried = True  # the saved edge had its chance
+    return r
 
 
 def _ranges(gaps: list[list[int]]) -> str:

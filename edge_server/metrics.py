@@ -16,7 +16,8 @@ from __future__ import annotations
 import collections
 import logging
 import math
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -146,6 +147,7 @@ class EdgeMetrics:
         max_samples: int = 2048,
         max_robots: int = 4096,
         max_reject_causes: int = 256,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if not (math.isfinite(window_s) and window_s > 0 and 0 < bucket_s <= window_s):
             raise ValueError(f"need 0 < bucket_s <= window_s, got {bucket_s}, {window_s}")
@@ -170,7 +172,7 @@ class EdgeMetrics:
         self._latency_edge = SampleWindow(max_samples)
         self._last_reported_route: dict[str, int] = {}
         self._rejected: dict[tuple[str, str], int] = {}
-        self.sightings = SightingLedger(max_robots=max_robots)
+        self.sightings = SightingLedger(max_robots=max_robots, clock=clock_ns)
         """Which sightings were taken; its `duplicate` and `recovered` are the edge's sightings counters."""
         self.latest_ns = 0
         """The newest time any feed reported (`log_summary`'s default clock)."""

@@ -2,7 +2,8 @@
 generator's position, so an edge restarted after a crash resumes where it was.
 
 File layout: a 24-byte header, then the payload (an `EdgeState` as MessagePack). Schema 2 added the
-sightings marks (which sightings the saved map holds); schema 1 files still load, without them.
+sightings marks (which sightings the saved map holds), schema 3 the records of the robots' earlier runs
+in them; schema 1 and 2 files still load, without those.
 
     magic     8 bytes   b"EFSTATE\\n"
     schema    u16 LE    SCHEMA_VERSION of the payload
@@ -35,9 +36,10 @@ from edge_server.tasks import TaskGenerator
 from shared.messages import Goal
 
 MAGIC = b"EFSTATE\n"
-SCHEMA_VERSION = 2
-READABLE_SCHEMAS = (1, 2)
-"""Version 1 files (no sightings marks) still load: the edge takes every sighting again, as it did."""
+SCHEMA_VERSION = 3
+READABLE_SCHEMAS = (1, 2, 3)
+"""Version 1 files (no sightings marks) still load: the edge takes every sighting again, as it did;
+version 2 files (marks without the earlier runs' records) load with empty ones."""
 _HEADER = struct.Struct("<8sHHQI")
 HEADER_BYTES = _HEADER.size  # 24
 MAX_STATE_BYTES = 1 << 30

@@ -112,7 +112,7 @@ class EdgeServer:
         self._scenario_radius_m = {r.robot_id: r.radius_m for r in scenario.robots}
         self.fusion = FusedMap(scenario.grid, self.cfg.fusion)
         self.registry = FleetRegistry()
-        self.metrics = EdgeMetrics()
+        self.metrics = EdgeMetrics(clock_ns=clock_ns)  # the sightings ledger on the edge's clock too
         self.tasks = TaskGenerator(scenario.stations, seed=self.cfg.seed, robots=scenario.robots)
         self.plans: dict[str, RobotPlan] = {}
         self.view = view

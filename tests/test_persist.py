@@ -96,6 +96,36 @@ def test_a_schema_1_file_loads_without_sightings_marks(tmp_path: Path) -> None:
     _expect_error(tmp_path / "s", head + payload, "payload schema version 2, header 1")
 
 
+def test_a_schema_2_file_loads_without_earlier_runs_records() -> None:
+    """tests/data/state-schema2.bin: `_state()` saved by the edge of 9da4f61, before the marks held the
+    records of the robots' earlier runs."""
+    old = load_state(DATA / "state-schema2.bin")
+    assert old == msgspec_replace(_state(), schema=2)
+    assert all(m.earlier == [] for m in old.sightings.values())
+
+
+def test_marks_carry_the_earlier_runs_records_through_the_state_file(tmp_path: Path) -> None:
+    from edge_server.ledger import SightingLedger
+
+    ledger = SightingLedger(clock=lambda: 0)
+    for seq in range(1, 6):
+        ledger.admit("r1", seq, 1_000 + seq, age_ns=0, run_ns=7_000)
+    for seq in (1, 2, 4):  # an earlier run, met late (a history replay, stamped before the newest)
+        ledger.admit("r1", seq, 500 + seq, age_ns=5_000_000_000, run_ns=600)
+    marks = ledger.marks()
+    assert [(e.run_ns, e.floor, e.contiguous_seq, e.above) for e in marks["r1"].earlier] == [(600, 1, 2, [4])]
+    path = tmp_path / "edge.state"
+    save_state(path, msgspec_replace(_state(), sightings=marks))
+    again = SightingLedger(clock=lambda: 0)
+    again.restore(load_state(path).sightings)
+    assert not again.admit("r1", 2, 502, age_ns=5_000_000_000, run_ns=600)  # held in run 600's record
+    assert again.admit("r1", 3, 503, age_ns=5_000_000_000, run_ns=600)
+    assert not again.admit("r1", 5, 1_005, age_ns=0, run_ns=7_000)
+    bad = msgspec_replace(marks["r1"], earlier=[msgspec_replace(marks["r1"].earlier[0], run_ns=99)])
+    with pytest.raises(ValueError, match="r1"):
+        again.check({"r1": bad})  # a record of a run the mark does not list
+
+
 def _expect_error(path: Path, data: bytes, *words: str) -> None:
     path.write_bytes(data)
     with pytest.raises(StateFileError) as info:

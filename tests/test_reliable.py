@@ -213,7 +213,7 @@ def test_ledger_a_seq_0_is_taken_unchecked_and_keeps_the_marks_loadable() -> Non
 
 def test_ledger_tells_runs_apart_by_run_ns() -> None:
     fresh = 10_000_000
-    ledger = SightingLedger()
+    ledger = SightingLedger(clock=lambda: 0)  # no time passes: a current run is never silent here
     for seq in range(1, 41):
         ledger.admit("r1", seq, 1_000 + seq, age_ns=fresh, run_ns=1_000)
     # restarted while the edge was away, and the first the edge hears of the new run is above 40
@@ -240,13 +240,13 @@ def test_ledger_tells_runs_apart_by_run_ns() -> None:
         ledger.admit("r1", 7, 100, age_ns=5 * S_NS, run_ns=run)
     assert ledger.marks()["r1"].earlier_runs == [9_000, 77, 78, 79]
     ledger.admit("r1", 48, 9_048, age_ns=fresh, run_ns=9_000)  # (so the restored edge below knows 9000)
-    again = SightingLedger()  # a restarted edge remembers the runs too
+    again = SightingLedger(clock=lambda: 0)  # a restarted edge remembers the runs too
     again.restore(ledger.marks())
     assert again.marks()["r1"].earlier_runs == [9_000, 77, 78, 79]
     assert again.admit("r1", 47, 9_047, age_ns=fresh, run_ns=9_000)
     assert again.snapshot()["r1"]["run_ns"] == 400 and again.snapshot()["r1"]["old_run"] == 1
     # a restart through runs unknown (0) keeps the runs seen, and never lists the current one
-    mixed = SightingLedger()
+    mixed = SightingLedger(clock=lambda: 0)
     mixed.admit("r2", 5, 500, age_ns=fresh, run_ns=11)
     mixed.admit("r2", 1, 600, age_ns=fresh, run_ns=22)  # restart: earlier [11]
     mixed.admit("r2", 1, 700, age_ns=fresh)  # unknown run, newer stamp, lower seq: restart
@@ -259,7 +259,7 @@ def test_ledger_keeps_a_record_per_run_so_a_run_first_met_late_is_still_de_dupli
     """A robot rebooted while the edge was down, its clock stepped back, and the first the restarted
     edge hears of the new run is its cache's replay: late, stamped before the old run's newest. That run
     is taken for an earlier one, but it has its own record: a second copy is refused. Once it sends a
-    fresh sighting while the old run has sent none for `late_after_s`, it is the current run, record and
+    fresh sighting while the old run has sent none for `run_silence_s`, it is the current run, record and
     all; a late sighting of the old run then goes to the old run's record."""
     from edge_server.ledger import EARLIER_RUNS
 
@@ -268,17 +268,17 @@ def test_ledger_keeps_a_record_per_run_so_a_run_first_met_late_is_still_de_dupli
     saved = SightingLedger(clock=lambda: clock[0])
     for seq in range(1, 11):
         saved.admit("r1", seq, 50_000 + seq, age_ns=fresh, run_ns=7_000)  # run A, stamps up to 50,010
-    edge = SightingLedger(clock=lambda: clock[0])  # restarted from the state file
+    edge = SightingLedger(clock=lambda: clock[0], run_silence_s=3.0)  # restarted from the state file
     edge.restore(saved.marks())
     for seq in range(1, 6):  # run B's history: late, and stamped before A's newest
         assert edge.admit("r1", seq, 20_000 + seq, age_ns=late, run_ns=600)
     assert not edge.admit("r1", 3, 20_003, age_ns=late, run_ns=600)  # a second copy: refused
     row = edge.snapshot()["r1"]
     assert (row["run_ns"], row["old_run"], row["duplicate"]) == (7_000, 5, 1)
-    clock[0] += S_NS // 2  # B's first live sighting within a second of the restart: A still counts
+    clock[0] += 2 * S_NS  # B's first live sighting 2 s after the restore: A may still be alive
     assert edge.admit("r1", 6, 20_006, age_ns=fresh, run_ns=600)
     assert edge.snapshot()["r1"]["run_ns"] == 7_000
-    clock[0] += S_NS  # A silent for 1.5 s: B's next fresh sighting makes it current, with its record
+    clock[0] += 2 * S_NS  # A silent for 4 s: B's next fresh sighting makes it current, with its record
     assert edge.admit("r1", 7, 20_007, age_ns=fresh, run_ns=600)
     row = edge.snapshot()["r1"]
     assert (row["run_ns"], row["restarts"], row["floor"], row["contiguous_seq"]) == (600, 1, 1, 7)
@@ -288,15 +288,39 @@ def test_ledger_keeps_a_record_per_run_so_a_run_first_met_late_is_still_de_dupli
     assert not edge.admit("r1", 4, 50_004, age_ns=late, run_ns=7_000)  # held since the restore
     row = edge.snapshot()["r1"]
     assert (row["run_ns"], row["old_run"]) == (600, 7) and edge.marks()["r1"].earlier_runs == [7_000]
-    # a just-restarted run's fresh news does not hand the record back to the run before: B is not silent
+    # the old run's news does not hand the record back while the current run lives (a sighting at least
+    # every 2 s: a robot's keepalive)
+    clock[0] += 2 * S_NS
     assert edge.admit("r1", 12, 50_012, age_ns=fresh, run_ns=7_000)
     assert edge.snapshot()["r1"]["run_ns"] == 600
     # at most EARLIER_RUNS earlier records, the newest runs'
     for run in range(1, 2 * EARLIER_RUNS):
-        clock[0] += 2 * S_NS
+        clock[0] += 4 * S_NS
         edge.admit("r1", 1, 90_000 + run, age_ns=fresh, run_ns=run)
     assert len(edge._earlier["r1"]) == EARLIER_RUNS
     assert sorted(edge._earlier["r1"]) == sorted(edge.marks()["r1"].earlier_runs)
+
+
+def test_ledger_counts_what_an_earlier_run_s_record_gives_up_as_lost() -> None:
+    edge = SightingLedger(window=4, clock=lambda: 0)
+    edge.admit("r1", 1, 100, age_ns=0, run_ns=7_000)
+    assert edge.admit("r1", 1, 50, age_ns=5 * S_NS, run_ns=600)  # an earlier run, met late
+    assert edge.admit("r1", 10, 60, age_ns=5 * S_NS, run_ns=600)  # 2..6 given up in its record
+    assert edge.snapshot()["r1"]["lost"] == 5
+    assert not edge.admit("r1", 3, 52, age_ns=5 * S_NS, run_ns=600)  # given up there: refused as stale
+    assert edge.snapshot()["r1"]["stale"] == 1
+
+
+def test_the_edge_s_sightings_ledger_runs_on_the_edge_s_clock() -> None:
+    """Its silence rule and its repairs share the server's clock (simulated time in the fleet tests)."""
+    now = [5 * S_NS]
+    edge = EdgeServer(MemoryBus().transport(), load_scenario(DATA / "crossing.toml"), clock_ns=lambda: now[0])
+    try:
+        assert edge.metrics.sightings._clock() == 5 * S_NS
+        now[0] += S_NS
+        assert edge.metrics.sightings._clock() == 6 * S_NS
+    finally:
+        edge.stop()
 
 
 def test_ledger_a_new_gap_gets_its_own_grace_and_tries() -> None:
