@@ -116,6 +116,9 @@ class _RobotSightings:
     backfill_seen_ns: int = 0
     backfill_tried: bool = False
     last_fresh_ns: int = 0  # the ledger's clock when this run last sent a fresh sighting (or began here)
+    lost_counted_to: int = (
+        0  # what was missing up to this seq is in `lost` already (it stopped being current)
+    )
 
     def missing(self) -> int:
         return self.highest_seq - self.contiguous_seq - len(self.above)
@@ -263,6 +266,7 @@ class SightingLedger:
         r = again if again is not None else _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
         r.last_fresh_ns = now_ns
         self._robots[robot_id] = r
+        self.taken += 1  # the marks change (a new current run) even if this sighting is refused
         if prev is None:
             return r
         r.restarts = prev.restarts + 1
@@ -277,6 +281,7 @@ class SightingLedger:
         runs = [*prev.earlier_runs, *([prev.run_ns] if prev.run_ns else [])]
         r.earlier_runs = [x for x in runs if x != run_ns][-EARLIER_RUNS:]
         if prev.run_ns:
+            prev.lost_counted_to = max(prev.lost_counted_to, prev.highest_seq)  # its gaps: in r.lost now
             earlier[prev.run_ns] = prev
         for run in [x for x in earlier if x not in r.earlier_runs]:
             del earlier[run]
@@ -359,7 +364,11 @@ class SightingLedger:
     def _give_up(r: _RobotSightings, to_seq: int) -> None:
         """Move the run's end to `to_seq`: the seqs up to it that are not held are given up."""
 
+        counted = 0  # given-up seqs not in `lost` yet
+
         def add(a: int, b: int) -> None:
+            nonlocal counted
+            counted += max(0, b - max(a, r.lost_counted_to + 1) + 1)
             if r.given_up and r.given_up[-1][1] == a - 1:
                 r.given_up[-1] = (r.given_up[-1][0], b)
             else:
@@ -374,7 +383,7 @@ class SightingLedger:
             add(start, to_seq)
         count = to_seq - r.contiguous_seq - sum(1 for x in r.above if x <= to_seq)
         r.given_up_count += count
-        r.lost += count
+        r.lost += counted
         del r.given_up[:-MAX_GIVEN_UP]
         r.above = {x for x in r.above if x > to_seq}
         r.contiguous_seq = to_seq
@@ -463,6 +472,8 @@ class SightingLedger:
                 self._consistent(m)
                 and len(m.earlier_runs) <= EARLIER_RUNS
                 and all(run > 0 for run in m.earlier_runs)
+                and len(set(m.earlier_runs)) == len(m.earlier_runs)
+                and m.run_ns not in m.earlier_runs
                 and len(set(runs)) == len(runs)
                 and all(run in m.earlier_runs for run in runs)
                 and all(self._consistent(e) and not e.earlier_runs and not e.earlier for e in m.earlier)
@@ -470,7 +481,6 @@ class SightingLedger:
                 raise ValueError(f"sightings mark of robot {rid!r} is inconsistent: {m}")
             r = records[rid] = _record(m)
             r.earlier_runs = list(m.earlier_runs)
-            r.restored = m.contiguous_seq - m.floor + 1 - m.given_up_count + len(m.above) + len(m.below)
             earlier[rid] = {e.run_ns: _record(e) for e in m.earlier}
         return records, earlier
 
@@ -521,6 +531,7 @@ def _record(m: SightingMark) -> _RobotSightings:
     r = _RobotSightings(m.floor, c, max(m.above, default=c), m.newest_stamp_ns, c + 1, m.run_ns)
     r.above, r.below = set(m.above), set(m.below)
     r.given_up, r.given_up_count = [(a, b) for a, b in m.given_up], m.given_up_count
+    r.restored = c - m.floor + 1 - m.given_up_count + len(m.above) + len(m.below)
     r.backfill_tried = True  # the saved edge had its chance
     return r
 

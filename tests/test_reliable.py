@@ -311,6 +311,40 @@ def test_ledger_counts_what_an_earlier_run_s_record_gives_up_as_lost() -> None:
     assert edge.snapshot()["r1"]["stale"] == 1
 
 
+def test_ledger_counts_a_gap_lost_once_when_its_run_stops_being_current_and_gives_it_up_later() -> None:
+    edge = SightingLedger(window=8, clock=lambda: 0)
+    for seq in (1, 2, 8):
+        edge.admit("r1", seq, 100 + seq, age_ns=0, run_ns=7)
+    edge.admit("r1", 1, 200, age_ns=0, run_ns=9)  # a restart: 3..7 of run 7 count as lost
+    assert edge.snapshot()["r1"]["lost"] == 5
+    assert edge.admit("r1", 20, 120, age_ns=5 * S_NS, run_ns=7)  # run 7's record gives up 3..7 and 9..12
+    assert edge.snapshot()["r1"]["lost"] == 5 + 4
+
+
+def test_ledger_a_run_made_current_by_a_refused_sighting_still_changes_what_is_saved() -> None:
+    now = [0]
+    edge = SightingLedger(clock=lambda: now[0])
+    for seq in (1, 2, 3):
+        edge.admit("r1", seq, 1_000 + seq, age_ns=0, run_ns=7)
+    edge.admit("r1", 1, 500, age_ns=5 * S_NS, run_ns=6)  # run 6, met late
+    taken = edge.taken
+    now[0] += 4 * S_NS
+    assert not edge.admit("r1", 1, 500, age_ns=0, run_ns=6)  # fresh, but a copy: refused, and current
+    assert edge.marks()["r1"].run_ns == 6 and edge.taken != taken
+
+
+def test_ledger_refuses_marks_that_list_a_run_twice_or_the_current_run_as_earlier() -> None:
+    ok = SightingMark(1, 3, 100, run_ns=5, earlier_runs=[4], earlier=[SightingMark(1, 2, 50, run_ns=4)])
+    SightingLedger().check({"r1": ok})
+    for bad in (
+        SightingMark(1, 3, 100, run_ns=5, earlier_runs=[4, 4], earlier=[SightingMark(1, 2, 50, run_ns=4)]),
+        SightingMark(1, 3, 100, run_ns=5, earlier_runs=[5], earlier=[SightingMark(1, 2, 50, run_ns=5)]),
+        SightingMark(1, 3, 100, run_ns=5, earlier_runs=[4], earlier=[SightingMark(1, 2, 50, run_ns=3)]),
+    ):
+        with pytest.raises(ValueError, match="r1"):
+            SightingLedger().check({"r1": bad})
+
+
 def test_the_edge_s_sightings_ledger_runs_on_the_edge_s_clock() -> None:
     """Its silence rule and its repairs share the server's clock (simulated time in the fleet tests)."""
     now = [5 * S_NS]
