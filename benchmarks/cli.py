@@ -13,7 +13,7 @@ from pathlib import Path
 
 from edge_server.edge_cli import add_planner_nice_flag
 from edgefleet.demo import add_robot_nice_flag
-from shared.transport import add_net_priority_flag
+from shared.transport import add_loop_priority_flag, add_net_priority_flag
 
 NET_PRIORITY = 10  # bench fleet's --net-priority: Zenoh network threads under SCHED_FIFO 10
 LOOP_PRIORITY = 5  # bench fleet's --loop-priority: the robots' control loops under SCHED_FIFO 5
@@ -123,12 +123,9 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         "CAP_SYS_NICE, else each process warns and keeps normal priority). This benchmark's own "
         "subscriber keeps normal priority",
     )
-    p.add_argument(
-        "--loop-priority",
-        type=int,
+    add_loop_priority_flag(
+        p,
         default=LOOP_PRIORITY,
-        choices=range(0, 100),
-        metavar="0-99",
         help=f"`--loop-priority` of the robot processes: their control loops under SCHED_FIFO at this "
         f"priority, below --net-priority (default {LOOP_PRIORITY}; 0: normal priority)",
     )

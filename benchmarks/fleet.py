@@ -43,6 +43,7 @@ from shared.transport import (
     Inbox,
     Received,
     ZenohTransport,
+    loop_priority_problem,
     open_transport,
     prompt_callbacks,
 )
@@ -571,10 +572,9 @@ def run(args: argparse.Namespace) -> int:
     if args.processes is not None and args.processes < 1:
         log.error("--processes must be at least 1, got %d", args.processes)
         return 2
-    if args.loop_priority and args.net_priority and args.loop_priority >= args.net_priority:
-        log.error(
-            "--loop-priority (%d) must be below --net-priority (%d)", args.loop_priority, args.net_priority
-        )
+    problem = loop_priority_problem(args.loop_priority, args.net_priority)
+    if problem:
+        log.error("%s", problem)
         return 2
     scenario = load_scenario(args.scenario)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -120,6 +120,11 @@ class _RobotSightings:
         0  # what was missing up to this seq is in `lost` already (it stopped being current)
     )
 
+    @classmethod
+    def starting(cls, seq: int, stamp_ns: int, run_ns: int, now_ns: int) -> _RobotSightings:
+        """A record of run `run_ns` that begins at `seq`, met at `now_ns` on the ledger's clock."""
+        return cls(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns, last_fresh_ns=now_ns)
+
     def missing(self) -> int:
         return self.highest_seq - self.contiguous_seq - len(self.above)
 
@@ -246,13 +251,7 @@ class SightingLedger:
             r = self._start_run(robot_id, r, seq, stamp_ns, run_ns, now_ns)
         if fresh:
             r.last_fresh_ns = now_ns
-        verdict = self._place(r, seq, stamp_ns)
-        if verdict == "duplicate":
-            r.duplicate += 1
-            self.duplicate += 1
-            return False
-        if verdict == "stale":
-            r.stale += 1  # too deep to track, or given up: refused (counted, never fused twice)
+        if self._refused(r, self._place(r, seq, stamp_ns)):
             return False
         return self._took(r, age_ns)
 
@@ -263,7 +262,7 @@ class SightingLedger:
         that begins at `seq`; `prev`, the record it replaces, becomes an earlier one."""
         earlier = self._earlier.setdefault(robot_id, {})
         again = earlier.pop(run_ns, None) if prev is not None and run_ns else None
-        r = again if again is not None else _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
+        r = again if again is not None else _RobotSightings.starting(seq, stamp_ns, run_ns, now_ns)
         r.last_fresh_ns = now_ns
         self._robots[robot_id] = r
         self.taken += 1  # the marks change (a new current run) even if this sighting is refused
@@ -283,8 +282,7 @@ class SightingLedger:
         if prev.run_ns:
             prev.lost_counted_to = max(prev.lost_counted_to, prev.highest_seq)  # its gaps: in r.lost now
             earlier[prev.run_ns] = prev
-        for run in [x for x in earlier if x not in r.earlier_runs]:
-            del earlier[run]
+        _keep_listed(earlier, r.earlier_runs)
         if again is not None:  # its repairs start afresh: it was never repaired as an earlier run
             r.gap_key = r.gap_seen_ns = r.gap_fetches = r.last_fetch_ns = r.backfill_seen_ns = 0
             r.backfill_tried = False
@@ -309,25 +307,27 @@ class SightingLedger:
         if run_ns not in r.earlier_runs:
             r.earlier_runs = [*r.earlier_runs, run_ns][-EARLIER_RUNS:]
         earlier = self._earlier.setdefault(robot_id, {})
-        for run in [x for x in earlier if x not in r.earlier_runs]:
-            del earlier[run]
+        _keep_listed(earlier, r.earlier_runs)
         if seq >= 1:
             e = earlier.get(run_ns)
             if e is None:
-                e = earlier[run_ns] = _RobotSightings(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns)
-                e.last_fresh_ns = now_ns
+                e = earlier[run_ns] = _RobotSightings.starting(seq, stamp_ns, run_ns, now_ns)
             lost = e.lost
             verdict = self._place(e, seq, stamp_ns)
             r.lost += e.lost - lost  # what that run's record gave up counts on the robot's row
-            if verdict == "duplicate":
-                r.duplicate += 1
-                self.duplicate += 1
-                return False
-            if verdict == "stale":
-                r.stale += 1
+            if self._refused(r, verdict):
                 return False
         r.old_run += 1
         return self._took(r, age_ns)
+
+    def _refused(self, r: _RobotSightings, verdict: str) -> bool:
+        """Count a `_place` verdict of 'duplicate' or 'stale' on the robot's record `r`: True if refused."""
+        if verdict == "duplicate":
+            r.duplicate += 1
+            self.duplicate += 1
+        elif verdict == "stale":
+            r.stale += 1  # too deep to track, or given up: refused (counted, never fused twice)
+        return verdict != "new"
 
     def _place(self, r: _RobotSightings, seq: int, stamp_ns: int) -> str:
         """Enter `seq` (>= 1) in run record `r`: 'duplicate' (held already), 'stale' (given up, or too far
@@ -507,6 +507,12 @@ class SightingLedger:
         last]; `missing` counts them all); `stale` counts refused sightings it could not check, `old_run`
         those of an earlier run taken (each checked against that run's record)."""
         return {rid: r.row() for rid, r in sorted(self._robots.items())}
+
+
+def _keep_listed(earlier: dict[int, _RobotSightings], runs: list[int]) -> None:
+    """Drop the records of runs no longer in `runs` (a robot's earlier_runs, its newest EARLIER_RUNS)."""
+    for run in [x for x in earlier if x not in runs]:
+        del earlier[run]
 
 
 def _mark(r: _RobotSightings, earlier: list[SightingMark] | None = None) -> SightingMark:

@@ -17,7 +17,7 @@ from types import FrameType
 from typing import Any
 
 from shared.clock import ClockSync, decode_clock_reply
-from shared.transport import Transport, add_connection_flags
+from shared.transport import Transport, add_connection_flags, add_loop_priority_flag, loop_priority_problem
 
 log = logging.getLogger(__name__)
 
@@ -91,12 +91,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="where other robots' positions come from: their pose keys (default), or the edge's fleet "
         "view (for a router whose access rules let a robot read only its own keys)",
     )
-    p.add_argument(
-        "--loop-priority",
-        type=int,
+    add_loop_priority_flag(
+        p,
         default=0,
-        choices=range(0, 100),
-        metavar="0-99",
         help="run the control loop under SCHED_FIFO at this priority, as a real-time control loop, so it "
         "keeps its rate on a busy host (needs CAP_SYS_NICE; below --net-priority, so the loop does not "
         "hold up its own messages; default 0: normal priority)",
@@ -134,12 +131,7 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--id values must differ, got {args.ids}"
     if args.loop_phase is not None and not (math.isfinite(args.loop_phase) and 0 <= args.loop_phase < 1):
         return f"--loop-phase must be in [0, 1), got {args.loop_phase}"
-    if args.loop_priority and args.net_priority and args.loop_priority >= args.net_priority:
-        return (
-            f"--loop-priority ({args.loop_priority}) must be below --net-priority ({args.net_priority}): "
-            "a loop at or above them holds up the network threads that carry its own messages"
-        )
-    return None
+    return loop_priority_problem(args.loop_priority, args.net_priority)
 
 
 def robot_ids(scenario: Any, *, ids: list[str] | None, count: int | None) -> list[str]:

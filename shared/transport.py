@@ -143,6 +143,24 @@ def add_net_priority_flag(g: argparse._ActionsContainer, *, default: int, help: 
     )
 
 
+def add_loop_priority_flag(g: argparse._ActionsContainer, *, default: int, help: str) -> None:
+    """`--loop-priority 0-99`: `edgefleet robot`'s control loop, and the benchmarks' that pass it on."""
+    g.add_argument(
+        "--loop-priority", type=int, default=default, choices=range(0, 100), metavar="0-99", help=help
+    )
+
+
+def loop_priority_problem(loop_priority: int, net_priority: int) -> str | None:
+    """What is wrong with running a control loop at `loop_priority` beside network threads at
+    `net_priority` (0: not raised), or None."""
+    if loop_priority and net_priority and loop_priority >= net_priority:
+        return (
+            f"--loop-priority ({loop_priority}) must be below --net-priority ({net_priority}): "
+            "a loop at or above them holds up the network threads that carry its own messages"
+        )
+    return None
+
+
 def connection_from_args(args: argparse.Namespace, *, lease_s: float | None = None) -> ConnectionConfig:
     """The ConnectionConfig of parsed `add_connection_flags` arguments."""
     connect = tuple(args.connect)
