@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import threading
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
 
+from shared.bounds import DEFAULT_MAX_LEASE_S
 from shared.transport import add_connection_flags
 
 if TYPE_CHECKING:
@@ -35,7 +37,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", default="sa", help="planner name (default sa)")
     p.add_argument("--plan-period-s", type=float, default=0.5)
     p.add_argument("--plan-iterations", type=int, default=100)
-    p.add_argument("--lease-s", type=float, default=3.0)
+    p.add_argument(
+        "--lease-s",
+        type=float,
+        default=3.0,
+        help="route lease, s (default 3; robots refuse one over their --max-lease-s, default 120)",
+    )
     p.add_argument("--no-tasks", action="store_true", help="do not generate goals; only serve client goals")
     p.add_argument("--no-separation", action="store_true", help="plan without other robots' routes")
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: until signalled)")
@@ -98,6 +105,13 @@ def run(args: argparse.Namespace) -> int:
     from shared.maps.scenario import load_scenario
     from shared.transport import connection_from_args, init_logging, open_transport, prompt_callbacks
 
+    if not (math.isfinite(args.lease_s) and 0 < args.lease_s <= DEFAULT_MAX_LEASE_S):
+        log.error(
+            "--lease-s must be in (0, %g] (what robots accept by default), got %s",
+            DEFAULT_MAX_LEASE_S,
+            args.lease_s,
+        )
+        return 2
     try:
         scenario = load_scenario(args.scenario)
     except (OSError, MapFormatError) as err:

@@ -16,10 +16,13 @@ without a token (gone or pending; `evicted` counts them), so neither a flood of 
 and go under fresh ids can grow the registry without limit. Only live tokens can push it past the bound.
 
 Ordering: poses (and, separately, statuses) of one robot are accepted only with a `seq` greater than the
-last accepted one; an older or repeated seq is rejected (`on_pose` returns False). A robot process that
-restarts counts its seq from 0 again, so the baseline is reset at every presence transition (appearance
-and disappearance of the token); data held from before the token's appearance stays in the record. The
-price is that one pose delayed across a transition may be accepted out of order.
+last accepted one of the same run (`run_ns`, the robot process's start) and no further ahead than the
+robot can have counted (shared.seqrun); an older or repeated seq ("old"), a jump
+("seq_jump") or another run while the current one is alive ("other_run") is refused, and `on_pose`
+returns a false `Verdict` naming why. A robot process that restarts counts its seq from 1 again, so the
+runs are forgotten at every presence transition (appearance and disappearance of the token); data held
+from before the token's appearance stays in the record. The price is that one pose delayed across a
+transition may be accepted out of order.
 """
 
 from __future__ import annotations
@@ -29,9 +32,11 @@ import copy
 import dataclasses
 import logging
 from dataclasses import dataclass
-from typing import Literal
+from typing import Final, Literal
 
+from edge_server.trust import TrustConfig
 from shared.messages import Pose, Status
+from shared.seqrun import SeqRun, admit_seq
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +50,20 @@ class PresenceEvent:
     kind: PresenceKind
     robot_id: str
     stamp_ns: int
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the registry made of a pose or status: true when taken, else `refusal` says why ("old",
+    "seq_jump", "other_run": edge_server.trust; "registry_full")."""
+
+    refusal: str | None = None
+
+    def __bool__(self) -> bool:
+        return self.refusal is None
+
+
+_TAKEN: Final = Verdict()
 
 
 @dataclass
@@ -65,17 +84,20 @@ class RobotRecord:
     status_received_ns: int | None = None
     poses_rejected: int = 0
     statuses_rejected: int = 0
-    _pose_seq: int = dataclasses.field(default=-1, repr=False)
-    _status_seq: int = dataclasses.field(default=-1, repr=False)
+    _pose_run: SeqRun | None = dataclasses.field(default=None, repr=False)
+    _status_run: SeqRun | None = dataclasses.field(default=None, repr=False)
 
 
 class FleetRegistry:
     """Presence, poses and statuses of the fleet's robots (module docstring for the rules)."""
 
-    def __init__(self, *, max_records: int = 4096, max_events: int = 4096) -> None:
+    def __init__(
+        self, *, max_records: int = 4096, max_events: int = 4096, trust: TrustConfig | None = None
+    ) -> None:
         if max_records < 1 or max_events < 1:
             raise ValueError(f"max_records and max_events must be >= 1, got {max_records}, {max_events}")
         self.max_records = max_records
+        self.trust = trust or TrustConfig()
         self._robots: dict[str, RobotRecord] = {}
         # undrained events are kept up to max_events (the oldest go first): a reader may never drain
         self._events: collections.deque[PresenceEvent] = collections.deque(maxlen=max_events)
@@ -111,9 +133,9 @@ class FleetRegistry:
             rec.appeared_ns = now_ns
         else:
             rec.disappeared_ns = now_ns
-        # A restarted robot counts from seq 0 again: the next pose and status set the baseline.
-        rec._pose_seq = -1
-        rec._status_seq = -1
+        # A restarted robot counts from seq 1 again: the next pose and status start its run.
+        rec._pose_run = None
+        rec._status_run = None
         kind: PresenceKind = "appeared" if alive else "disappeared"
         self._events.append(PresenceEvent(kind, robot_id, now_ns))
         log.info("robot %s %s", robot_id, kind)
@@ -134,33 +156,37 @@ class FleetRegistry:
         it is full)."""
         return robot_id in self._robots
 
-    def on_pose(self, pose: Pose, received_ns: int) -> bool:
-        """Keep `pose` as the robot's latest; False (and counted) if its seq is not newer."""
+    def on_pose(self, pose: Pose, received_ns: int) -> Verdict:
+        """Keep `pose` as the robot's latest; a false Verdict (and counted) if its seq is refused."""
         rec = self._get_or_create(pose.robot_id)
         if rec is None:
-            return False
-        if pose.seq <= rec._pose_seq:
+            return Verdict("registry_full")
+        rec._pose_run, why = admit_seq(
+            rec._pose_run, pose.seq, pose.run_ns, received_ns, self.trust.seq_limits
+        )
+        if why is not None:
             rec.poses_rejected += 1
-            return False
-        rec._pose_seq = pose.seq
+            return Verdict(why)
         rec.pose = pose
         rec.pose_received_ns = received_ns
         rec.pending = not rec.alive
-        return True
+        return _TAKEN
 
-    def on_status(self, status: Status, received_ns: int) -> bool:
-        """Keep `status` as the robot's latest; False (and counted) if its seq is not newer."""
+    def on_status(self, status: Status, received_ns: int) -> Verdict:
+        """Keep `status` as the robot's latest; a false Verdict (and counted) if its seq is refused."""
         rec = self._get_or_create(status.robot_id)
         if rec is None:
-            return False
-        if status.seq <= rec._status_seq:
+            return Verdict("registry_full")
+        rec._status_run, why = admit_seq(
+            rec._status_run, status.seq, status.run_ns, received_ns, self.trust.seq_limits
+        )
+        if why is not None:
             rec.statuses_rejected += 1
-            return False
-        rec._status_seq = status.seq
+            return Verdict(why)
         rec.status = status
         rec.status_received_ns = received_ns
         rec.pending = not rec.alive
-        return True
+        return _TAKEN
 
     def alive_ids(self) -> list[str]:
         """The ids of the robots whose token is present, sorted."""

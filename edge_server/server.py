@@ -16,7 +16,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,7 +34,9 @@ from edge_server.replanning import Replanner
 from edge_server.roles import Roles
 from edge_server.routes import RobotPlan, RouteConfig
 from edge_server.tasks import TaskGenerator
-from shared.codec import DecodeError, decode_for_key, encode
+from edge_server.trust import EvidenceGate, Held, TrustConfig
+from shared.bounds import Bounds
+from shared.codec import DecodeError, decode_for_key, encode, key_robot_id
 from shared.keys import Keys, RobotTopic, parse_key
 from shared.maps.scenario import Scenario
 from shared.messages import FleetView, Goal, Pose, Sightings, Status
@@ -88,6 +90,8 @@ class EdgeConfig:
     standby: bool = False  # start as a standby: follow the active edge, take over when its token goes
     standby_grace_s: float = 1.0  # a standby waits this long after start before it may take over
     repair_period_s: float = 0.25  # how often the sightings ledger's gaps are looked at (edge_server.ledger)
+    # what a message must be to count: seqs, evidence, bounds (edge_server.trust)
+    trust: TrustConfig = field(default_factory=TrustConfig)
 
 
 class EdgeServer:
@@ -111,7 +115,16 @@ class EdgeServer:
         self.radius_m = self.cfg.robot_radius_m or max((r.radius_m for r in scenario.robots), default=0.25)
         self._scenario_radius_m = {r.robot_id: r.radius_m for r in scenario.robots}
         self.fusion = FusedMap(scenario.grid, self.cfg.fusion)
-        self.registry = FleetRegistry()
+        self.registry = FleetRegistry(trust=self.cfg.trust)
+        self.evidence = EvidenceGate(self.cfg.trust)
+        width_m, height_m = scenario.grid.size_m
+        x0, y0 = scenario.grid.origin_x_m, scenario.grid.origin_y_m
+        self._bounds = Bounds(
+            area_m=(x0, y0, x0 + width_m, y0 + height_m),
+            margin_m=self.cfg.trust.margin_m,
+            stamp_past_s=self.cfg.trust.stamp_past_s,
+            stamp_future_s=self.cfg.trust.stamp_future_s,
+        )
         self.metrics = EdgeMetrics(clock_ns=clock_ns)  # the sightings ledger on the edge's clock too
         self.tasks = TaskGenerator(scenario.stations, seed=self.cfg.seed, robots=scenario.robots)
         self.plans: dict[str, RobotPlan] = {}
@@ -128,6 +141,7 @@ class EdgeServer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._next: dict[str, int] = {}
+        self._handler_errors = 0  # messages whose handling raised (counted "handler_error", logged)
         # robot id -> (edge clock − robot clock, ping round trip) as the robot last reported (ns)
         self.clock_offsets: dict[str, tuple[int, int]] = {}
         self._handles: list[Handle] = [
@@ -273,6 +287,7 @@ class EdgeServer:
             if parsed.robot_id is None:
                 continue
             self.registry.on_presence(parsed.robot_id, ev.alive, ev.received_ns)
+            self.evidence.forget(parsed.robot_id)
             log.info("robot %s %s", parsed.robot_id, "appeared" if ev.alive else "disappeared")
             if ev.alive:
                 self.plan_for(parsed.robot_id)
@@ -280,20 +295,49 @@ class EdgeServer:
             self._forget_evicted()
         for sample in self._inbox.drain():
             self._handle(sample, now)
+        held = self.evidence.release()  # sightings that waited for their robot's token or first pose
         sightings = self._sightings.drain()  # after the poses: the robots' latest positions are known
-        if sightings:
+        if sightings or held:
             robots = [(r, x, y, self.radius(r)) for r, x, y in self.registry.alive_positions()]
+            for h in held:
+                self._guarded("sightings", self._on_sightings, h, now, robots)
             for sample in sightings:
                 self._handle(sample, now, robots=robots)
+
+    def _guarded(self, topic: str, handler: Callable[..., None], *args: Any) -> None:
+        """Run `handler(*args)` for one message: an exception in it is counted ("handler_error") and
+        logged, and the loop goes on with the next message."""
+        try:
+            handler(*args)
+        except Exception as err:  # one bad message, or a bug it hits, never stops the edge
+            self.metrics.on_reject(topic, "handler_error", detail=f"{type(err).__name__}: {err}")
+            self._handler_errors += 1
+            if self._handler_errors <= 3:  # the first few with their traceback; the count goes on
+                log.exception("handling a %s message failed (%d so far)", topic, self._handler_errors)
 
     def _handle(
         self, sample: Received, now: int, *, robots: Sequence[tuple[str, float, float, float]] = ()
     ) -> None:
-        """Take one received sample; `robots`: (robot_id, x_m, y_m, radius_m) of the alive robots as of
-        this pass's poses, which a sighting's hits near them are not evidence of."""
+        """Take one received sample (`_guarded`); `robots`: (robot_id, x_m, y_m, radius_m) of the alive
+        robots as of this pass's poses, which a sighting's hits near them are not evidence of."""
         topic = sample.key.rsplit("/", 1)[-1]
+        self._guarded(topic, self._take, sample, topic, now, robots)
+
+    def bounds_for(self, key: str, now_ns: int) -> Bounds:
+        """What a payload on `key` taken at `now_ns` (the edge's clock) must be: on the map (plus the
+        margin), and stamped near that clock after its robot's clock offset."""
         try:
-            msg = decode_for_key(sample.key, sample.payload)
+            rid = key_robot_id(key)
+        except DecodeError:
+            rid = None  # decoding the key fails again, and names why
+        offset_ns = self.clock_offsets.get(rid, (0, -1))[0] if rid is not None else 0
+        return replace(self._bounds, now_ns=now_ns, clock_offset_ns=offset_ns)
+
+    def _take(
+        self, sample: Received, topic: str, now: int, robots: Sequence[tuple[str, float, float, float]]
+    ) -> None:
+        try:
+            msg = decode_for_key(sample.key, sample.payload, bounds=self.bounds_for(sample.key, now))
         except DecodeError as err:
             self.metrics.on_reject(topic, err.reason, detail=str(err))
             return
@@ -304,38 +348,26 @@ class EdgeServer:
                 # a robot is on its map: this is garbage (and huge coordinates would overflow grid casts)
                 self.metrics.on_reject(topic, "off_map", detail=f"at ({_position(msg)[0]:.6g}, ...)")
             case Pose():
-                if self.registry.on_pose(msg, sample.received_ns):
+                if verdict := self.registry.on_pose(msg, sample.received_ns):
+                    self.evidence.on_pose(msg)
                     # the pose's stamp on the edge's clock: the robot's estimate of the offset corrects it
                     offset_ns = self.clock_offsets.get(rid, (0, -1))[0]
                     self.metrics.on_pose_age(rid, sample.received_ns - (msg.stamp_ns + offset_ns))
                     if (plan := self._plan_if_known(rid)) is not None:
                         plan.check_off_route(msg, self.cfg.routes)
                         plan.check_progress(msg, now, self.cfg.routes)
-                elif rid not in self.registry:
-                    self.metrics.on_reject(topic, "registry_full", detail=f"robot {rid!r}")
+                else:
+                    self.metrics.on_reject(topic, str(verdict.refusal), detail=f"robot {rid!r} seq {msg.seq}")
             case Sightings():
-                # its age on the edge's clock (the robot's clock offset corrects the stamp)
-                age_ns = sample.received_ns - (msg.stamp_ns + self.clock_offsets.get(rid, (0, -1))[0])
-                if not self.metrics.sightings.admit(
-                    rid, msg.seq, msg.stamp_ns, age_ns=age_ns, run_ns=msg.run_ns
-                ):
-                    return  # a copy: a replayed history, or a robot that sent it twice
-                # A late one (recovered after an outage) counts as fresh evidence: its decay starts now.
-                others = [(x, y, r_m) for r, x, y, r_m in robots if r != rid]
-                with np.errstate(invalid="ignore", over="ignore"):  # far-off beam ends: cast, then dropped
-                    self.fusion.integrate(msg, received_ns=sample.received_ns, ignore_hits_near=others)
-                if self.view is not None:
-                    self.view.log_sightings(
-                        rid, np.asarray(msg.hits, dtype=float).reshape(-1, 2), stamp_ns=now
-                    )
+                self._on_sightings(Held(msg, sample.received_ns, now), now, robots)
             case Status():
-                if self.registry.on_status(msg, sample.received_ns):
+                if verdict := self.registry.on_status(msg, sample.received_ns):
                     if msg.clock_rtt_ns >= 0:
                         self.clock_offsets[rid] = (msg.clock_offset_ns, msg.clock_rtt_ns)
                     if (plan := self._plan_if_known(rid)) is not None:
                         self._on_status(plan, msg, now)
-                elif rid not in self.registry:
-                    self.metrics.on_reject(topic, "registry_full", detail=f"robot {rid!r}")
+                else:
+                    self.metrics.on_reject(topic, str(verdict.refusal), detail=f"robot {rid!r} seq {msg.seq}")
             case Goal():
                 if not self._on_map(msg.x_m, msg.y_m):
                     self.metrics.on_reject(topic, "off_map", detail=f"goal ({msg.x_m:.6g}, {msg.y_m:.6g})")
@@ -348,6 +380,34 @@ class EdgeServer:
                 plan.set_goal(msg)
             case _:
                 self.metrics.on_reject(topic, "wrong_type")
+
+    def _on_sightings(self, held: Held, now: int, robots: Sequence[tuple[str, float, float, float]]) -> None:
+        """Fuse one sighting if the evidence gate lets it count and the ledger has not taken it yet; one
+        whose robot's token or first pose has not come waits (`EvidenceGate.hold`)."""
+        msg, rid = held.sightings, held.sightings.robot_id
+        rec = self.registry.peek(rid)
+        why = self.evidence.check(msg, present=rec is not None and rec.alive, now_ns=now)
+        if why is not None:
+            if self.evidence.waits(why, held, now):
+                pushed = self.evidence.hold(replace(held, why=why))
+                if pushed is not None:
+                    self.metrics.on_reject(
+                        "sightings", pushed.why, detail=f"robot {pushed.sightings.robot_id!r}"
+                    )
+                return
+            self.metrics.on_reject("sightings", why, detail=f"robot {rid!r} seq {msg.seq}")
+            return
+        # its age on the edge's clock (the robot's clock offset corrects the stamp)
+        age_ns = held.received_ns - (msg.stamp_ns + self.clock_offsets.get(rid, (0, -1))[0])
+        if not self.metrics.sightings.admit(rid, msg.seq, msg.stamp_ns, age_ns=age_ns, run_ns=msg.run_ns):
+            return  # a copy: a replayed history, or a robot that sent it twice
+        self.evidence.took(rid)
+        # A late one (recovered after an outage) counts as fresh evidence: its decay starts now.
+        others = [(x, y, r_m) for r, x, y, r_m in robots if r != rid]
+        with np.errstate(invalid="ignore", over="ignore"):  # far-off beam ends: cast, then dropped
+            self.fusion.integrate(msg, received_ns=held.received_ns, ignore_hits_near=others)
+        if self.view is not None:
+            self.view.log_sightings(rid, np.asarray(msg.hits, dtype=float).reshape(-1, 2), stamp_ns=now)
 
     def _on_status(self, plan: RobotPlan, status: Status, now: int) -> None:
         if status.route_seq in plan.sighting_seqs and status.route_latency_ns >= 0:
@@ -397,6 +457,8 @@ class EdgeServer:
             self.tasks.release(rid)
         for rid in [r for r in self.clock_offsets if r not in keep]:
             del self.clock_offsets[rid]
+        for rid in [r for r in self.evidence.robots() if r not in keep]:
+            self.evidence.forget(rid)
 
     def plan_for(self, robot_id: str) -> RobotPlan:
         """The robot's plan, created (with its first goal) if it has none."""

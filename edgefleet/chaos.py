@@ -5,7 +5,9 @@ one), every robot in its own process behind its own link emulator (shared.linkem
 session (FleetMonitor + chaos_scenarios.GroundTruth). Once every robot drives its first route and the
 fleet has settled it injects the fault (edgefleet.chaos_scenarios), waits for recovery, keeps watching
 for the rest of `--duration`, then freezes the robots (SIGSTOP) so that every sighting in flight lands,
-compares what the robots published with what the edge integrated, and stops everything.
+compares what the robots published with what the edge integrated, and stops everything. hostile-peer
+kills nothing: a hostile client session attacks the fleet instead (edgefleet.hostile), and a fleet process
+that exits is one of its findings (`crashed`) rather than the end of the run.
 
 Exit 0 when the scenario ran (its findings are in the JSON), 2 on bad arguments, 3 when the scenario needs
 a feature this build lacks (the JSON says which, under "error"), 1 when the fleet could not be run.
@@ -23,6 +25,7 @@ import signal
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +34,8 @@ import msgspec
 
 from edge_server import edge_cli
 from edge_server.ledger import held_after
-from edgefleet.chaos_scenarios import FAULTS, Fault, FaultWindow, GroundTruth
+from edgefleet.chaos_hostile import HostilePeerAttack
+from edgefleet.chaos_scenarios import BASIC_FAULTS, Fault, FaultWindow, GroundTruth
 from edgefleet.demo import Children, free_port
 from edgefleet.monitor import FleetMonitor
 from robot_agent.agent_cli import robot_ids
@@ -51,6 +55,9 @@ from shared.transport import (
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
+_ALL: tuple[type[Fault], ...] = (*BASIC_FAULTS, HostilePeerAttack)
+FAULTS: dict[str, type[Fault]] = {f.name: f for f in _ALL}
+"""Every scenario, by name."""
 SCENARIOS = tuple(FAULTS)
 POLL_S = 0.05
 SIGHTINGS_SETTLE_S = 4.0
@@ -134,6 +141,9 @@ class ChaosRig:
         self.presence: list[tuple[int, str, str, bool]] = []  # (received_ns, kind, id, alive)
         self.fault_ns = 0
         self.sightings_at_fault: dict[str, int] = {}
+        self.tolerate_exits = False  # record exited processes in `crashed` instead of giving up the run
+        self.crashed: dict[str, tuple[int | None, int]] = {}  # process name -> (exit status, when: wall ns)
+        self.closers: list[Callable[[], None]] = []  # run first by close() (a fault's own sessions)
 
     @property
     def truth(self) -> GroundTruth:
@@ -208,6 +218,13 @@ class ChaosRig:
             if p.poll() is not None and p.returncode and p.pid not in self.expected_dead
         ]
 
+    def _note_exits(self) -> None:
+        """Record every process that exited (with any status) and was not killed on purpose."""
+        for name, proc in self.children.procs:
+            if name not in self.crashed and proc.poll() is not None and proc.pid not in self.expected_dead:
+                self.crashed[name] = (proc.returncode, time.time_ns())
+                log.warning("%s exited (status %s) during the run", name, proc.returncode)
+
     # ---- observation ------------------------------------------------------------------------------
     def connect_observer(self) -> None:
         self.transport = open_transport(ConnectionConfig(mode="client", connect=(self.endpoint,)))
@@ -223,7 +240,9 @@ class ChaosRig:
         for ev in self._presence.drain():
             kind, ident = ev.key.rsplit("/", 2)[-2:]
             self.presence.append((ev.received_ns, kind, ident, ev.alive))
-        if dead := self.failed():
+        if self.tolerate_exits:
+            self._note_exits()
+        elif dead := self.failed():
             raise RuntimeError(f"a process exited early: {', '.join(dead)} (logs in {self.settings.log_dir})")
 
     def sleep(self, duration_s: float) -> None:
@@ -305,6 +324,11 @@ class ChaosRig:
 
     # ---- teardown ---------------------------------------------------------------------------------
     def close(self) -> dict[str, int | None]:
+        for closer in self.closers:
+            try:
+                closer()
+            except Exception as err:  # a session of a fault's own: its close must not stop the teardown
+                log.warning("closing: %s", err)
         if self.monitor is not None:
             with contextlib.suppress(Exception):
                 self.monitor.close()
@@ -373,6 +397,7 @@ def run_chaos(settings: ChaosSettings) -> dict[str, Any]:
 
 def _run(rig: ChaosRig, fault: Fault, result: dict[str, Any], t_start: int) -> None:
     s = rig.settings
+    rig.tolerate_exits = fault.tolerates_exits
     rig.start_router()
     rig.start_edge("edge", edge_id="edge-1")
     rig.connect_observer()
@@ -406,6 +431,7 @@ def _run(rig: ChaosRig, fault: Fault, result: dict[str, Any], t_start: int) -> N
     details["fault"].update(fault.after(rig, window))
     end = max(t_ready + int(s.duration_s * 1e9), (t_recovered or 0) + 2_000_000_000)
     rig.sleep(max(0.0, (end - time.time_ns()) / 1e9))
+    result.update(fault.finish(rig, window))
 
     sightings = _sightings(rig, fault, window)
     assert rig.monitor is not None
@@ -432,16 +458,7 @@ def _run(rig: ChaosRig, fault: Fault, result: dict[str, Any], t_start: int) -> N
         distance_m=round(sum(st.distance_m for st in rig.monitor.status.values()), 2),
         **sightings,
     )
-    problems = []
-    if not ok:
-        problems.append(f"not recovered within {s.recovery_timeout_s:g} s")
-    if result["collisions"]:
-        problems.append(f"{result['collisions']} collision(s)")
-    if result["lease_overruns"]:
-        problems.append(f"{result['lease_overruns']} lease overrun(s)")
-    if result["sightings_lost"]:
-        problems.append(f"{result['sightings_lost']} sighting(s) lost")
-    result["problems"] = problems
+    result["problems"] = problems = fault.problems(result, s)
     result["ok"] = not problems
 
 
@@ -597,13 +614,22 @@ def _interrupt(signum: int, frame: object) -> None:
 def format_result(r: dict[str, Any]) -> str:
     if "error" in r:
         return f"chaos {r['scenario']}: could not run: {r['error']}"
+    verdict = "ok" if r["ok"] else "; ".join(r["problems"])
+    if "poisoned_cells" in r:  # hostile-peer
+        age = r["genuine_pose_age_p99_s"]
+        return (
+            f"chaos {r['scenario']}: {r['robots']} robots, {r['attack_messages']} hostile messages, crashed "
+            f"{r['crashed_processes']}, poisoned cells {r['poisoned_cells']}, genuine pose age p99 "
+            f"{'n/a' if age is None else f'{age:.3f} s'}, rejected {sum(r['rejected_by_reason'].values())}, "
+            f"collisions {r['collisions']}, goals {r['goals_reached']} -> {verdict}"
+        )
     lost = r["sightings_lost"]
     if lost is None:
         lost = f"n/a (measured {r.get('sightings_lost_measured')})"
     return (
         f"chaos {r['scenario']}: {r['robots']} robots, recovery {r['recovery_s']} s, collisions "
         f"{r['collisions']}, lease overruns {r['lease_overruns']}, sightings lost {lost}"
-        f" -> {'ok' if r['ok'] else '; '.join(r['problems'])}"
+        f" -> {verdict}"
     )
 
 

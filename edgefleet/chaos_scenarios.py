@@ -5,6 +5,7 @@ simulated poses): robot-robot contacts (a killed or frozen robot's body stays wh
 overruns (a robot moving on past the end of the released part of its last route after that route's
 lease ran out) and, per robot, which route it drives and whether it is healthy. Each `Fault` injects one
 fault into a running `ChaosRig` (edgefleet.chaos) and says when it ended and what "recovered" means.
+The hostile-peer scenario, which kills nothing, is in edgefleet.chaos_hostile.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from shared.messages import Message, Pose, Route, Status
 from shared.transport import Received
 
 if TYPE_CHECKING:
-    from edgefleet.chaos import ChaosRig
+    from edgefleet.chaos import ChaosRig, ChaosSettings
     from edgefleet.monitor import FleetMonitor
 
 log = logging.getLogger(__name__)
@@ -207,14 +208,16 @@ class FaultWindow:
 
 class Fault:
     """A scenario: `needs` names what it requires, `prepare` adds processes before the fleet settles,
-    `inject` runs the fault, `after` adds figures once the fleet recovered (or gave up)."""
+    `inject` runs the fault, `after` adds figures once the fleet recovered (or gave up), `finish` adds
+    top-level figures at the end of the run (before the robots are frozen), and `problems` judges."""
 
     name = ""
     recovery = ""  # what recovery_s measures, in words (goes into the JSON)
     needs_standby = False
+    tolerates_exits = False  # a fleet process that exits is a finding (rig.crashed), not the end of the run
 
     def prepare(self, rig: ChaosRig) -> None:
-        """Extra processes (a standby edge)."""
+        """Extra processes (a standby edge), observers; runs before the robots start."""
 
     def inject(self, rig: ChaosRig) -> FaultWindow:
         raise NotImplementedError
@@ -222,14 +225,31 @@ class Fault:
     def after(self, rig: ChaosRig, window: FaultWindow) -> dict[str, Any]:
         return {}
 
+    def finish(self, rig: ChaosRig, window: FaultWindow) -> dict[str, Any]:
+        """Top-level result fields, read once the run's `--duration` is over."""
+        return {}
 
-def _s(t_ns: int | None, t0_ns: int) -> float | None:
+    def problems(self, result: dict[str, Any], settings: ChaosSettings) -> list[str]:
+        """What the findings `result` show went wrong (empty: ok)."""
+        problems = []
+        if not result["recovered"]:
+            problems.append(f"not recovered within {settings.recovery_timeout_s:g} s")
+        if result["collisions"]:
+            problems.append(f"{result['collisions']} collision(s)")
+        if result["lease_overruns"]:
+            problems.append(f"{result['lease_overruns']} lease overrun(s)")
+        if result["sightings_lost"]:
+            problems.append(f"{result['sightings_lost']} sighting(s) lost")
+        return problems
+
+
+def since_s(t_ns: int | None, t0_ns: int) -> float | None:
     return None if t_ns is None else round((t_ns - t0_ns) / 1e9, 3)
 
 
-def _routes_again(rig: ChaosRig, window: FaultWindow) -> dict[str, float | None]:
+def routes_again(rig: ChaosRig, window: FaultWindow) -> dict[str, float | None]:
     return {
-        rid: _s(
+        rid: since_s(
             rig.truth.first_route_ns(rid, since_ns=window.end_ns, min_term=window.min_term), window.end_ns
         )
         for rid in window.robots
@@ -256,8 +276,8 @@ class EdgeKill(Fault):
         serving = rig.presence_change_ns("edge", "edge-1", True, window.start_ns)
         return {
             "new_term": rig.active_term(),
-            "restarted_edge_serving_s": _s(serving, window.start_ns),  # process start, imports, state
-            "routes_again_s": _routes_again(rig, window),
+            "restarted_edge_serving_s": since_s(serving, window.start_ns),  # process start, imports, state
+            "routes_again_s": routes_again(rig, window),
         }
 
 
@@ -281,13 +301,13 @@ class EdgeKillStandby(Fault):
         return window
 
     def after(self, rig: ChaosRig, window: FaultWindow) -> dict[str, Any]:
-        again = _routes_again(rig, window)
+        again = routes_again(rig, window)
         times = [v for v in again.values() if v is not None]
         return {
             "new_term": rig.active_term(),
             "routes_again_s": again,
             "routes_again_max_s": max(times) if len(times) == len(again) else None,
-            "edge_token_lost_s": _s(
+            "edge_token_lost_s": since_s(
                 rig.presence_change_ns("edge", "edge-1", False, window.start_ns), window.start_ns
             ),
         }
@@ -309,8 +329,8 @@ class RobotKill(Fault):
         window = FaultWindow(t0, t0, [r for r in rig.robot_ids if r != victim])
         window.details.update(
             victim=victim,
-            presence_lost_s=_s(rig.presence_change_ns("robot", victim, False, t0), t0),
-            edge_dropped_s=_s(dropped, t0),
+            presence_lost_s=since_s(rig.presence_change_ns("robot", victim, False, t0), t0),
+            edge_dropped_s=since_s(dropped, t0),
         )
         return window
 
@@ -341,8 +361,8 @@ class RobotFreeze(Fault):
             victim=victim,
             frozen_s=round((t1 - t0) / 1e9, 3),
             link_lease_s=lease_s,
-            presence_lost_s=_s(presence, t0),
-            edge_dropped_s=_s(dropped, t0),
+            presence_lost_s=since_s(presence, t0),
+            edge_dropped_s=since_s(dropped, t0),
             noticed_within_lease=presence is not None and (presence - t0) / 1e9 <= lease_s + 0.5,
         )
         return window
@@ -350,7 +370,7 @@ class RobotFreeze(Fault):
     def after(self, rig: ChaosRig, window: FaultWindow) -> dict[str, Any]:
         victim = window.details["victim"]
         back = rig.presence_change_ns("robot", victim, True, window.end_ns)
-        return {"presence_back_s": _s(back, window.end_ns), "routes_again_s": _routes_again(rig, window)}
+        return {"presence_back_s": since_s(back, window.end_ns), "routes_again_s": routes_again(rig, window)}
 
 
 class LinkCut(Fault):
@@ -367,16 +387,16 @@ class LinkCut(Fault):
         rig.sleep(max(0.0, rig.settings.fault_s - (time.time_ns() - t0) / 1e9))
         t1 = time.time_ns()
         window = FaultWindow(t0, t1, rig.robot_ids)
-        lost = {r: _s(rig.presence_change_ns("robot", r, False, t0), t0) for r in rig.robot_ids}
+        lost = {r: since_s(rig.presence_change_ns("robot", r, False, t0), t0) for r in rig.robot_ids}
         window.details.update(cut_s=round((t1 - t0) / 1e9, 3), presence_lost_s=lost)
         return window
 
     def after(self, rig: ChaosRig, window: FaultWindow) -> dict[str, Any]:
         back = {
-            r: _s(rig.presence_change_ns("robot", r, True, window.end_ns), window.end_ns)
+            r: since_s(rig.presence_change_ns("robot", r, True, window.end_ns), window.end_ns)
             for r in rig.robot_ids
         }
-        return {"presence_back_s": back, "routes_again_s": _routes_again(rig, window)}
+        return {"presence_back_s": back, "routes_again_s": routes_again(rig, window)}
 
 
 class RouterRestart(Fault):
@@ -391,13 +411,19 @@ class RouterRestart(Fault):
         rig.kill_router()
         listening = rig.start_router("router-restarted")
         window = FaultWindow(t0, t0, rig.robot_ids)
-        window.details["router_listening_s"] = _s(listening, t0)
+        window.details["router_listening_s"] = since_s(listening, t0)
         return window
 
     def after(self, rig: ChaosRig, window: FaultWindow) -> dict[str, Any]:
-        return {"routes_again_s": _routes_again(rig, window)}
+        return {"routes_again_s": routes_again(rig, window)}
 
 
-FAULTS: dict[str, type[Fault]] = {
-    f.name: f for f in (EdgeKill, EdgeKillStandby, RobotKill, RobotFreeze, LinkCut, RouterRestart)
-}
+BASIC_FAULTS: tuple[type[Fault], ...] = (
+    EdgeKill,
+    EdgeKillStandby,
+    RobotKill,
+    RobotFreeze,
+    LinkCut,
+    RouterRestart,
+)
+"""The faults of processes and links (edgefleet.chaos_hostile adds the hostile peer)."""

@@ -42,9 +42,11 @@ class FleetMonitor:
         robot_ids: list[str],
         *,
         topics: Sequence[RobotTopic] = tuple(RobotTopic),
+        ignore: Callable[[Received], bool] | None = None,
     ) -> None:
         """`topics`: the robot topics to subscribe to (a client identity on a secured router may read only
-        poses and statuses)."""
+        poses and statuses). `ignore`: samples it returns True for are dropped unread, before any
+        bookkeeping (counted in `ignored`): e.g. a hostile peer's forgeries, which are no ground truth."""
         self.transport = transport
         self.keys = Keys(fleet)
         self.ids = list(robot_ids)
@@ -68,6 +70,8 @@ class FleetMonitor:
         self.sightings_max_seq: dict[str, int] = {}
         self.sightings_seen: dict[str, int] = defaultdict(int)
         self.listeners: list[Listener] = []
+        self.ignore = ignore
+        self.ignored = 0
 
     def add_listener(self, listener: Listener) -> None:
         """Call `listener(message, sample)` from `poll` for every decoded pose, status, sightings and
@@ -76,6 +80,9 @@ class FleetMonitor:
 
     def poll(self) -> None:
         for s in self.inbox.drain():
+            if self.ignore is not None and self.ignore(s):
+                self.ignored += 1
+                continue
             topic = s.key.rsplit("/", 1)[-1]
             if topic == RobotTopic.ROUTE:
                 self._route(s)  # the edge's traffic: kept for ground truth, not counted as the robot's

@@ -20,7 +20,8 @@ import dataclasses
 import functools
 import logging
 import math
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -34,6 +35,7 @@ from robot_agent.pilot import Pilot, PilotCommand, PilotConfig
 from robot_agent.route import RouteBook
 from robot_agent.sensor import RangeSensor
 from robot_agent.world import SimWorld
+from shared.bounds import DEFAULT_MAX_LEASE_S, Bounds
 from shared.codec import DecodeError, decode_for_key, encode
 from shared.keys import Keys, RobotTopic
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
@@ -53,19 +55,19 @@ _MIN_STATUS_GAP_NS = (
 
 
 @functools.lru_cache(maxsize=4096)  # a few seconds of a big fleet's poses
-def _decode_shared(key: str, payload: bytes) -> Message:
+def _decode_shared(key: str, payload: bytes, bounds: Bounds) -> Message:
     """`decode_for_key` of another robot's pose or of the edge's FleetView, memoised per process: every
-    agent of a process receives the same payloads, and decoding is a pure function of (key, payload), so
-    each is decoded once rather than once per agent. A payload that fails raises DecodeError and is not
-    kept."""
-    return decode_for_key(key, payload)
+    agent of a process receives the same payloads, and decoding is a pure function of (key, payload,
+    bounds: the map's, no clock), so each is decoded once rather than once per agent. A payload that
+    fails raises DecodeError and is not kept."""
+    return decode_for_key(key, payload, bounds=bounds)
 
 
 @functools.lru_cache(maxsize=64)  # a few seconds of fleet views
-def _view_snapshot(key: str, payload: bytes) -> FleetSnapshot:
+def _view_snapshot(key: str, payload: bytes, bounds: Bounds) -> FleetSnapshot:
     """The robots of the FleetView `payload` on `key` as arrays, made once per process (as
     `_decode_shared`, which raises DecodeError for a bad one)."""
-    msg = _decode_shared(key, payload)
+    msg = _decode_shared(key, payload, bounds)
     assert isinstance(msg, FleetView)  # decode_for_key checked the message kind against the key
     return FleetSnapshot.of([(rid, x, y, r) for rid, x, y, _, r in msg.robots])
 
@@ -100,6 +102,8 @@ class AgentConfig:
     # where the other robots' positions come from: every robot's pose key ("poses"), or the edge's
     # FleetView ("edge": for routers whose access rules let a robot read no other robot's keys)
     others_from: Literal["poses", "edge"] = "poses"
+    max_lease_s: float = DEFAULT_MAX_LEASE_S  # a route leased for longer is refused (shared.bounds)
+    margin_m: float = 10.0  # coordinates received must lie within the map plus this (shared.bounds)
 
     def __post_init__(self) -> None:
         for name in (
@@ -109,6 +113,7 @@ class AgentConfig:
             "cruise_speed_mps",
             "pose_max_age_s",
             "command_timeout_s",
+            "max_lease_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -177,6 +182,13 @@ class RobotAgent:
         self.robot_id = robot_id
         self.config = cfg = config or AgentConfig()
         self.keys = Keys(fleet)
+        width_m, height_m = scenario.grid.size_m
+        x0, y0 = scenario.grid.origin_x_m, scenario.grid.origin_y_m
+        self._area_bounds = Bounds(
+            area_m=(x0, y0, x0 + width_m, y0 + height_m), margin_m=cfg.margin_m, max_lease_s=cfg.max_lease_s
+        )
+        self.fault: str | None = None
+        """Why the agent stopped deciding (an exception escaped its tick): it holds where it is."""
         self._radius_by_id = {r.robot_id: r.radius_m for r in scenario.robots}
         if start is None:
             start = scenario.robot(robot_id).start  # KeyError for an unknown id without a start
@@ -193,6 +205,8 @@ class RobotAgent:
         # RouteBook only for its status (goal, route seq, arrivals) and measures its own tracking.
         self.brain: Brain | None = None if self.central else build_brain(robot_id, scenario, cfg)
         self.routes = self.brain.routes if self.brain is not None else RouteBook()
+        # this process's run: poses, statuses and sightings count their seqs within it (edge_server.trust)
+        self.run_ns = self.brain.evidence.run_ns if self.brain is not None else time.time_ns()
         self.meter = TrackingMeter(cfg.pilot)
         self.follower = CommandFollower(cfg.command_timeout_s)
         self.command_latency_ns = -1  # central: the last command's scan stamp to its receipt (tick clock)
@@ -249,6 +263,11 @@ class RobotAgent:
             self._declared.keep(transport.subscribe(self.keys.cmd(robot_id), self._cmd_inbox))
         self._declared.keep(transport.declare_token(self.keys.alive_robot(robot_id)))
 
+    def bounds(self, *, now_ns: int | None = None) -> Bounds:
+        """What a received payload must be: on this robot's map (plus the margin) and, with `now_ns`,
+        stamped near this robot's clock after the edge's clock offset."""
+        return replace(self._area_bounds, now_ns=now_ns, clock_offset_ns=-self.clock[0])
+
     def _publisher(self, transport: Transport, key: str) -> Publisher:
         pub = transport.publisher(key, droppable=True)
         self._declared.keep_publisher(pub)
@@ -256,7 +275,10 @@ class RobotAgent:
 
     @property
     def mode(self) -> RobotMode:
-        """The robot mode: of the last on-board decision, or, in central mode, of the command in effect."""
+        """The robot mode: of the last on-board decision, or, in central mode, of the command in effect;
+        "holding" once the agent has failed (`fail`)."""
+        if self.fault is not None:
+            return "holding"
         return self.brain.mode if self.brain is not None else self._central_mode
 
     @property
@@ -278,6 +300,9 @@ class RobotAgent:
     def tick(self, now_ns: int) -> None:
         """One control step at `now_ns` (wall-clock ns, the stamp of what it publishes); never blocks."""
         if self._declared.closed:
+            return
+        if self.fault is not None:
+            self._tick_held(now_ns)
             return
         if self.brain is None:
             self._tick_central(now_ns)
@@ -305,6 +330,21 @@ class RobotAgent:
         )
         if sightings is not None and self._sightings_pub is not None:
             self._sightings_pub.put(encode(sightings))
+        self._maybe_publish_status(now_ns)
+
+    def fail(self, err: BaseException) -> None:
+        """Stop deciding after `err` escaped a tick (robot_agent.fleet.run_loop catches it): the robot
+        stops where it is and, from then on, only reports its pose and a "holding" status whose error
+        names the fault, so the edge plans the others around it; the other agents of the process run on."""
+        self.fault = f"{type(err).__name__}: {err}"[:200]
+        self.last_command = None
+        self.robot.v_mps = self.robot.w_radps = 0.0
+
+    def _tick_held(self, now_ns: int) -> None:
+        """A failed agent's tick: brakes on, its pose and status at their rates."""
+        self.robot.v_mps = self.robot.w_radps = 0.0
+        if self._pose_every.due(now_ns):
+            self._publish_pose(now_ns)
         self._maybe_publish_status(now_ns)
 
     def _account(self, now_ns: int, cmd: PilotCommand) -> None:
@@ -400,16 +440,21 @@ class RobotAgent:
 
     def _take_routes(self, now_ns: int) -> None:
         for sample in self._route_inbox.drain():
-            try:
-                msg = decode_for_key(sample.key, sample.payload)
+            try:  # a route this robot cannot take (a lease too long, off its map, a stamp far off) fails here
+                msg = decode_for_key(sample.key, sample.payload, bounds=self.bounds(now_ns=now_ns))
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
             assert isinstance(msg, Route)
+            offset_ns = self.clock[0]
             if self.brain is not None:
-                accepted = self.brain.offer_route(msg, now_ns=now_ns, received_wall_ns=sample.received_ns)
+                accepted = self.brain.offer_route(
+                    msg, now_ns=now_ns, received_wall_ns=sample.received_ns, clock_offset_ns=offset_ns
+                )
             else:
-                accepted = self.routes.offer(msg, now_ns=now_ns, received_wall_ns=sample.received_ns)
+                accepted = self.routes.offer(
+                    msg, now_ns=now_ns, received_wall_ns=sample.received_ns, clock_offset_ns=offset_ns
+                )
                 if accepted:
                     self.meter.set_path(self.routes.lease.released_points if self.routes.lease else [])
                     self._central_mode = "tracking"
@@ -429,7 +474,7 @@ class RobotAgent:
             if sample.key in seen or sample.key == self._own_pose_key:
                 continue
             try:
-                msg = _decode_shared(sample.key, sample.payload)
+                msg = _decode_shared(sample.key, sample.payload, self._area_bounds)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
@@ -444,7 +489,7 @@ class RobotAgent:
         it stays until `pose_max_age_s` passes without news of it, as with poses."""
         for sample in reversed(samples):
             try:
-                view = _view_snapshot(sample.key, sample.payload)
+                view = _view_snapshot(sample.key, sample.payload, self._area_bounds)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
@@ -456,7 +501,7 @@ class RobotAgent:
         a bad one is counted even when a good one follows."""
         for sample in self._cmd_inbox.drain():
             try:
-                msg = decode_for_key(sample.key, sample.payload)
+                msg = decode_for_key(sample.key, sample.payload, bounds=self.bounds(now_ns=now_ns))
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue
@@ -489,7 +534,17 @@ class RobotAgent:
         self._pose_seq += 1
         x, y, theta = self.robot.pose
         v, w = self.robot.twist
-        msg = Pose(self.robot_id, self._pose_seq, now_ns, x, y, theta, speed_mps=v, yaw_rate_radps=w)
+        msg = Pose(
+            self.robot_id,
+            self._pose_seq,
+            now_ns,
+            x,
+            y,
+            theta,
+            speed_mps=v,
+            yaw_rate_radps=w,
+            run_ns=self.run_ns,
+        )
         self._pose_pub.put(encode(msg))
 
     def _publish_scan(self, now_ns: int, pose: tuple[float, float, float], ranges: FloatArray) -> None:
@@ -520,7 +575,11 @@ class RobotAgent:
             waypoint_index=waypoint_index,
             progress_m=max(0.0, cmd.s_m) if cmd is not None and lease is not None else 0.0,
             goal_id="" if lease is None else lease.route.goal_id,
-            error="blocked" if self.blocked(now_ns) else "",
+            error=f"fault: {self.fault}"
+            if self.fault is not None
+            else "blocked"
+            if self.blocked(now_ns)
+            else "",
             goals_reached=self.routes.goals_reached,
             distance_m=self.distance_m,
             collisions_obstacle=self.collisions_obstacle,
@@ -531,6 +590,7 @@ class RobotAgent:
             clock_offset_ns=self.clock[0],
             clock_rtt_ns=self.clock[1],
             route_age_ns=self.route_age_ns,
+            run_ns=self.run_ns,
         )
 
     def set_clock(self, offset_ns: int, rtt_ns: int) -> None:

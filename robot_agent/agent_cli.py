@@ -16,6 +16,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from shared.bounds import DEFAULT_MAX_LEASE_S
 from shared.clock import ClockSync, decode_clock_reply
 from shared.transport import Transport, add_connection_flags, add_loop_priority_flag, loop_priority_problem
 
@@ -107,6 +108,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the wall clock, so the loops of several robot processes on one host take turns (default: "
         "start at once)",
     )
+    p.add_argument(
+        "--max-lease-s",
+        type=float,
+        default=DEFAULT_MAX_LEASE_S,
+        metavar="S",
+        help="refuse a route leased for longer than this: a lease that never runs out is none "
+        f"(default {DEFAULT_MAX_LEASE_S:g})",
+    )
     add_connection_flags(p, default_mode="client")
 
 
@@ -121,6 +130,8 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--link-lease-s must be > 0, got {args.link_lease_s}"
     if not (math.isfinite(args.command_timeout_s) and args.command_timeout_s > 0):
         return f"--command-timeout-s must be > 0, got {args.command_timeout_s}"
+    if not (math.isfinite(args.max_lease_s) and args.max_lease_s > 0):
+        return f"--max-lease-s must be > 0, got {args.max_lease_s}"
     if not 1 <= args.sensor_beams <= 4096:
         return f"--sensor-beams must be in [1, 4096], got {args.sensor_beams}"
     if args.count is not None and args.count < 1:
@@ -192,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
         control=args.control,
         command_timeout_s=args.command_timeout_s,
         others_from=args.others_from,
+        max_lease_s=args.max_lease_s,
     )
     if args.control == "central":
         log.info("central control: pose and scan every tick, wheel commands from `edgefleet central`")

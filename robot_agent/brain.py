@@ -56,10 +56,14 @@ class Brain:
         self.mode: RobotMode = "idle"
         self.last_command: PilotCommand | None = None
 
-    def offer_route(self, route: Route, *, now_ns: int, received_wall_ns: int) -> bool:
+    def offer_route(
+        self, route: Route, *, now_ns: int, received_wall_ns: int, clock_offset_ns: int = 0
+    ) -> bool:
         """Take in a route received at `now_ns` (this decision's clock); returns whether it was accepted
-        (newer in (term, seq) than the last accepted one: the pilot then drives its released part)."""
-        if not self.routes.offer(route, now_ns=now_ns, received_wall_ns=received_wall_ns):
+        (`RouteBook.offer`: the pilot then drives its released part)."""
+        if not self.routes.offer(
+            route, now_ns=now_ns, received_wall_ns=received_wall_ns, clock_offset_ns=clock_offset_ns
+        ):
             return False
         self.pilot.set_path(self.routes.lease.released_points if self.routes.lease else [])
         self.mode = "tracking"

@@ -84,6 +84,19 @@ def raise_thread_priority(priority: int, what: str) -> bool:
     return True
 
 
+def tick_safely(agent: RobotAgent, now_ns: int) -> None:
+    """`agent.tick(now_ns)`; an exception in it is logged and the agent holds from then on
+    (`RobotAgent.fail`), so the other agents of the process keep running."""
+    try:
+        agent.tick(now_ns)
+    except Exception as err:  # one robot's fault must not stop the others of its process
+        if agent.fault is None:
+            log.exception("%s: its control step failed: it holds where it is from now on", agent.robot_id)
+            agent.fail(err)
+        else:  # even holding failed: nothing more to do for it than to say so, once
+            log.debug("%s: holding failed too", agent.robot_id, exc_info=True)
+
+
 def run_loop(
     agents: Sequence[RobotAgent],
     *,
@@ -142,7 +155,7 @@ def run_loop(
             cpu0 = time.thread_time()
             for agent in agents:
                 # each robot's tick is stamped when it runs: what it measures and publishes is of then
-                agent.tick(time.time_ns())
+                tick_safely(agent, time.time_ns())
             tick_cpu_s += time.thread_time() - cpu0
             ticks += 1
             next_tick += period_s
@@ -195,4 +208,4 @@ def _log_agent(agent: RobotAgent) -> None:
     )
 
 
-__all__ = ["REALTIME_IDLE_SHARE", "raise_thread_priority", "run_loop", "spawn_starts"]
+__all__ = ["REALTIME_IDLE_SHARE", "raise_thread_priority", "run_loop", "spawn_starts", "tick_safely"]

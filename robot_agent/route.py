@@ -3,7 +3,12 @@ and which goals it has already counted as reached.
 
 A route from the edge is a lease on its first `released` waypoints for `lease_s` seconds from receipt
 (design.md). Routes are ordered by (term, seq): the edge raises `term` when it restarts, so a restarted
-edge's routes win over the old edge's late ones. Pure logic on the robot's own clock; no transport here.
+edge's routes win over the old edge's late ones. A term is the edge's start on its clock in ms, so one
+more than `MAX_TERM_AHEAD_S` ahead of the edge's clock now is a forgery ("implausible_term"). A route
+not newer than the last accepted one is stale, unless no newer one has come for `FALLBACK_SILENCE_S`:
+the edge that sent the last one is gone, or that one was forged once (a peer on a router without access
+rules) and the real edge's routes, which look older, must not be shut out for good. Pure logic on the
+robot's own clock; no transport here.
 """
 
 from __future__ import annotations
@@ -17,6 +22,11 @@ from shared.messages import Route
 log = logging.getLogger(__name__)
 
 _REMEMBERED_GOALS = 256  # goal ids kept to count each goal once; older ones are forgotten
+MAX_TERM_AHEAD_S = 30.0
+"""A route term (the edge's start, ms on its clock) further ahead of the edge's clock now is refused."""
+FALLBACK_SILENCE_S = 3.0
+"""An older-looking route is taken once the last accepted route's sender has been silent this long (the
+edge re-sends every route each second)."""
 
 
 @dataclass(frozen=True)
@@ -52,40 +62,64 @@ class Lease:
 class RouteBook:
     """Accepts routes newer than the last accepted one, keeps the current lease and the counters.
 
-    `routes_rejected` counts stale or out-of-order routes (not newer in (term, seq) than the last
-    accepted); `route_latency_ns` is the last accepted route's cause stamp to its receipt (-1: none).
+    `routes_rejected` counts refused routes, `rejected_by` by reason: "stale" (not newer in (term, seq)
+    than the last accepted), "implausible_term" (module docstring); `route_latency_ns` is the last
+    accepted route's cause stamp to its receipt (-1: none).
     """
 
     def __init__(self) -> None:
         self.lease: Lease | None = None
         self.routes_accepted = 0
         self.routes_rejected = 0
+        self.rejected_by: dict[str, int] = {}
         self.route_latency_ns = -1
         self.goals_reached = 0
         self._reached: collections.OrderedDict[str, None] = collections.OrderedDict()
+
+    @property
+    def lease_taken_ns(self) -> int:
+        """When the current lease was accepted (this robot's clock; 0 before the first)."""
+        return 0 if self.lease is None else self.lease.received_ns
+
+    def _reject(self, route: Route, reason: str, what: str, *, quiet: bool = False) -> bool:
+        self.routes_rejected += 1
+        n = self.rejected_by.get(reason, 0)
+        self.rejected_by[reason] = n + 1
+        if n == 0 and not quiet:
+            log.warning("%s: rejected a route (%s): %s", route.robot_id, reason, what)
+        else:
+            log.debug("%s: rejected a route (%s): %s", route.robot_id, reason, what)
+        return False
 
     @property
     def last_order(self) -> tuple[int, int] | None:
         """(term, seq) of the last accepted route, None before the first."""
         return None if self.lease is None else self.lease.order
 
-    def offer(self, route: Route, *, now_ns: int, received_wall_ns: int) -> bool:
-        """Accept `route` if it is newer than the last accepted one; returns whether it was accepted.
+    def offer(self, route: Route, *, now_ns: int, received_wall_ns: int, clock_offset_ns: int = 0) -> bool:
+        """Accept `route` if it is newer than the last accepted one (module docstring); returns whether
+        it was accepted.
 
         now_ns: this robot's clock at receipt (the lease runs from it). received_wall_ns: the wall clock
-        at receipt, against which the edge's `cause_stamp_ns` gives the route latency.
+        at receipt, against which the edge's `cause_stamp_ns` gives the route latency. clock_offset_ns:
+        the edge's clock − this robot's (shared.clock; 0 before an estimate).
         """
+        edge_now_ms = (received_wall_ns + clock_offset_ns) // 1_000_000
+        if route.term > edge_now_ms + int(MAX_TERM_AHEAD_S * 1e3):
+            return self._reject(route, "implausible_term", f"term {route.term} is ahead of the edge's clock")
         last = self.last_order
         if last is not None and (route.term, route.seq) <= last:
-            self.routes_rejected += 1
-            log.debug(
-                "%s: rejected route (term %d, seq %d): not newer than (term %d, seq %d)",
+            if now_ns - self.lease_taken_ns < FALLBACK_SILENCE_S * 1e9:
+                return self._reject(
+                    route, "stale", f"(term {route.term}, seq {route.seq}) not newer than {last}", quiet=True
+                )
+            log.warning(
+                "%s: takes route (term %d, seq %d), older than (term %d, seq %d), whose sender is silent",
                 route.robot_id,
                 route.term,
                 route.seq,
                 *last,
             )
-            return False
         self.lease = Lease(route, now_ns)
         self.routes_accepted += 1
         if route.cause_stamp_ns > 0:
@@ -111,4 +145,4 @@ class RouteBook:
         return True
 
 
-__all__ = ["Lease", "RouteBook"]
+__all__ = ["FALLBACK_SILENCE_S", "MAX_TERM_AHEAD_S", "Lease", "RouteBook"]

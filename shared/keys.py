@@ -16,6 +16,7 @@ from types import MappingProxyType
 from typing import Final, Literal
 
 from shared.messages import (
+    NAME_PATTERN,
     FleetView,
     Goal,
     MapUpdate,
@@ -31,7 +32,7 @@ from shared.messages import (
 ROOT: Final = "edgefleet"
 MAX_NAME_CHARS: Final = 64
 
-_NAME_RE: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+_NAME_RE: Final = re.compile(NAME_PATTERN)  # the schemas' robot ids: one pattern
 _SHOWN_CHARS: Final = 80  # an invalid name is echoed in errors only up to this many characters
 
 KeyKind = Literal["robot", "edge", "alive_robot", "alive_edge"]

@@ -203,9 +203,11 @@ def test_malformed_scans_and_commands_are_counted_and_dropped(rig: Rig) -> None:
 
     rig.tick(2)
     rig.edge.put(cmd_key, b"\xc1 junk")
-    bad_cmd = WheelCommand("r1", 99, 1, math.inf, 0.0, for_seq=2, mode="tracking")
+    bad_cmd = WheelCommand("r1", 99, rig.now_ns, math.inf, 0.0, for_seq=2, mode="tracking")
     rig.edge.put(cmd_key, encode(bad_cmd))
-    future = WheelCommand("r1", 99, 1, 1.0, 0.0, for_seq=10_000, mode="tracking")  # a scan never sent
+    future = WheelCommand(
+        "r1", 99, rig.now_ns, 1.0, 0.0, for_seq=10_000, mode="tracking"
+    )  # a scan never sent
     rig.edge.put(cmd_key, encode(future))
     rig.hosting = False
     rig.tick()

@@ -190,7 +190,8 @@ def test_edge_corrects_pose_age_by_the_reported_offset(crossing: Scenario) -> No
     offset = 40 * MS  # the robot's clock is 40 ms behind the edge's
     try:
         robot.put(
-            keys.status("r1"), encode(Status("r1", 1, 1, "idle", clock_offset_ns=offset, clock_rtt_ns=MS))
+            keys.status("r1"),
+            encode(Status("r1", 1, time.time_ns() - offset, "idle", clock_offset_ns=offset, clock_rtt_ns=MS)),
         )
         edge.step()
         for seq in range(1, 6):

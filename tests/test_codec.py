@@ -10,12 +10,12 @@ import typing
 from typing import Any
 
 import msgpack
-import msgspec
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from shared import codec
+from shared.bounds import DEFAULT_MAX_LEASE_S, MAX_COORD_M
 from shared.codec import (
     MAX_MAP_CELLS,
     MAX_MAP_PAYLOAD_BYTES,
@@ -29,7 +29,6 @@ from shared.codec import (
     decode_for_key,
     encode,
     to_plain,
-    validate,
 )
 from shared.keys import Keys, RobotTopic
 from shared.messages import (
@@ -56,8 +55,9 @@ KEYS = Keys("fleet1")
 
 ids = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", fullmatch=True)
 finite = st.floats(allow_nan=False, allow_infinity=False)
+coords = st.floats(-MAX_COORD_M, MAX_COORD_M)  # the schemas' fixed bound on coordinates
 counts = st.integers(0, 2**63 - 1)
-points = st.lists(st.tuples(finite, finite), max_size=12)
+points = st.lists(st.tuples(coords, coords), max_size=12)
 occupancy = st.integers(-1, 100)
 
 poses = st.builds(
@@ -65,8 +65,8 @@ poses = st.builds(
     robot_id=ids,
     seq=counts,
     stamp_ns=counts,
-    x_m=finite,
-    y_m=finite,
+    x_m=coords,
+    y_m=coords,
     heading_rad=finite,
     speed_mps=finite,
     yaw_rate_radps=finite,
@@ -76,8 +76,8 @@ sightings = st.builds(
     robot_id=ids,
     seq=counts,
     stamp_ns=counts,
-    origin_x_m=finite,
-    origin_y_m=finite,
+    origin_x_m=coords,
+    origin_y_m=coords,
     hits=points,
     free_ends=points,
 )
@@ -98,8 +98,8 @@ goals = st.builds(
     robot_id=ids,
     goal_id=st.text(max_size=64),
     stamp_ns=counts,
-    x_m=finite,
-    y_m=finite,
+    x_m=coords,
+    y_m=coords,
     heading_rad=st.none() | finite,
 )
 scans = st.builds(
@@ -107,8 +107,8 @@ scans = st.builds(
     robot_id=ids,
     seq=counts,
     stamp_ns=counts,
-    x_m=finite,
-    y_m=finite,
+    x_m=coords,
+    y_m=coords,
     heading_rad=finite,
     ranges_m=st.lists(st.floats(min_value=0, allow_infinity=False), max_size=12),
     angle_min_rad=finite,
@@ -139,7 +139,7 @@ def routes(draw: st.DrawFn) -> Route:
         map_version=draw(counts),
         waypoints=waypoints,
         released=draw(st.integers(0, len(waypoints))),
-        lease_s=draw(st.floats(min_value=0, allow_infinity=False)),
+        lease_s=draw(st.floats(min_value=0, max_value=DEFAULT_MAX_LEASE_S)),
         goal_id=draw(st.text(max_size=64)),
         term=draw(counts),
     )
@@ -151,8 +151,8 @@ def map_updates(draw: st.DrawFn) -> MapUpdate:
     common: dict[str, Any] = {
         "map_version": draw(counts),
         "stamp_ns": draw(counts),
-        "origin_x_m": draw(finite),
-        "origin_y_m": draw(finite),
+        "origin_x_m": draw(coords),
+        "origin_y_m": draw(coords),
         "resolution_m": draw(st.floats(min_value=1e-3, max_value=10)),
         "width": width,
         "height": height,
@@ -175,7 +175,7 @@ fleet_views = st.builds(
     FleetView,
     stamp_ns=counts,
     robots=st.lists(
-        st.tuples(ids, finite, finite, finite, st.floats(min_value=1e-3, allow_infinity=False)), max_size=8
+        st.tuples(ids, coords, coords, finite, st.floats(min_value=1e-3, max_value=100.0)), max_size=8
     ),
 )
 
@@ -263,7 +263,8 @@ def reason(data: bytes, **kwargs: Any) -> str:
 
 
 def replaced(msg: Message, **changes: Any) -> bytes:
-    return encode(msgspec.structs.replace(msg, **changes))
+    """The payload of `msg` with `changes`, built as a plain peer would (a struct refuses bad values)."""
+    return bytes(msgpack.packb({**to_plain(msg), **changes}))
 
 
 # --- round trips and plain msgpack ------------------------------------------------------------------------
@@ -328,7 +329,6 @@ def test_hand_written_plain_pose() -> None:
 
 def test_base_messages_are_valid() -> None:
     for msg in base_messages():
-        validate(msg)
         assert decode_for_key(key_for(msg), encode(msg)) == msg
 
 
@@ -470,18 +470,17 @@ def float_paths(msg: Message) -> list[tuple[str, int | None, int | None]]:
     return out
 
 
-def with_float(msg: Message, slot: tuple[str, int | None, int | None], value: float) -> Message:
+def with_float(msg: Message, slot: tuple[str, int | None, int | None], value: float) -> bytes:
+    """The payload of `msg` with `value` in `slot`, built as a plain peer would."""
     name, i, j = slot
     if i is None:
-        return msgspec.structs.replace(msg, **{name: value})
-    items = list(getattr(msg, name))
+        return replaced(msg, **{name: value})
+    items = [list(v) if isinstance(v, tuple) else v for v in getattr(msg, name)]
     if j is None:
         items[i] = value
-        return msgspec.structs.replace(msg, **{name: items})
-    point = list(items[i])
-    point[j] = value
-    items[i] = tuple(point)
-    return msgspec.structs.replace(msg, **{name: items})
+    else:
+        items[i][j] = value
+    return replaced(msg, **{name: items})
 
 
 FLOAT_SLOTS = [(msg, slot) for msg in [*base_messages(), FLEET_VIEW] for slot in float_paths(msg)]
@@ -497,7 +496,7 @@ def test_non_finite_floats_rejected(
     msg: Message, slot: tuple[str, int | None, int | None], bad: float
 ) -> None:
     with pytest.raises(DecodeError) as err:
-        decode(encode(with_float(msg, slot, bad)))
+        decode(with_float(msg, slot, bad))
     assert err.value.reason == "not_finite"
     name, i, j = slot
     path = f"$.{name}" if i is None else f"$.{name}[{i}]" if j is None else f"$.{name}[{i}][{j}]"
@@ -520,7 +519,7 @@ def test_non_finite_anywhere_rejected(msg: Message, data: st.DataObject, bad: fl
     assume(slots)
     slot = data.draw(st.sampled_from(slots))
     with pytest.raises(DecodeError) as err:
-        decode(encode(with_float(msg, slot, bad)))
+        decode(with_float(msg, slot, bad))
     assert err.value.reason == "not_finite"
 
 
@@ -767,7 +766,8 @@ def test_public_api_is_all() -> None:
         "decode_for_key",
         "encode",
         "to_plain",
-        "validate",
+        "key_robot_id",
+        "Bounds",
     }
     assert len(codec.__all__) == len(set(codec.__all__))
     assert all(hasattr(codec, name) for name in codec.__all__)

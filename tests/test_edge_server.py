@@ -273,7 +273,7 @@ def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
     a change that no route passes near asks for nothing."""
     crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
     world = PlanningWorld(crossing.edge.scenario.grid, robot_radius_m=0.25, extra_obstacles=[crate])
-    crossing.probe.put(Keys("demo").goal("a"), encode(Goal("a", "g-a", 1, 22.0, 2.0)))
+    crossing.probe.put(Keys("demo").goal("a"), encode(Goal("a", "g-a", crossing.now, 22.0, 2.0)))
     crossing.step(1.5)
     plans = crossing.edge.plans
     for rid in ("a", "b"):  # both straight routes cross the crate's box (x 19-21, y 0.5-6.5)
@@ -331,6 +331,9 @@ def test_a_sighting_wakes_the_loop_before_its_period_ends() -> None:
     probe = bus.transport()
     edge.start()
     try:
+        keys = Keys("demo")
+        token = probe.declare_token(keys.alive_robot("a"))  # a present robot with a pose: its evidence counts
+        probe.put(keys.pose("a"), encode(Pose("a", 1, time.time_ns(), 17.0, 8.5, 0.0)))
         time.sleep(1.0)  # the first pass ran; the loop now waits out its period
         scans = edge.fusion.scans_integrated
         sighting = Sightings("a", 1, time.time_ns(), 17.0, 8.5, hits=[(19.5, 6.0)])
@@ -341,4 +344,5 @@ def test_a_sighting_wakes_the_loop_before_its_period_ends() -> None:
         assert edge.fusion.scans_integrated == scans + 1
     finally:
         edge.stop()
+        token.close()
         probe.close()

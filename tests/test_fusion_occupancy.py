@@ -159,13 +159,26 @@ def test_base_obstacles_never_clear_and_are_never_discovered() -> None:
         fm.update(k)
     assert fm.version == 1
     assert (fm.occupancy()[wall] == 100).all()
-    assert (fm.logodds()[:, 30] < 0).any()
+    assert (fm.logodds()[:, 30] == 0).all()  # the base map's obstacles take no evidence at all
     # Hits on the wall: the base map already has it, so nothing is discovered.
     wall_poly = ConvexPolygon.rectangle(7.5, 0.0, 7.75, 10.0)
     for k in range(5):
         fm.integrate(_scan((6.0, 5.0), obstacles=(wall_poly,), stamp_ns=50 + k), received_ns=50 + k)
         assert not fm.update(50 + k)
     assert fm.version == 1 and not fm.discovered_mask().any()
+
+
+def test_unknown_base_cells_take_no_evidence() -> None:
+    occ = np.zeros((40, 40), dtype=np.int8)
+    occ[:, 25:] = -1  # the map knows nothing east of x = 6.25
+    fm = FusedMap(OccupancyGrid(occ, resolution_m=RES_M))
+    far_box = ConvexPolygon.rectangle(7.0, 4.0, 7.5, 7.0)  # hits in the unknown part
+    for k in range(10):
+        fm.integrate(_scan((5.0, 5.5), obstacles=(far_box,), stamp_ns=k), received_ns=k)
+        fm.update(k)
+    assert (fm.logodds()[:, 25:] == 0).all()
+    assert (fm.occupancy()[:, 25:] == -1).all() and not fm.discovered_mask().any()
+    assert (fm.logodds()[:, :25] < 0).any()  # the known free part did take the beams' free space
 
 
 def test_version_bumps_only_on_change() -> None:

@@ -444,7 +444,10 @@ def test_memory_edge_drops_duplicate_sightings(rig: _Rig) -> None:
     rig.step(1.0)
     before = rig.row()
     scans = rig.edge.fusion.scans_integrated
-    copy = Sightings("a", before["highest_seq"], rig.now - S_NS, 17.0, 8.5, hits=[(19.5, 6.0)])
+    x, y, _ = rig.agent.robot.pose
+    copy = Sightings(
+        "a", before["highest_seq"], rig.now - S_NS, x, y, hits=[(x + 2.0, y)], run_ns=rig.agent.run_ns
+    )
     rig.probe.put(KEYS.sightings("a"), encode(copy))  # the seq the edge already took
     rig.edge.step()
     snap = rig.edge.snapshot(rig.now)

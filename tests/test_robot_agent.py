@@ -128,9 +128,10 @@ def test_stale_and_out_of_order_routes_are_rejected_and_counted(rig: Rig) -> Non
 def test_malformed_route_payloads_are_counted_by_reason_and_dropped(rig: Rig) -> None:
     key = KEYS.route("r1")
     rig.edge.put(key, b"\xc1 not msgpack")
-    rig.edge.put(key, encode(Pose("r1", 1, 1, 0.0, 0.0, 0.0)))  # a pose on the route key
-    rig.edge.put(key, encode(Route("r2", 1, 1, 0, [(0.0, 0.0), (1.0, 0.0)], 2, 1.0)))  # another robot's
-    rig.edge.put(key, encode(Route("r1", 1, 1, 0, [(0.0, 0.0), (math.nan, 0.0)], 2, 1.0)))
+    t = rig.now_ns
+    rig.edge.put(key, encode(Pose("r1", 1, t, 0.0, 0.0, 0.0)))  # a pose on the route key
+    rig.edge.put(key, encode(Route("r2", 1, t, 0, [(0.0, 0.0), (1.0, 0.0)], 2, 1.0)))  # another robot's
+    rig.edge.put(key, encode(Route("r1", 1, t, 0, [(0.0, 0.0), (math.nan, 0.0)], 2, 1.0)))
     rig.edge.put(key, b"\x00" * 2_000_000)
     rig.tick(3)
     assert dict(rig.agent.bad_payloads) == {

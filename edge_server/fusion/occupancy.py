@@ -11,7 +11,8 @@ because fresh hits outweigh the decay.
 
 Discovered obstacles. A cell is a discovered obstacle when L >= `occupied_logodds` and the base map
 says free there. Base-map obstacles are the prior: they stay obstacles whatever robots report, and
-unknown base cells stay unknown (the planner treats them as blocked). The set of discovered cells is
+unknown base cells stay unknown (the planner treats them as blocked); neither takes any evidence, so
+their L stays 0. The set of discovered cells is
 versioned: `version` starts at 1 and grows by one on every `update` that changes the set. The
 discovered cells are kept as rectangles per tile (`tiles.TiledRectangles`), recomputed only in the tiles
 a change touched, and handed to the planner as `PlanningWorld.extra_obstacles`.
@@ -261,6 +262,10 @@ class FusedMap:
         inside = self._in_map(cols, rows)
         free_flat = np.unique(rows[inside] * self.width + cols[inside])
         free_flat = np.setdiff1d(free_flat, hit_flat, assume_unique=True)  # a hit beats a miss
+        # the base map is the prior robots cannot argue with: its obstacles and unknown cells take no
+        # evidence (a scan can neither clear a wall nor mark what the map does not know)
+        base_free = self._base_free.reshape(-1)
+        hit_flat, free_flat = hit_flat[base_free[hit_flat]], free_flat[base_free[free_flat]]
 
         cfg = self.config
         lo_flat = self._logodds.reshape(-1)

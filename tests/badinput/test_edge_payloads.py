@@ -35,10 +35,11 @@ def hall() -> Iterator[Fleet]:
     fleet.close()
 
 
-def _expect(key: str, payload: bytes) -> str | None:
-    """The reason the edge must count `payload` on `key` under (None: a valid message)."""
+def _expect(fleet: Fleet, key: str, payload: bytes) -> str | None:
+    """The reason the edge must count `payload` on `key` under (None: a valid message), decoded under the
+    bounds the edge takes it with (its map, its clock)."""
     try:
-        decode_for_key(key, payload)
+        decode_for_key(key, payload, bounds=fleet.edge.bounds_for(key, fleet.now))
     except DecodeError as err:
         return err.reason
     return None
@@ -46,7 +47,7 @@ def _expect(key: str, payload: bytes) -> str | None:
 
 def _check_counted(fleet: Fleet, key: str, payload: bytes) -> None:
     kind = key.rsplit("/", 1)[-1]
-    reason = _expect(key, payload)
+    reason = _expect(fleet, key, payload)
     total = fleet.edge.metrics.rejected_total()
     before = reject_count(fleet, kind, reason) if reason else 0
     feed(fleet, key, payload)
@@ -181,26 +182,29 @@ def test_each_reason_is_counted_logged_once_and_the_edge_keeps_serving(
     """A fixed set of bad inputs, one per reason, each sent twice: the reject table is exactly as
     expected, each cause is logged once, and afterwards a pose and a goal are still served."""
     nan, inf = math.nan, math.inf
-    pose = Pose("a", 10**9, 1, 17.0, 8.5, 0.0)
+    t = hall.now  # stamps on the edge's clock
+    pose = Pose("a", 10**9, t, 17.0, 8.5, 0.0)
     cases: list[tuple[str, bytes]] = [
         (KEYS.pose("a"), b"\xc1 not msgpack"),  # malformed
         (KEYS.pose("a"), b"\x00" * (MAX_PAYLOAD_BYTES + 1)),  # oversize
         (KEYS.pose("a"), msgspec.msgpack.encode({**to_plain(pose), "robot_id": 7})),  # schema: wrong type
         (
             KEYS.status("a"),
-            msgspec.msgpack.encode({**to_plain(Status("a", 1, 1, "idle")), "evil": 1}),
+            msgspec.msgpack.encode({**to_plain(Status("a", 1, t, "idle")), "evil": 1}),
         ),  # schema
-        (KEYS.pose("a"), encode(Route("a", 1, 1, 0, [(1.0, 1.0)], 1, 3.0))),  # wrong_type
-        (KEYS.pose("a"), encode(Pose("a", 5, 1, 1.0, 1.0, 0.0, version=2))),  # bad_version
-        (KEYS.pose("a"), encode(Pose("a", 5, 1, nan, 1.0, 0.0))),  # not_finite
-        (KEYS.sightings("a"), encode(Sightings("a", 5, 1, 1.0, 1.0, hits=[(inf, 1.0)]))),  # not_finite
-        (KEYS.sightings("a"), encode(Sightings("a", 5, 1, 1.0, 1.0, hits=[(1.0, 1.0)] * 5000))),  # too_long
-        (KEYS.goal("a"), encode(Goal("b", "g", 1, 30.0, 9.0))),  # id_mismatch
-        (KEYS.goal("a"), encode(Goal("bad id", "g", 1, 30.0, 9.0))),  # bad_id
-        (KEYS.status("a"), encode(Status("a", -3, 1, "idle"))),  # out_of_range
-        ("edgefleet/demo/robot/bad!id/pose", encode(Pose("a", 5, 1, 1.0, 1.0, 0.0))),  # bad_key
-        (KEYS.goal("a"), encode(Goal("a", "far", 1, 500.0, -3.0))),  # off_map (the edge's check)
-        (KEYS.goal("h1"), encode(Goal("h1", "g", 1, 30.0, 9.0))),  # unknown_robot (the edge's check)
+        (KEYS.pose("a"), encode(Route("a", 1, t, 0, [(1.0, 1.0)], 1, 3.0))),  # wrong_type
+        (KEYS.pose("a"), encode(Pose("a", 5, t, 1.0, 1.0, 0.0, version=2))),  # bad_version
+        (KEYS.pose("a"), encode(Pose("a", 5, t, nan, 1.0, 0.0))),  # not_finite
+        (KEYS.sightings("a"), encode(Sightings("a", 5, t, 1.0, 1.0, hits=[(inf, 1.0)]))),  # not_finite
+        (KEYS.sightings("a"), encode(Sightings("a", 5, t, 1.0, 1.0, hits=[(1.0, 1.0)] * 5000))),  # too_long
+        (KEYS.goal("a"), encode(Goal("b", "g", t, 30.0, 9.0))),  # id_mismatch
+        (KEYS.goal("a"), encode(Goal("bad id", "g", t, 30.0, 9.0))),  # bad_id
+        (KEYS.status("a"), encode(Status("a", -3, t, "idle"))),  # out_of_range
+        ("edgefleet/demo/robot/bad!id/pose", encode(Pose("a", 5, t, 1.0, 1.0, 0.0))),  # bad_key
+        (KEYS.goal("a"), encode(Goal("a", "far", t, 45.0, -3.0))),  # off_map (the edge's check)
+        (KEYS.goal("a"), encode(Goal("a", "farther", t, 500.0, -3.0))),  # out_of_range (beyond the margin)
+        (KEYS.pose("a"), encode(Pose("a", 5, t - 700 * 10**9, 1.0, 1.0, 0.0))),  # bad_stamp: 700 s old
+        (KEYS.goal("h1"), encode(Goal("h1", "g", t, 30.0, 9.0))),  # unknown_robot (the edge's check)
     ]
     caplog.set_level(logging.WARNING, logger="edge_server.metrics")
     for key, payload in cases * 2:
@@ -217,10 +221,11 @@ def test_each_reason_is_counted_logged_once_and_the_edge_keeps_serving(
             "bad_version": 2,
             "not_finite": 2,
             "bad_key": 2,
+            "bad_stamp": 2,
         },
         "status": {"schema": 2, "out_of_range": 2},
         "sightings": {"not_finite": 2, "too_long": 2},
-        "goal": {"id_mismatch": 2, "bad_id": 2, "off_map": 2, "unknown_robot": 2},
+        "goal": {"id_mismatch": 2, "bad_id": 2, "off_map": 2, "out_of_range": 2, "unknown_robot": 2},
         "alive": {"bad_key": 2},  # the token's appearance and its disappearance
     }
     assert rejected(hall) == expected

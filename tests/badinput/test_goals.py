@@ -68,11 +68,22 @@ def _assert_safe_and_held(fleet: Fleet) -> None:
     assert abs(agent.robot.v_mps) < 0.05
 
 
-@pytest.mark.parametrize(("x_m", "y_m"), [(100.0, 5.0), (-0.1, 3.0), (1e300, -1e300), (40.0, 12.0)])
-def test_a_goal_outside_the_map_is_rejected_and_counted(hall: Fleet, x_m: float, y_m: float) -> None:
+@pytest.mark.parametrize(
+    ("x_m", "y_m", "reason"),
+    [
+        (45.0, 5.0, "off_map"),
+        (-0.1, 3.0, "off_map"),
+        (40.0, 12.0, "off_map"),
+        (100.0, 5.0, "out_of_range"),  # beyond the map's margin: refused by the schema's bounds
+        (1e300, -1e300, "out_of_range"),
+    ],
+)
+def test_a_goal_outside_the_map_is_rejected_and_counted(
+    hall: Fleet, x_m: float, y_m: float, reason: str
+) -> None:
     _send_goal(hall, "outside", x_m, y_m)
     hall.step(1.0)
-    assert reject_count(hall, "goal", "off_map") == 1
+    assert reject_count(hall, "goal", reason) == 1
     assert hall.edge.plans["a"].goal is None or hall.edge.plans["a"].goal.goal_id != "outside"
     assert not [r for r in routes_for(hall, "a") if r.goal_id == "outside"]
     still_serving(hall)

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robot_agent.agent import AgentConfig, RobotAgent
-from shared.codec import MAX_PAYLOAD_BYTES, DecodeError, decode_for_key, encode
+from shared.codec import MAX_PAYLOAD_BYTES, DecodeError, decode_for_key, encode, to_plain
 from shared.maps.scenario import load_scenario
 from shared.membus import MemoryBus
 from shared.messages import Pose, Route, WheelCommand
@@ -21,20 +21,31 @@ TICK_NS = 50_000_000
 SCENARIO = load_scenario(CROSSING)
 
 
-def _bad_payloads(robot_id: str) -> list[bytes]:
+def _route(robot_id: str, now: int, **changes: object) -> bytes:
+    """A route payload with `changes`, built as a plain peer would (a Route refuses bad values)."""
+    base = Route(robot_id, 99, now, 0, [(1.0, 1.0)], 1, 3.0)
+    return msgspec.msgpack.encode({**to_plain(base), **changes})
+
+
+def _bad_payloads(robot_id: str, now: int = 10**12) -> list[bytes]:
     nan = math.nan
     return [
         b"",
         b"\xc1",
         b"\x00" * (MAX_PAYLOAD_BYTES + 1),
-        encode(Route(robot_id, 1, 1, 0, [(1.0, 1.0)], 1, 3.0))[:-3],  # truncated
-        encode(Route(robot_id, 99, 1, 0, [(nan, 1.0), (2.0, 2.0)], 2, 3.0)),  # not_finite
-        encode(Route(robot_id, 99, 1, 0, [(1.0, 1.0)] * 20_000, 1, 3.0)),  # too_long
-        encode(Route(robot_id, 99, 1, 0, [(1.0, 1.0)], 5, 3.0)),  # released beyond the waypoints
-        encode(Route("zz", 99, 1, 0, [(1.0, 1.0)], 1, 3.0)),  # id_mismatch
-        encode(Route(robot_id, 99, 1, 0, [(1.0, 1.0)], 1, 3.0, version=7)),  # bad_version
-        encode(Pose(robot_id, 1, 1, 1.0, 1.0, 0.0)),  # wrong_type on route/cmd
+        encode(Route(robot_id, 1, now, 0, [(1.0, 1.0)], 1, 3.0))[:-3],  # truncated
+        encode(Route(robot_id, 99, now, 0, [(nan, 1.0), (2.0, 2.0)], 2, 3.0)),  # not_finite
+        encode(Route(robot_id, 99, now, 0, [(1.0, 1.0)] * 20_000, 1, 3.0)),  # too_long
+        _route(robot_id, now, released=5),  # released beyond the waypoints
+        encode(Route("zz", 99, now, 0, [(1.0, 1.0)], 1, 3.0)),  # id_mismatch
+        encode(Route(robot_id, 99, now, 0, [(1.0, 1.0)], 1, 3.0, version=7)),  # bad_version
+        encode(Pose(robot_id, 1, now, 1.0, 1.0, 0.0)),  # wrong_type on route/cmd
         msgspec.msgpack.encode({"type": "route", "robot_id": robot_id, "seq": "x"}),  # schema
+        _route(robot_id, now, lease_s=1e300),  # a lease that would overflow the lease's clock
+        _route(robot_id, now, lease_s=1e12),  # a lease that never runs out
+        _route(robot_id, now, waypoints=[(1.0, 1.0), (5000.0, 1.0)], released=2),  # far off the map
+        _route(robot_id, now, stamp_ns=now + 3600 * 10**9),  # stamped an hour ahead
+        _route(robot_id, now, term=2**64 - 1),  # beyond int64
     ]
 
 
@@ -51,9 +62,9 @@ def test_bad_routes_are_counted_and_the_current_lease_is_kept() -> None:
     agent.tick(now)
     assert agent.routes.lease is not None and agent.routes.lease.route == good
     expected: dict[str, int] = {}
-    for payload in _bad_payloads("a"):
+    for payload in _bad_payloads("a", now):
         try:
-            decode_for_key(KEYS.route("a"), payload)
+            decode_for_key(KEYS.route("a"), payload, bounds=agent.bounds(now_ns=now + TICK_NS))
         except DecodeError as err:
             expected[err.reason] = expected.get(err.reason, 0) + 1
         edge.put(KEYS.route("a"), payload)
@@ -61,6 +72,8 @@ def test_bad_routes_are_counted_and_the_current_lease_is_kept() -> None:
         agent.tick(now)
     assert dict(agent.bad_payloads) == expected
     assert sum(expected.values()) == len(_bad_payloads("a"))
+    # released, the two leases, off the map, the term; the stamp
+    assert expected["out_of_range"] == 5 and expected["bad_stamp"] == 1
     assert agent.routes.lease.route == good  # nothing bad replaced it
     assert agent.status(now).payloads_rejected == len(_bad_payloads("a"))
     assert agent.mode == "tracking" and agent.collisions_obstacle == 0
@@ -114,7 +127,7 @@ def test_bad_wheel_commands_are_counted_and_the_robot_stops() -> None:
     now = 10**12
     agent.tick(now)
     bad = [
-        *_bad_payloads("a"),
+        *_bad_payloads("a", now),
         encode(WheelCommand("a", 1, now, math.nan, 0.0, 1, "tracking")),
         encode(WheelCommand("a", 2, now, 0.5, math.inf, 1, "tracking")),
     ]

@@ -40,9 +40,10 @@ def test_the_edge_counts_a_zenoh_flood_by_reason_and_keeps_serving(fleet: Fleet)
             put(key, b"\xc1" + rng.randbytes(rng.randrange(0, 100)))  # malformed
         put(KEYS.pose("x"), encode(Pose("x", 1, 1, math.nan, 0.0, 0.0))[: rng.randrange(1, 20)])
     put(KEYS.pose("x"), b"\x00" * (MAX_PAYLOAD_BYTES + 1))  # oversize
-    put(KEYS.pose("x"), encode(Pose("x", 1, 1, math.nan, 0.0, 0.0)))  # not_finite
-    put(KEYS.goal("x"), encode(Goal("y", "g", 1, 5.0, 5.0)))  # id_mismatch
-    put(KEYS.status("x"), encode(Route("x", 1, 1, 0, [(1.0, 1.0)], 1, 3.0)))  # wrong_type
+    now = time.time_ns()  # the edge's clock: messages stamped far from it are refused as bad_stamp
+    put(KEYS.pose("x"), encode(Pose("x", 1, now, math.nan, 0.0, 0.0)))  # not_finite
+    put(KEYS.goal("x"), encode(Goal("y", "g", now, 5.0, 5.0)))  # id_mismatch
+    put(KEYS.status("x"), encode(Route("x", 1, now, 0, [(1.0, 1.0)], 1, 3.0)))  # wrong_type
 
     def counted() -> dict[str, dict[str, int]] | None:
         snap = fleet.metrics(client)

@@ -27,6 +27,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 ROBOTS = 2
 LINK_LEASE_S = 2.0  # what the issue asks robots to announce; chaos passes it to every robot
 RUN_TIMEOUT_S = 180.0
+HOSTILE_DURATION_S = 90
 _runs = itertools.count(1)
 
 
@@ -116,3 +117,21 @@ def test_link_cut_of_5_s(tmp_path: Path) -> None:
 def test_router_restart(tmp_path: Path) -> None:
     r = chaos("router-restart", tmp_path)
     check_ground_truth(r, recovery_within_s=10.0)
+
+
+def test_hostile_peer(tmp_path: Path) -> None:
+    """A hostile client session on the router (edgefleet.hostile) breaks nothing: no process exits or
+    hangs, no forged evidence changes the fused map outside the genuine robots' reach, the genuine robots'
+    poses stay fresh at the edge, and the edge says what it rejected (fails until the defences land)."""
+    # long enough for a first goal (robots start 20-30 m of aisles from theirs): 8 s would reach none
+    r = chaos("hostile-peer", tmp_path, "--duration", str(HOSTILE_DURATION_S))
+    assert r["attack_messages"] > 0, r["attack"]
+    assert r["crashed_processes"] == 0, r["crashed"]
+    assert r["target"]["cells_out_of_reach"] > 0, r["target"]  # else poisoned_cells judges nothing
+    assert r["poisoned_cells"] == 0, (r["poisoned_cells_in_target"], r["target"])
+    assert r["genuine_pose_age_p99_s"] is not None, r["genuine_pose_age_p99_per_robot_s"]
+    assert r["genuine_pose_age_p99_s"] < 1.0, r["genuine_pose_age_p99_per_robot_s"]
+    assert not r["silent_robots"], r["genuine_silence_max_s"]  # pose ages count only the poses that came
+    assert r["collisions"] == 0, (r["collisions_robot"], r["collisions_obstacle"])
+    assert r["goals_reached"] > 0, r["problems"]
+    assert r["rejected_by_reason"] and all(n > 0 for n in r["rejected_by_reason"].values()), r["rejected"]
