@@ -241,8 +241,10 @@ class SightingLedger:
             if not current:
                 return self._admit_earlier(robot_id, r, seq, stamp_ns, age_ns, run_ns, now_ns)
             restarted = True
-        else:  # a run unknown on either side: a lower seq with a newer stamp is a new run
-            restarted = r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
+        else:  # a run unknown on either side: a lower seq with a newer stamp is a new run (the same known
+            # run is never a restart: a seq the run already passed is a late one, or a copy)
+            known = bool(run_ns) and r is not None and bool(r.run_ns)
+            restarted = not known and r is not None and seq <= r.highest_seq and stamp_ns > r.newest_stamp_ns
         if seq < 1:  # robots count from 1: nothing to track it by
             return True if r is None else self._took(r, age_ns)
         if r is None or restarted:

@@ -156,14 +156,14 @@ class FleetRegistry:
         it is full)."""
         return robot_id in self._robots
 
-    def on_pose(self, pose: Pose, received_ns: int) -> Verdict:
-        """Keep `pose` as the robot's latest; a false Verdict (and counted) if its seq is refused."""
+    def on_pose(self, pose: Pose, received_ns: int, *, now_ns: int | None = None) -> Verdict:
+        """Keep `pose` as the robot's latest; a false Verdict (and counted) if its seq is refused. `now_ns`:
+        the clock its seq's rate is judged on (default `received_ns`)."""
         rec = self._get_or_create(pose.robot_id)
         if rec is None:
             return Verdict("registry_full")
-        rec._pose_run, why = admit_seq(
-            rec._pose_run, pose.seq, pose.run_ns, received_ns, self.trust.seq_limits
-        )
+        at_ns = received_ns if now_ns is None else now_ns
+        rec._pose_run, why = admit_seq(rec._pose_run, pose.seq, pose.run_ns, at_ns, self.trust.seq_limits)
         if why is not None:
             rec.poses_rejected += 1
             return Verdict(why)
@@ -172,13 +172,15 @@ class FleetRegistry:
         rec.pending = not rec.alive
         return _TAKEN
 
-    def on_status(self, status: Status, received_ns: int) -> Verdict:
-        """Keep `status` as the robot's latest; a false Verdict (and counted) if its seq is refused."""
+    def on_status(self, status: Status, received_ns: int, *, now_ns: int | None = None) -> Verdict:
+        """Keep `status` as the robot's latest; a false Verdict (and counted) if its seq is refused (`now_ns`
+        as for `on_pose`)."""
         rec = self._get_or_create(status.robot_id)
         if rec is None:
             return Verdict("registry_full")
+        at_ns = received_ns if now_ns is None else now_ns
         rec._status_run, why = admit_seq(
-            rec._status_run, status.seq, status.run_ns, received_ns, self.trust.seq_limits
+            rec._status_run, status.seq, status.run_ns, at_ns, self.trust.seq_limits
         )
         if why is not None:
             rec.statuses_rejected += 1

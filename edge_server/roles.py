@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from edge_server.persist import adopt_goal
+from shared.bounds import MAX_TERM_AHEAD_S
 from shared.codec import DecodeError, decode_for_key
 from shared.keys import RobotTopic, parse_key
 from shared.messages import Goal, MapUpdate, Route
@@ -32,6 +33,9 @@ if TYPE_CHECKING:
     from edge_server.server import EdgeServer
 
 log = logging.getLogger(__name__)
+
+MAX_MAP_VERSION_LEAD = 1_000_000
+"""A peer's map version further ahead of ours is a forgery (versions grow by one per map change)."""
 
 
 class Roles:
@@ -88,21 +92,33 @@ class Roles:
                 edge.edges_alive.discard(edge_id)
                 log.warning("edge %s disappeared", edge_id)
         for sample in self._peer_inbox.drain():
-            try:
-                msg = decode_for_key(sample.key, sample.payload)
-            except DecodeError as err:
-                edge.metrics.on_reject(sample.key.rsplit("/", 1)[-1], err.reason, detail=str(err))
-                continue
-            match msg:
-                case Route():
-                    self._on_peer_route(msg, now)
-                case MapUpdate() if not edge.active and msg.full:
-                    try:
-                        edge.fusion.follow(msg)
-                    except ValueError as err:
-                        edge.metrics.on_reject("map", "geometry", detail=str(err))
-                case _:
-                    pass
+            edge.guarded(sample.key.rsplit("/", 1)[-1], self._take_peer, sample, now)
+
+    def _take_peer(self, sample: Received, now: int) -> None:
+        """One route or map another edge sent, under the same bounds as what robots send (a peer on a
+        plain router may forge them): a term beyond the edge's clock, a map version far beyond ours, a
+        route without waypoints are refused and counted."""
+        edge = self.edge
+        kind = sample.key.rsplit("/", 1)[-1]
+        try:
+            msg = decode_for_key(sample.key, sample.payload, bounds=edge.bounds_for(sample.key, now))
+        except DecodeError as err:
+            edge.metrics.on_reject(kind, err.reason, detail=str(err))
+            return
+        match msg:
+            case Route() if msg.term > now // 1_000_000 + int(MAX_TERM_AHEAD_S * 1e3) or not msg.waypoints:
+                edge.metrics.on_reject(kind, "implausible_term" if msg.waypoints else "no_waypoints")
+            case Route():
+                self._on_peer_route(msg, now)
+            case MapUpdate() if msg.map_version > edge.fusion.version + MAX_MAP_VERSION_LEAD:
+                edge.metrics.on_reject("map", "implausible_version", detail=f"version {msg.map_version}")
+            case MapUpdate() if not edge.active and msg.full:
+                try:
+                    edge.fusion.follow(msg)
+                except ValueError as err:
+                    edge.metrics.on_reject("map", "geometry", detail=str(err))
+            case _:
+                pass
 
     def _on_peer_route(self, route: Route, now: int) -> None:
         edge = self.edge
@@ -117,8 +133,11 @@ class Roles:
         order = (route.term, route.seq)
         if order <= self._followed.get(route.robot_id, (-1, -1)):
             return
+        plan = edge.plan_if_known(route.robot_id, any_record=True)
+        if plan is None:  # a robot this edge never heard of: no plan, no record grows for it
+            edge.metrics.on_reject("route", "unknown_robot", detail=f"robot {route.robot_id!r}")
+            return
         self._followed[route.robot_id] = order
-        plan = edge.plan_for(route.robot_id)
         plan.waypoints = np.asarray(route.waypoints, dtype=float).reshape(-1, 2)
         plan.seq = route.seq
         plan.sent_ns = now

@@ -54,6 +54,7 @@ _SUBSCRIBED = (RobotTopic.POSE, RobotTopic.STATUS, RobotTopic.GOAL)
 # history when it (re)starts and again after a link cut (shared.transport, reliable keys); the metrics'
 # SightingLedger drops the copies.
 _SUBSCRIBED_RELIABLE = (RobotTopic.SIGHTINGS,)
+_ON_ROBOT_CLOCK = frozenset({RobotTopic.POSE, RobotTopic.SIGHTINGS, RobotTopic.STATUS})  # what robots stamp
 
 
 @dataclass(frozen=True)
@@ -300,11 +301,11 @@ class EdgeServer:
         if sightings or held:
             robots = [(r, x, y, self.radius(r)) for r, x, y in self.registry.alive_positions()]
             for h in held:
-                self._guarded("sightings", self._on_sightings, h, now, robots)
+                self.guarded("sightings", self._on_sightings, h, now, robots)
             for sample in sightings:
                 self._handle(sample, now, robots=robots)
 
-    def _guarded(self, topic: str, handler: Callable[..., None], *args: Any) -> None:
+    def guarded(self, topic: str, handler: Callable[..., None], *args: Any) -> None:
         """Run `handler(*args)` for one message: an exception in it is counted ("handler_error") and
         logged, and the loop goes on with the next message."""
         try:
@@ -318,10 +319,10 @@ class EdgeServer:
     def _handle(
         self, sample: Received, now: int, *, robots: Sequence[tuple[str, float, float, float]] = ()
     ) -> None:
-        """Take one received sample (`_guarded`); `robots`: (robot_id, x_m, y_m, radius_m) of the alive
+        """Take one received sample (`guarded`); `robots`: (robot_id, x_m, y_m, radius_m) of the alive
         robots as of this pass's poses, which a sighting's hits near them are not evidence of."""
         topic = sample.key.rsplit("/", 1)[-1]
-        self._guarded(topic, self._take, sample, topic, now, robots)
+        self.guarded(topic, self._take, sample, topic, now, robots)
 
     def bounds_for(self, key: str, now_ns: int) -> Bounds:
         """What a payload on `key` taken at `now_ns` (the edge's clock) must be: on the map (plus the
@@ -330,7 +331,9 @@ class EdgeServer:
             rid = key_robot_id(key)
         except DecodeError:
             rid = None  # decoding the key fails again, and names why
-        offset_ns = self.clock_offsets.get(rid, (0, -1))[0] if rid is not None else 0
+        offset_ns = 0  # goals come from clients, routes and maps from edges: on their own clocks
+        if rid is not None and key.rsplit("/", 1)[-1] in _ON_ROBOT_CLOCK:
+            offset_ns = self.clock_offsets.get(rid, (0, -1))[0]
         return replace(self._bounds, now_ns=now_ns, clock_offset_ns=offset_ns)
 
     def _take(
@@ -348,12 +351,12 @@ class EdgeServer:
                 # a robot is on its map: this is garbage (and huge coordinates would overflow grid casts)
                 self.metrics.on_reject(topic, "off_map", detail=f"at ({_position(msg)[0]:.6g}, ...)")
             case Pose():
-                if verdict := self.registry.on_pose(msg, sample.received_ns):
+                if verdict := self.registry.on_pose(msg, sample.received_ns, now_ns=now):
                     self.evidence.on_pose(msg)
                     # the pose's stamp on the edge's clock: the robot's estimate of the offset corrects it
                     offset_ns = self.clock_offsets.get(rid, (0, -1))[0]
                     self.metrics.on_pose_age(rid, sample.received_ns - (msg.stamp_ns + offset_ns))
-                    if (plan := self._plan_if_known(rid)) is not None:
+                    if (plan := self.plan_if_known(rid)) is not None:
                         plan.check_off_route(msg, self.cfg.routes)
                         plan.check_progress(msg, now, self.cfg.routes)
                 else:
@@ -361,10 +364,10 @@ class EdgeServer:
             case Sightings():
                 self._on_sightings(Held(msg, sample.received_ns, now), now, robots)
             case Status():
-                if verdict := self.registry.on_status(msg, sample.received_ns):
+                if verdict := self.registry.on_status(msg, sample.received_ns, now_ns=now):
                     if msg.clock_rtt_ns >= 0:
                         self.clock_offsets[rid] = (msg.clock_offset_ns, msg.clock_rtt_ns)
-                    if (plan := self._plan_if_known(rid)) is not None:
+                    if (plan := self.plan_if_known(rid)) is not None:
                         self._on_status(plan, msg, now)
                 else:
                     self.metrics.on_reject(topic, str(verdict.refusal), detail=f"robot {rid!r} seq {msg.seq}")
@@ -372,7 +375,7 @@ class EdgeServer:
                 if not self._on_map(msg.x_m, msg.y_m):
                     self.metrics.on_reject(topic, "off_map", detail=f"goal ({msg.x_m:.6g}, {msg.y_m:.6g})")
                     return
-                plan = self._plan_if_known(rid, any_record=True)
+                plan = self.plan_if_known(rid, any_record=True)
                 if plan is None:
                     self.metrics.on_reject(topic, "unknown_robot", detail=f"robot {rid!r}")
                     return
@@ -438,7 +441,7 @@ class EdgeServer:
         width_m, height_m = grid.size_m
         return 0.0 <= x_m - grid.origin_x_m < width_m and 0.0 <= y_m - grid.origin_y_m < height_m
 
-    def _plan_if_known(self, robot_id: str, *, any_record: bool = False) -> RobotPlan | None:
+    def plan_if_known(self, robot_id: str, *, any_record: bool = False) -> RobotPlan | None:
         """The robot's plan, created for a robot whose token is present or that the scenario lists
         (with `any_record`, also for one the registry holds a pose or status of); None for others, so
         data under made-up ids neither grows `plans` nor claims stations."""
@@ -458,7 +461,7 @@ class EdgeServer:
         for rid in [r for r in self.clock_offsets if r not in keep]:
             del self.clock_offsets[rid]
         for rid in [r for r in self.evidence.robots() if r not in keep]:
-            self.evidence.forget(rid)
+            self.evidence.forget(rid, rate=True)
 
     def plan_for(self, robot_id: str) -> RobotPlan:
         """The robot's plan, created (with its first goal) if it has none."""

@@ -57,11 +57,15 @@ REFUSALS: Final = frozenset(
 class TrustConfig:
     """The edge's plausibility checks (module docstring). Speeds in m/s, times in seconds."""
 
-    max_rate_hz: float = 100.0
-    """The fastest a run's seq may grow (robots send poses at 10-50 Hz, statuses and sightings slower)."""
-    seq_slack: int = 512
-    """How far ahead of that rate a seq may be: a burst, or a robot's whole cache of sightings replayed
-    at once to an edge that starts (256)."""
+    max_rate_hz: float = 250.0
+    """The fastest a run's pose or status seq may grow (poses: 10-50 Hz, every control tick up to 200 Hz
+    in central mode)..."""
+    seq_slack: int = 50
+    """... and how far ahead of it a seq may be (shared.seqrun)."""
+    sightings_max_rate_hz: float = 20.0
+    """The fastest a run's sightings seq may grow (robots send at most 4 a second)..."""
+    sightings_seq_slack: int = 512
+    """... and how far ahead of it: a robot's whole cache of sightings (256) replayed at once."""
     run_silence_s: float = 3.0
     """A new run of a robot replaces its current one once the current one has been silent this long."""
     max_speed_mps: float = 1.5
@@ -89,12 +93,18 @@ class TrustConfig:
 
     @property
     def seq_limits(self) -> SeqLimits:
-        """The sequence-number rules of this configuration (shared.seqrun)."""
+        """The sequence-number rules for poses and statuses (shared.seqrun)."""
         return SeqLimits(self.max_rate_hz, self.seq_slack, self.run_silence_s)
+
+    @property
+    def sightings_seq_limits(self) -> SeqLimits:
+        """The sequence-number rules for sightings."""
+        return SeqLimits(self.sightings_max_rate_hz, self.sightings_seq_slack, self.run_silence_s)
 
     def __post_init__(self) -> None:
         for name in (
             "max_rate_hz",
+            "sightings_max_rate_hz",
             "run_silence_s",
             "max_speed_mps",
             "origin_margin_m",
@@ -111,7 +121,7 @@ class TrustConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value}")
-        if self.seq_slack < 0 or self.sightings_burst < 1 or self.max_held < 0:
+        if min(self.seq_slack, self.sightings_seq_slack, self.max_held) < 0 or self.sightings_burst < 1:
             raise ValueError(
                 "need seq_slack >= 0, sightings_burst >= 1, max_held >= 0, got "
                 f"{self.seq_slack}, {self.sightings_burst}, {self.max_held}"
@@ -133,12 +143,13 @@ class _Bucket:
 
 @dataclass
 class _Robot:
-    """What the gate knows of one robot: a sparse track of its poses (robot clock stamps), its sightings'
-    seq run and its rate bucket."""
+    """What the gate knows of one robot: a sparse track of its poses (robot clock stamps; the last entry
+    is always the newest pose, the others `track_period_s` apart), its sightings' seq run and its rate
+    bucket."""
 
     stamps_ns: list[int] = field(default_factory=list)
     xy: list[tuple[float, float]] = field(default_factory=list)
-    speed_mps: float = 0.0
+    appended_ns: int = 0  # the stamp of the newest entry kept for good (the last one moves on)
     seqs: SeqRun | None = None
     bucket: _Bucket | None = None
 
@@ -164,25 +175,35 @@ class EvidenceGate:
         self._held: collections.deque[Held] = collections.deque()
 
     def on_pose(self, pose: Pose) -> None:
-        """A pose the registry took: it joins the robot's track (`track_period_s` apart, `track_s` long)."""
+        """A pose the registry took: it joins the robot's track (`track_period_s` apart, `track_s` long,
+        the newest pose always at its end). A robot clock that steps back starts the track again."""
         r = self._robots.setdefault(pose.robot_id, _Robot())
-        r.speed_mps = abs(pose.speed_mps)
+        t = pose.stamp_ns
+        if r.stamps_ns and t < r.stamps_ns[-1] - _NS_PER_S:
+            r.stamps_ns, r.xy = [], []  # its clock stepped back: what came before is on another clock
+        elif r.stamps_ns and t <= r.stamps_ns[-1]:
+            return  # not newer than the track's end
         period_ns = int(self.cfg.track_period_s * _NS_PER_S)
-        if r.stamps_ns and pose.stamp_ns < r.stamps_ns[-1] + period_ns:
-            if pose.stamp_ns > r.stamps_ns[-1]:  # the newest pose is always the track's end
-                r.stamps_ns[-1], r.xy[-1] = pose.stamp_ns, (pose.x_m, pose.y_m)
-            return
-        if r.stamps_ns and pose.stamp_ns <= r.stamps_ns[-1]:
-            return  # a robot clock stepped back: the track keeps its order
-        r.stamps_ns.append(pose.stamp_ns)
-        r.xy.append((pose.x_m, pose.y_m))
-        keep_from = bisect.bisect_left(r.stamps_ns, pose.stamp_ns - int(self.cfg.track_s * _NS_PER_S))
+        if r.stamps_ns and t - r.appended_ns < period_ns:
+            r.stamps_ns[-1], r.xy[-1] = t, (pose.x_m, pose.y_m)  # the end moves on
+        else:
+            r.stamps_ns.append(t)
+            r.xy.append((pose.x_m, pose.y_m))
+            r.appended_ns = t
+        keep_from = bisect.bisect_left(r.stamps_ns, t - int(self.cfg.track_s * _NS_PER_S))
         if keep_from > 0:
             del r.stamps_ns[:keep_from], r.xy[:keep_from]
 
-    def forget(self, robot_id: str) -> None:
-        """The robot's token appeared or went: its track, run and rate start over."""
-        self._robots.pop(robot_id, None)
+    def forget(self, robot_id: str, *, rate: bool = False) -> None:
+        """The robot's token appeared or went: its track and run start over (its rate too, with `rate`:
+        for a robot the edge forgets altogether; a token that comes and goes gets no fresh burst)."""
+        r = self._robots.get(robot_id)
+        if r is None:
+            return
+        if rate or r.bucket is None:
+            del self._robots[robot_id]
+        else:
+            self._robots[robot_id] = _Robot(bucket=r.bucket)
 
     def robots(self) -> list[str]:
         """The ids the gate keeps anything of (bounded by the callers: the registry's robots)."""
@@ -197,6 +218,11 @@ class EvidenceGate:
         if r is None or not r.stamps_ns:
             return "unregistered"
         cfg = self.cfg
+        if r.bucket is None:
+            r.bucket = _Bucket(float(cfg.sightings_burst), now_ns)
+        r.bucket.refill(now_ns, cfg.sightings_rate_hz, cfg.sightings_burst)
+        if r.bucket.tokens < 1.0:  # first: the cheapest check, and what a flood meets
+            return "rate_limited"
         if (why := self._origin(r, s)) is not None:
             return why
         reach2 = (cfg.sensor_range_m + cfg.range_margin_m) ** 2
@@ -204,12 +230,7 @@ class EvidenceGate:
         for points in (s.hits, s.free_ends):
             if points and max((x - ox) ** 2 + (y - oy) ** 2 for x, y in points) > reach2:
                 return "beyond_range"
-        if r.bucket is None:
-            r.bucket = _Bucket(float(cfg.sightings_burst), now_ns)
-        r.bucket.refill(now_ns, cfg.sightings_rate_hz, cfg.sightings_burst)
-        if r.bucket.tokens < 1.0:
-            return "rate_limited"
-        r.seqs, why = admit_seq(r.seqs, s.seq, s.run_ns, now_ns, cfg.seq_limits, ordered=False)
+        r.seqs, why = admit_seq(r.seqs, s.seq, s.run_ns, now_ns, cfg.sightings_seq_limits, ordered=False)
         return why
 
     def took(self, robot_id: str) -> None:
@@ -228,7 +249,7 @@ class EvidenceGate:
         if s.stamp_ns < r.stamps_ns[0] and dt_s > cfg.track_s:
             return "too_old"
         x, y = r.xy[j]
-        reach_m = max(cfg.max_speed_mps, r.speed_mps) * dt_s + cfg.origin_margin_m
+        reach_m = cfg.max_speed_mps * dt_s + cfg.origin_margin_m  # never the speed the robot claims
         if (s.origin_x_m - x) ** 2 + (s.origin_y_m - y) ** 2 > reach_m**2:
             return "origin_far"
         return None

@@ -343,6 +343,8 @@ class HostilePeerAttack(Fault):
             problems.append(f"{result['collisions']} collision(s)")
         if not result["goals_reached"]:
             problems.append("no goal reached")
+        if result.get("sightings_lost"):  # forged evidence must not cost the edge any genuine sighting
+            problems.append(f"{result['sightings_lost']} sighting(s) lost")
         return problems
 
 

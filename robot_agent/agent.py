@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
 _MAX_DT_S = 0.25
+MAX_OTHER_RADIUS_M = 2.0  # an AGV's footprint; a FleetView's radius beyond it (and the scenario's) is cut
 _SCANS_REMEMBERED = 256  # central: scan stamps kept to time the commands that answer them
 _MIN_STATUS_GAP_NS = (
     100_000_000  # a stalled loop does not make the simulated robot jump further than this per tick
@@ -64,12 +65,15 @@ def _decode_shared(key: str, payload: bytes, bounds: Bounds) -> Message:
 
 
 @functools.lru_cache(maxsize=64)  # a few seconds of fleet views
-def _view_snapshot(key: str, payload: bytes, bounds: Bounds) -> FleetSnapshot:
-    """The robots of the FleetView `payload` on `key` as arrays, made once per process (as
-    `_decode_shared`, which raises DecodeError for a bad one)."""
-    msg = _decode_shared(key, payload, bounds)
+def _view_snapshot(key: str, payload: bytes, bounds: Bounds, max_radius_m: float) -> FleetSnapshot:
+    """The robots of the FleetView `payload` on `key` as arrays, made once per process (decoded on its
+    own, not in `_decode_shared`'s larger cache: a view can be large); radii above `max_radius_m` (the
+    largest robot this robot knows of, at least `MAX_OTHER_RADIUS_M`) are cut to it, so a forged view
+    cannot wall a robot in. Raises
+    DecodeError for a bad one."""
+    msg = decode_for_key(key, payload, bounds=bounds)
     assert isinstance(msg, FleetView)  # decode_for_key checked the message kind against the key
-    return FleetSnapshot.of([(rid, x, y, r) for rid, x, y, _, r in msg.robots])
+    return FleetSnapshot.of([(rid, x, y, min(r, max_radius_m)) for rid, x, y, _, r in msg.robots])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -190,6 +194,7 @@ class RobotAgent:
         self.fault: str | None = None
         """Why the agent stopped deciding (an exception escaped its tick): it holds where it is."""
         self._radius_by_id = {r.robot_id: r.radius_m for r in scenario.robots}
+        self._max_radius_m = max([MAX_OTHER_RADIUS_M, *self._radius_by_id.values()])
         if start is None:
             start = scenario.robot(robot_id).start  # KeyError for an unknown id without a start
         params = DiffDriveParams(radius_m=self._radius_by_id.get(robot_id, DEFAULT_ROBOT_RADIUS_M))
@@ -489,7 +494,7 @@ class RobotAgent:
         it stays until `pose_max_age_s` passes without news of it, as with poses."""
         for sample in reversed(samples):
             try:
-                view = _view_snapshot(sample.key, sample.payload, self._area_bounds)
+                view = _view_snapshot(sample.key, sample.payload, self._area_bounds, self._max_radius_m)
             except DecodeError as err:
                 self._bad(sample.key, err)
                 continue

@@ -17,13 +17,12 @@ import collections
 import logging
 from dataclasses import dataclass
 
+from shared.bounds import MAX_TERM_AHEAD_S
 from shared.messages import Route
 
 log = logging.getLogger(__name__)
 
 _REMEMBERED_GOALS = 256  # goal ids kept to count each goal once; older ones are forgotten
-MAX_TERM_AHEAD_S = 30.0
-"""A route term (the edge's start, ms on its clock) further ahead of the edge's clock now is refused."""
 FALLBACK_SILENCE_S = 3.0
 """An older-looking route is taken once the last accepted route's sender has been silent this long (the
 edge re-sends every route each second)."""
@@ -145,4 +144,4 @@ class RouteBook:
         return True
 
 
-__all__ = ["FALLBACK_SILENCE_S", "MAX_TERM_AHEAD_S", "Lease", "RouteBook"]
+__all__ = ["FALLBACK_SILENCE_S", "Lease", "RouteBook"]

@@ -26,6 +26,8 @@ MAX_COORD_M: Final = 1e6
 """Any coordinate beyond ±1000 km is garbage whatever the map (and would overflow grid casts)."""
 DEFAULT_MAX_LEASE_S: Final = 120.0
 """The longest route lease a robot accepts unless configured otherwise."""
+MAX_TERM_AHEAD_S: Final = 30.0
+"""A route term (an edge's start, ms on its clock) further ahead of the receiver's clock is a forgery."""
 
 MAX_WAYPOINTS: Final = 10_000
 MAX_SIGHTING_POINTS: Final = 4096
@@ -183,6 +185,7 @@ __all__ = [
     "MAX_MAP_CELLS",
     "MAX_SCAN_BEAMS",
     "MAX_SIGHTING_POINTS",
+    "MAX_TERM_AHEAD_S",
     "MAX_TEXT_CHARS",
     "MAX_WAYPOINTS",
     "Bounds",

@@ -2,10 +2,14 @@
 refused instead of locking the sender's real messages out.
 
 A sender counts its messages of one stream from 1 within one run (`run_ns`: a robot process's start, an
-edge's term). A run's seq may grow at most `max_rate_hz` per second since the receiver first heard of
-the run, plus `slack`; a message of another run is refused while the current run has been heard within
-`run_silence_s` (a restarted sender sends no more of its old run, so its new one takes over then).
-Pure logic on the receiver's clock.
+edge's term). A seq may lie at most `max_rate_hz` per second plus `slack` ahead of the newest one taken,
+and the run as a whole may grow no faster than that since the receiver first heard of it: one forged
+message gets at most `slack` ahead, and a forger that keeps sending gets ahead no faster than the rate
+allows. In an ordered stream a seq not newer than the newest one taken is refused ("old"), unless
+nothing newer has come for `run_silence_s`: then the run starts again from it, so a forged seq ahead of
+the sender's shuts its real messages out for that long at most. A message of another run is refused
+while the current run has been heard within `run_silence_s` (a restarted sender sends no more of its old
+run, so its new one takes over then). Pure logic on the receiver's clock.
 """
 
 from __future__ import annotations
@@ -43,9 +47,17 @@ class SeqRun:
         return cls(run_ns, seq, now_ns, seq, now_ns)
 
     def highest_plausible(self, now_ns: int, limits: SeqLimits) -> int:
-        """The highest seq this run can have counted to by `now_ns`."""
-        elapsed_s = max(0, now_ns - self.first_ns) / _NS_PER_S
-        return self.first_seq + math.ceil(limits.max_rate_hz * elapsed_s) + limits.slack
+        """The highest seq this run can have counted to by `now_ns`: within the rate (plus the slack) of
+        the newest one taken, and of the run's first."""
+        since_last_s = max(0, now_ns - self.last_ns) / _NS_PER_S
+        since_first_s = max(0, now_ns - self.first_ns) / _NS_PER_S
+        return (
+            min(
+                self.last_seq + math.ceil(limits.max_rate_hz * since_last_s),
+                self.first_seq + math.ceil(limits.max_rate_hz * since_first_s),
+            )
+            + limits.slack
+        )
 
 
 def admit_seq(
@@ -63,7 +75,9 @@ def admit_seq(
             return run, "other_run"
         return SeqRun.starting(run_ns, seq, now_ns), None  # the current run fell silent: a restart
     if ordered and seq <= run.last_seq:
-        return run, "old"
+        if now_ns - run.last_ns < limits.run_silence_s * _NS_PER_S:
+            return run, "old"
+        return SeqRun.starting(run_ns, seq, now_ns), None  # nothing newer for a while: start from it
     if seq > run.highest_plausible(now_ns, limits):
         return run, "seq_jump"
     run.last_seq = max(run.last_seq, seq)

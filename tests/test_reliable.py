@@ -255,6 +255,21 @@ def test_ledger_tells_runs_apart_by_run_ns() -> None:
     assert mixed.marks()["r2"].earlier_runs == [11, 22] and mixed.snapshot()["r2"]["run_ns"] == 33
 
 
+def test_ledger_a_known_run_never_restarts_on_a_lower_seq_with_a_newer_stamp() -> None:
+    # a hostile peer copied the run and took seqs ahead of the robot's own (edgefleet chaos hostile-peer):
+    # the robot's next sightings are copies of what is held, not a restart that would give everything up
+    fresh = 10_000_000
+    ledger = SightingLedger(clock=lambda: 0)
+    for seq in range(1, 11):
+        assert ledger.admit("r1", seq, 1_000 + seq, age_ns=fresh, run_ns=7)
+    for seq in range(11, 311):  # the forgeries, stamped now
+        assert ledger.admit("r1", seq, 5_000 + seq, age_ns=fresh, run_ns=7)
+    assert not ledger.admit("r1", 11, 9_000, age_ns=fresh, run_ns=7)  # the robot's own 11: a copy
+    row = ledger.snapshot()["r1"]
+    assert (row["restarts"], row["lost"], row["duplicate"], row["floor"]) == (0, 0, 1, 1)
+    assert ledger.admit("r1", 311, 9_311, age_ns=fresh, run_ns=7)
+
+
 def test_ledger_keeps_a_record_per_run_so_a_run_first_met_late_is_still_de_duplicated() -> None:
     """A robot rebooted while the edge was down, its clock stepped back, and the first the restarted
     edge hears of the new run is its cache's replay: late, stamped before the old run's newest. That run

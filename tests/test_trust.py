@@ -37,16 +37,46 @@ def _sight(
 
 
 def test_a_seq_far_ahead_is_refused_and_does_not_lock_the_real_ones_out() -> None:
-    limits = SeqLimits(max_rate_hz=100.0, slack=200, run_silence_s=3.0)  # the default slack is 512
+    limits = SeqLimits(max_rate_hz=100.0, slack=50, run_silence_s=3.0)
     run, why = admit_seq(None, 1, RUN, T0, limits)
     assert why is None
     run, why = admit_seq(run, 2**62, RUN, T0 + S // 10, limits)
     assert why == "seq_jump"
     run, why = admit_seq(run, 2, RUN, T0 + S // 10, limits)
     assert why is None and run.last_seq == 2  # the real next one is taken
-    # what the rate allows grows with time: 10 s at 100 Hz plus the slack
-    assert admit_seq(run, 1 + 1000 + 200, RUN, T0 + 10 * S, limits)[1] is None
-    assert admit_seq(run, 1 + 1000 + 200 + 100, RUN, T0 + 10 * S, limits)[1] == "seq_jump"
+    # what the rate allows grows with the time since the newest seq taken: 10 s at 100 Hz plus the slack
+    assert admit_seq(run, 2 + 1000 + 50, RUN, T0 + 10 * S + S // 10, limits)[1] is None
+    assert admit_seq(run, 1052 + 200, RUN, T0 + 10 * S + S // 10, limits)[1] == "seq_jump"
+
+
+def test_a_long_run_does_not_widen_the_window_for_one_message() -> None:
+    limits = SeqLimits(max_rate_hz=100.0, slack=50, run_silence_s=3.0)
+    run, _ = admit_seq(None, 1, RUN, T0, limits)
+    for k in range(1, 6001):  # ten minutes at 10 Hz
+        run, why = admit_seq(run, 1 + k, RUN, T0 + k * S // 10, limits)
+        assert why is None
+    now = T0 + 600 * S + S // 10
+    assert admit_seq(run, run.last_seq + 60, RUN, now, limits)[1] is None  # 0.1 s at 100 Hz, plus 50
+    assert admit_seq(run, run.last_seq + 70, RUN, now, limits)[1] == "seq_jump"  # not 600 s of allowance
+
+
+def test_a_forged_seq_that_got_through_shuts_the_real_ones_out_for_run_silence_s_at_most() -> None:
+    limits = SeqLimits(max_rate_hz=100.0, slack=50, run_silence_s=3.0)
+    run, _ = admit_seq(None, 10, RUN, T0, limits)
+    run, why = admit_seq(run, 55, RUN, T0 + 1, limits)  # a forgery within the slack: taken
+    assert why is None
+    t = T0
+    refused = 0
+    seq = 10
+    while True:  # the robot's own, at 10 Hz
+        t += S // 10
+        seq += 1
+        run, why = admit_seq(run, seq, RUN, t, limits)
+        if why is None:
+            break
+        assert why == "old"
+        refused += 1
+    assert seq < 55 and refused <= 30  # back on the robot's own seqs after 3 s, before it reached 55
 
 
 def test_another_run_is_refused_while_the_current_one_lives_and_taken_once_it_is_silent() -> None:
@@ -118,6 +148,21 @@ def test_evidence_is_checked_against_the_pose_nearest_in_time(gate: EvidenceGate
     assert gate.check(_sight(1, T0 + 2 * S, origin=(11.0, 5.0)), present=True, now_ns=T0) is None
     # where it was at the start is too far from where it was 10 s later
     assert gate.check(_sight(2, T0 + 10 * S, origin=(10.0, 5.0)), present=True, now_ns=T0) == "origin_far"
+
+
+def test_the_track_keeps_poses_half_a_second_apart_at_any_pose_rate() -> None:
+    gate = EvidenceGate(TrustConfig(max_speed_mps=1.0, origin_margin_m=1.0))
+    for k in range(600):  # a minute at 10 Hz, driving east at 0.5 m/s
+        gate.on_pose(_pose(1 + k, T0 + k * S // 10, x=10.0 + 0.05 * k))
+    # where it was 50 s ago (x = 15), not where it is now (x = 39.95)
+    assert gate.check(_sight(1, T0 + 10 * S, origin=(15.0, 5.0)), present=True, now_ns=T0) is None
+    assert gate.check(_sight(2, T0 + 10 * S, origin=(39.0, 5.0)), present=True, now_ns=T0) == "origin_far"
+
+
+def test_a_claimed_speed_does_not_widen_the_origin_check() -> None:
+    gate = EvidenceGate(TrustConfig(max_speed_mps=1.0, origin_margin_m=1.0))
+    gate.on_pose(Pose("r1", 1, T0, 10.0, 5.0, 0.0, speed_mps=1e300, run_ns=RUN))
+    assert gate.check(_sight(1, T0 + S, origin=(30.0, 5.0)), present=True, now_ns=T0) == "origin_far"
 
 
 def test_evidence_older_than_the_track_is_refused() -> None:

@@ -134,4 +134,5 @@ def test_hostile_peer(tmp_path: Path) -> None:
     assert not r["silent_robots"], r["genuine_silence_max_s"]  # pose ages count only the poses that came
     assert r["collisions"] == 0, (r["collisions_robot"], r["collisions_obstacle"])
     assert r["goals_reached"] > 0, r["problems"]
+    assert r["sightings_lost"] == 0, r["sightings"]
     assert r["rejected_by_reason"] and all(n > 0 for n in r["rejected_by_reason"].values()), r["rejected"]
