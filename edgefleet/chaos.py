@@ -75,8 +75,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration-s",
         dest="duration_s",
         type=float,
-        default=30.0,
-        help="seconds the fleet runs once ready, the fault included (longer if recovery takes longer)",
+        default=None,
+        help="seconds the fleet runs once ready, the fault included (longer if recovery takes longer; "
+        "default 30, hostile-peer 90)",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scenario-file", type=Path, default=DEFAULT_SCENARIO, help="map scenario TOML")
@@ -555,6 +556,8 @@ def _sightings(rig: ChaosRig, fault: Fault, window: FaultWindow) -> dict[str, An
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.duration_s is None:
+        args.duration_s = FAULTS[args.scenario].default_duration_s
     problems = [
         name
         for name, v in (

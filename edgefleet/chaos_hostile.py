@@ -147,6 +147,7 @@ def _pose_age_p99_s(snap: dict[str, Any] | None, robot_id: str) -> float | None:
 class HostilePeerAttack(Fault):
     name = "hostile-peer"
     tolerates_exits = True
+    default_duration_s = 90.0  # long enough for goals: robots start 20-30 m of aisles from theirs
     recovery = (
         "a hostile Zenoh client session straight on the router (no link emulator, edgefleet.hostile) sends "
         "ghost, far-origin, beyond-range and far-ahead-seq evidence, far-ahead poses and statuses, replays, "

@@ -215,6 +215,7 @@ class Fault:
     recovery = ""  # what recovery_s measures, in words (goes into the JSON)
     needs_standby = False
     tolerates_exits = False  # a fleet process that exits is a finding (rig.crashed), not the end of the run
+    default_duration_s = 30.0  # `--duration` when none is given
 
     def prepare(self, rig: ChaosRig) -> None:
         """Extra processes (a standby edge), observers; runs before the robots start."""
