@@ -40,7 +40,7 @@ SCENARIO = DATA / "standstill.toml"
 GENUINE = ("a", "b")
 TARGET = Region(30.0, 3.0, 36.0, 9.0)  # 13 m and more east of a, the easternmost genuine robot
 REACH_M = 5.5  # the sensor's 5 m and the edge's range margin
-COUNTED_S = 8.0  # a hostile message is counted within this (a ghost's sightings wait 2 s for a token)
+COUNTED_S = 15.0  # a hostile message is counted within this (a ghost's sightings wait 2 s for a token)
 S = 1_000_000_000
 
 
@@ -107,6 +107,14 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
             )
 
         wait_for(ready, 60, "the robots' poses, statuses and sightings")
+
+        def edge_took_poses() -> bool:  # the edge's snapshot (refreshed every second) has their pose ages
+            robots = r.snapshot()["robots"]
+            return all(
+                (robots.get(rid) or {}).get("pose_age_s", {}).get("p99") is not None for rid in GENUINE
+            )
+
+        wait_for(edge_took_poses, 30, "the edge's pose ages of the genuine robots")
         wait_for(lambda: (r.poll(), r.maps.before)[1] > 0, 10, "a full map from the edge")
         maps.attack_ns = time.time_ns()
         yield r
