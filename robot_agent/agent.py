@@ -69,8 +69,7 @@ def _view_snapshot(key: str, payload: bytes, bounds: Bounds, max_radius_m: float
     """The robots of the FleetView `payload` on `key` as arrays, made once per process (decoded on its
     own, not in `_decode_shared`'s larger cache: a view can be large); radii above `max_radius_m` (the
     largest robot this robot knows of, at least `MAX_OTHER_RADIUS_M`) are cut to it, so a forged view
-    cannot wall a robot in. Raises
-    DecodeError for a bad one."""
+    cannot wall a robot in. Raises DecodeError for a bad one."""
     msg = decode_for_key(key, payload, bounds=bounds)
     assert isinstance(msg, FleetView)  # decode_for_key checked the message kind against the key
     return FleetSnapshot.of([(rid, x, y, min(r, max_radius_m)) for rid, x, y, _, r in msg.robots])
