@@ -118,10 +118,8 @@ class EdgeServer:
         self.fusion = FusedMap(scenario.grid, self.cfg.fusion)
         self.registry = FleetRegistry(trust=self.cfg.trust)
         self.evidence = EvidenceGate(self.cfg.trust)
-        width_m, height_m = scenario.grid.size_m
-        x0, y0 = scenario.grid.origin_x_m, scenario.grid.origin_y_m
         self._bounds = Bounds(
-            area_m=(x0, y0, x0 + width_m, y0 + height_m),
+            area_m=scenario.grid.extent_m,
             margin_m=self.cfg.trust.margin_m,
             stamp_past_s=self.cfg.trust.stamp_past_s,
             stamp_future_s=self.cfg.trust.stamp_future_s,

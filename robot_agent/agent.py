@@ -185,10 +185,8 @@ class RobotAgent:
         self.robot_id = robot_id
         self.config = cfg = config or AgentConfig()
         self.keys = Keys(fleet)
-        width_m, height_m = scenario.grid.size_m
-        x0, y0 = scenario.grid.origin_x_m, scenario.grid.origin_y_m
         self._area_bounds = Bounds(
-            area_m=(x0, y0, x0 + width_m, y0 + height_m), margin_m=cfg.margin_m, max_lease_s=cfg.max_lease_s
+            area_m=scenario.grid.extent_m, margin_m=cfg.margin_m, max_lease_s=cfg.max_lease_s
         )
         self.fault: str | None = None
         """Why the agent stopped deciding (an exception escaped its tick): it holds where it is."""

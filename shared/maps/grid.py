@@ -59,6 +59,12 @@ class OccupancyGrid:
         """(width, height) of the map in metres."""
         return self.width * self.resolution_m, self.height * self.resolution_m
 
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1): the area the map covers, metres in the map frame."""
+        width_m, height_m = self.size_m
+        return self.origin_x_m, self.origin_y_m, self.origin_x_m + width_m, self.origin_y_m + height_m
+
     def blocked(self, *, unknown_is_blocked: bool = True) -> npt.NDArray[np.bool_]:
         """(H, W) bool: cells a robot may not enter."""
         occ = self.occupancy >= OCCUPIED // 2
