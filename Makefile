@@ -4,17 +4,26 @@ PY := $(VENV)/bin/python
 PYTHON ?= python3
 ARGS ?=
 
-.PHONY: demo test lint format bench measure clean
+.PHONY: demo test test-fast lint format bench measure clean lock
 
-$(VENV)/.base: pyproject.toml
+# Installs follow constraints.txt (every version pinned), so that a new release upstream cannot break a
+# fresh clone; `make lock` rewrites it from what .venv holds.
+PIP := $(PY) -m pip install -q -c constraints.txt
+
+$(VENV)/.base: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e .
+	$(PIP) --upgrade pip
+	$(PIP) -e .
 	touch $@
 
 $(VENV)/.dev: $(VENV)/.base
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PIP) -e '.[dev]'
 	touch $@
+
+lock: $(VENV)/.dev
+	{ sed -n '1,2p' constraints.txt; $(PY) -m pip freeze --exclude-editable | grep -v '^#'; \
+	  echo "pip==$$($(PY) -m pip --version | cut -d' ' -f2)"; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
 
 demo: $(VENV)/.base
 	$(VENV)/bin/edgefleet demo $(ARGS)
