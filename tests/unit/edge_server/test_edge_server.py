@@ -1,0 +1,316 @@
+"""The edge server and robot agents together on the in-memory bus (no network): the logic of fusion,
+replanning, leases and goals, on a simulated clock. The same programs over real Zenoh processes are
+tested in the e2e tests."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from edge_server.planning import PlanningWorld
+from edge_server.routes import (
+    Polyline,
+    ReplanReason,
+    RobotPlan,
+    RouteConfig,
+    polyline_project,
+    remaining_route,
+    split_at,
+)
+from edge_server.server import EdgeConfig, EdgeServer
+from shared.codec import decode, encode
+from shared.keys import Keys
+from shared.maps.scenario import load_scenario
+from shared.membus import MemoryBus
+from shared.messages import Goal, Pose, Route, Sightings
+from shared.transport import Inbox, Received
+from tests.support.memfleet import MemFleet
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+TICK_NS = 50_000_000
+
+
+@pytest.fixture
+def crossing() -> Iterator[MemFleet]:
+    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False)
+    yield fleet
+    fleet.close()
+
+
+def _routes_of(fleet: MemFleet, robot_id: str) -> list[Route]:
+    out = []
+    for r in fleet.routes.drain():
+        msg = decode(r.payload, expected=Route)
+        if msg.robot_id == robot_id:
+            out.append(msg)
+    return out
+
+
+def test_a_sighting_of_one_robot_reroutes_another(crossing: MemFleet) -> None:
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    x0, _, x1, y1 = crate.bounds()
+    grid = crossing.edge.scenario.grid
+    world_with_crate = PlanningWorld(grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    sightings: Inbox[Received] = Inbox()
+    crossing.probe.subscribe(Keys("demo").sightings("b"), sightings)
+    crossing.step(1.0)
+    first = _routes_of(crossing, "b")
+    assert first, "b got no route"
+    assert not world_with_crate.path_valid(first[0].waypoints)  # planned before anyone saw the crate
+    b = crossing.agents["b"]
+    rerouted: list[Route] = []
+    while b.robot.x < x0 - 5.5:  # b's sensor reaches 5 m: it has not seen the crate yet
+        crossing.step(0.5)
+        rerouted += [r for r in _routes_of(crossing, "b") if r.map_version > first[0].map_version]
+    assert rerouted, "b was never rerouted"
+    assert rerouted[0].cause_stamp_ns > 0  # the replan is stamped with the sighting that caused it
+    # the quick repair goes out in the fusion pass that saw the change, not at the next planning tick
+    assert rerouted[0].stamp_ns - rerouted[0].cause_stamp_ns <= 0.05e9 + 2 * TICK_NS
+    assert world_with_crate.path_valid(rerouted[-1].waypoints)  # its route now goes round the crate
+    for s in sightings.drain():
+        hits = np.asarray(decode(s.payload, expected=Sightings).hits).reshape(-1, 2)
+        inside = (hits[:, 0] >= x0 - 0.1) & (hits[:, 0] <= x1 + 0.1) & (hits[:, 1] <= y1 + 0.1)
+        assert not inside.any(), "b saw the crate itself"
+    crossing.step(1.0)
+    snap = crossing.edge.snapshot(crossing.now)
+    assert snap["fleet"]["discovered_obstacles"] >= 1
+    assert snap["sighting_to_route_s"]["robot"]["count"] >= 1  # b reported the rerouted route's latency
+
+
+def test_robot_drives_a_client_goal_and_arrives(crossing: MemFleet) -> None:
+    goal = Goal("a", "client-1", crossing.now, 12.0, 8.5)
+    crossing.probe.put(Keys("demo").goal("a"), encode(goal))
+    crossing.step(20.0)
+    assert crossing.agents["a"].goals_reached == 1
+    assert crossing.edge.plans["a"].goals_reached == 1
+    assert crossing.agents["a"].collisions_obstacle == 0
+
+
+def test_malformed_payloads_are_counted_and_dropped(crossing: MemFleet) -> None:
+    keys = Keys("demo")
+    crossing.step(0.5)
+    for key in (keys.pose("a"), keys.sightings("a"), keys.status("a"), keys.goal("a")):
+        crossing.probe.put(key, b"\xc1 not msgpack")
+    crossing.probe.put(keys.pose("a"), msgspec.msgpack.encode({"type": "pose", "robot_id": "b"}))
+    crossing.probe.put(keys.goal("a"), encode(Goal("b", "x", 1, 1.0, 1.0)))  # id mismatch
+    crossing.step(0.5)
+    snap = crossing.edge.snapshot(crossing.now)
+    assert snap["rejected_total"] >= 6
+    assert set(snap["rejected"]) >= {"pose", "sightings", "status", "goal"}
+    crossing.step(1.0)
+    assert crossing.edge.registry.record("a").pose is not None  # still serving
+
+
+def test_the_live_view_records_map_robots_routes_and_metrics(tmp_path: Path) -> None:
+    from edge_server.rerun_view import RerunView
+    from tests.support.recordings import read_rrd
+
+    path = tmp_path / "edge.rrd"
+    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False)
+    fleet.edge.view = RerunView("save", path=path)
+    try:
+        fleet.step(6.0)
+    finally:
+        fleet.close()
+        fleet.edge.view.close()
+    rec = read_rrd(path)
+    assert {"/world/map", "/world/robots/a", "/world/robots/b", "/world/routes/b"} <= set(rec)
+    assert "/world/obstacles" in rec  # the crate a discovered
+    assert any(e.startswith("/metrics/") for e in rec)
+
+
+def test_lease_release_and_remaining_route_helpers() -> None:
+    w = np.array([[0.0, 0.0], [0.3, 0.0], [8.0, 0.0], [9.0, 0.0]])
+    points, released = split_at(w, 6.0)  # the released part ends exactly at the horizon
+    assert points[:released].tolist() == [[0.0, 0.0], [0.3, 0.0], [6.0, 0.0]]
+    assert points[released:].tolist() == [[8.0, 0.0], [9.0, 0.0]]
+    assert split_at(w, 100.0)[1] == 4  # the goal is nearer than the horizon: all of it
+    assert split_at(w, 0.3)[1] == 2  # a waypoint at the horizon is not doubled
+    rest = remaining_route(w, (4.0, 0.5))
+    assert rest[0].tolist() == [4.0, 0.0] and rest[-1].tolist() == [9.0, 0.0]
+    line = Polyline(w)
+    for xy in [(4.0, 0.5), (-1.0, 2.0), (8.7, -0.3), (12.0, 0.0)]:  # from a kept Polyline: the same route
+        assert np.array_equal(remaining_route(w, xy, line=line), remaining_route(w, xy))
+
+
+def test_a_route_is_projected_on_from_its_cached_polyline() -> None:
+    w = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]])
+    line = Polyline(w)
+    assert line.project((2.0, -1.0)) == pytest.approx((1.0, 2.0, 0))
+    assert line.project((5.0, 2.0)) == pytest.approx((1.0, 6.0, 1))
+    assert line.project((9.0, 9.0)) == polyline_project(w, (9.0, 9.0))
+    assert Polyline(w[:1]).project((3.0, 4.0)) == (5.0, 0.0, 0)
+    plan = RobotPlan("r1", 0.25)
+    assert plan.polyline() is None
+    plan.waypoints = w
+    first = plan.polyline()
+    assert first is not None and plan.polyline() is first  # made once per route
+    plan.waypoints = w[1:]
+    again = plan.polyline()
+    assert (
+        again is not first and again is not None and again.project((4.0, 1.0)) == pytest.approx((0.0, 1.0, 0))
+    )
+
+
+def test_off_route_checks_agree_with_projecting_every_pose() -> None:
+    """check_off_route skips the projection while a bound says the robot cannot be off its route: the
+    requests it makes are exactly those of projecting every pose, also across a change of route."""
+    cfg = RouteConfig()
+    rng = np.random.default_rng(11)
+    routes = [np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [1.0, 5.0]]), np.array([[6.0, 4.0], [0.0, 4.0]])]
+    plan = RobotPlan("r1", 0.25, goal=Goal("r1", "g", 0, 1.0, 5.0))
+    xy, skipped, requests = np.array([0.0, 0.0]), 0, 0
+    for k in range(3000):
+        if k % 1000 == 0:
+            plan.waypoints = routes[(k // 1000) % 2]
+        xy = xy + rng.normal(0.0, 0.08, 2)
+        if k % 250 == 0:
+            xy = plan.waypoints[0] + rng.normal(0.0, 0.2, 2)  # back near the route
+        pose = Pose("r1", k + 1, k, float(xy[0]), float(xy[1]), 0.0)
+        expected = polyline_project(plan.waypoints, (pose.x_m, pose.y_m))[0] > cfg.off_route_m
+        line = plan.polyline()
+        assert line is not None
+        calls: list[tuple[float, float]] = []
+        project = line.project
+
+        def counting(
+            p: tuple[float, float],
+            _project: Callable[[tuple[float, float]], tuple[float, float, int]] = project,
+            _calls: list[tuple[float, float]] = calls,
+        ) -> tuple[float, float, int]:
+            _calls.append(p)
+            return _project(p)
+
+        line.project = counting  # type: ignore[method-assign]
+        plan.pending = None
+        plan.check_off_route(pose, cfg)
+        del line.project
+        assert (plan.pending is ReplanReason.OFF_ROUTE) == expected, k
+        requests += expected
+        skipped += not calls
+    assert requests > 100 and skipped > 1000  # both sides were exercised, and most poses skipped the work
+
+
+def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: MemFleet) -> None:
+    """The quick A* detour carries the stamp of the sighting that blocked the route, not that of an older
+    request still pending for the robot (a new goal's), and counts as sighting-caused."""
+    from edge_server.routes import ReplanReason
+
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    world = PlanningWorld(crossing.edge.scenario.grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    crossing.step(1.0)
+    assert _routes_of(crossing, "b"), "b got no route"
+    plan = crossing.edge.plans["b"]
+    plan.request(ReplanReason.GOAL, 1)  # an old request, still pending
+    sighting_ns = crossing.now - 20_000_000
+    crossing.edge.replanner.repair(["b"], world, crossing.now, sighting_ns)
+    [route] = _routes_of(crossing, "b")
+    assert route.cause_stamp_ns == sighting_ns
+    assert route.seq in plan.sighting_seqs
+    assert world.path_valid(route.waypoints)  # the detour goes round the crate
+
+
+def test_the_planner_waits_while_the_loop_reroutes(crossing: MemFleet) -> None:
+    """While the loop checks and repairs routes after a map change, a planning tick's `give_way` blocks
+    (the planner does not share the interpreter with the repair), and returns the seconds it waited."""
+    import threading
+    import time
+
+    replanner = crossing.edge.replanner
+    assert replanner._give_way() == 0.0  # nothing urgent: no wait
+    waited: list[float] = []
+    with replanner._urgent():
+        worker = threading.Thread(target=lambda: waited.append(replanner._give_way()))
+        worker.start()
+        time.sleep(0.15)
+        assert worker.is_alive()  # still held
+    worker.join(timeout=5)
+    assert not worker.is_alive() and 0.1 <= waited[0] < 0.5
+
+
+def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
+    crossing: MemFleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The routes near a newly blocked area are checked in one exact call and every blocked one is
+    repaired in one repair: each robot gets a detour clear of the new obstacle, answering the sighting;
+    a change that no route passes near asks for nothing."""
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    world = PlanningWorld(crossing.edge.scenario.grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    crossing.probe.put(Keys("demo").goal("a"), encode(Goal("a", "g-a", crossing.now, 22.0, 2.0)))
+    crossing.step(1.5)
+    plans = crossing.edge.plans
+    for rid in ("a", "b"):  # both straight routes cross the crate's box (x 19-21, y 0.5-6.5)
+        assert plans[rid].waypoints is not None and not world.path_valid(plans[rid].waypoints), rid
+    _routes_of(crossing, "a")  # drain
+    monkeypatch.setattr(crossing.edge.fusion, "planning_world", lambda radius_m: world)
+    crossing.edge.fusion.last_change_cause_ns = sighting_ns = crossing.now - 30_000_000
+    calls: list[list[str]] = []
+    repair = crossing.edge.replanner.repair
+    monkeypatch.setattr(
+        crossing.edge.replanner, "repair", lambda ids, *a: (calls.append(list(ids)), repair(ids, *a))
+    )
+    crossing.edge.replanner._reroute(crossing.now, (35.0, 9.0, 36.0, 10.0))  # far from both routes
+    assert calls == [] and plans["a"].pending is None and plans["b"].pending is None
+    crossing.edge.replanner._reroute(crossing.now, (19.0, 0.5, 21.0, 6.5))
+    assert calls == [["a", "b"]]
+    routes = [decode(r.payload, expected=Route) for r in crossing.routes.drain()]
+    assert sorted(r.robot_id for r in routes) == ["a", "b"]
+    for route in routes:
+        assert route.cause_stamp_ns == sighting_ns
+        assert route.seq in plans[route.robot_id].sighting_seqs
+        assert world.path_valid(plans[route.robot_id].waypoints)  # the detour goes round the crate
+
+
+def test_the_planner_worker_process_plans_the_fleets_routes() -> None:
+    """With `planner_process` the planning ticks run in a child process (edge_server.planner_worker):
+    robot b still gets its route from a planning tick, valid on the map, and drives it."""
+    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False, planner_process=True)
+    try:
+        assert fleet.edge.replanner.worker is not None
+        fleet.edge.replanner.worker.pid.result(timeout=60)  # started with the edge
+        fleet.step(1.0)
+        routes = _routes_of(fleet, "b")
+        assert routes, "b got no route"
+        world = fleet.edge.fusion.planning_world(fleet.edge.radius_m)
+        assert world.path_valid(fleet.edge.plans["b"].waypoints)
+        assert fleet.edge.metrics.snapshot(fleet.now)["plan_batch"]["count"] >= 1
+        start = fleet.agents["b"].robot.pose
+        fleet.step(2.0)
+        assert fleet.agents["b"].robot.pose[0] > start[0] + 0.3  # driving east along it
+    finally:
+        fleet.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_sighting_wakes_the_loop_before_its_period_ends() -> None:
+    # the loop's period is 30 s here: a sighting handled within a few seconds was handled because it woke
+    # the loop, not because the period ran out (the path from a sighting to a reroute does not wait it out)
+    bus = MemoryBus()
+    edge = EdgeServer(
+        bus.transport(),
+        load_scenario(DATA / "crossing.toml"),
+        EdgeConfig(plan_iterations=60, tasks=False, loop_period_s=30.0),
+    )
+    probe = bus.transport()
+    edge.start()
+    try:
+        keys = Keys("demo")
+        token = probe.declare_token(keys.alive_robot("a"))  # a present robot with a pose: its evidence counts
+        probe.put(keys.pose("a"), encode(Pose("a", 1, time.time_ns(), 17.0, 8.5, 0.0)))
+        time.sleep(1.0)  # the first pass ran; the loop now waits out its period
+        scans = edge.fusion.scans_integrated
+        sighting = Sightings("a", 1, time.time_ns(), 17.0, 8.5, hits=[(19.5, 6.0)])
+        probe.put(Keys("demo").sightings("a"), encode(sighting))
+        deadline = time.monotonic() + 5.0
+        while edge.fusion.scans_integrated == scans and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert edge.fusion.scans_integrated == scans + 1
+    finally:
+        edge.stop()
+        token.close()
+        probe.close()
