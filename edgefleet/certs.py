@@ -7,14 +7,14 @@ edge (CN `edge-1`), the router (CN `router`, names `router`, `localhost`, `127.0
 An existing CA is kept (and reused to sign) unless `--force`: re-running never invalidates a deployment.
 
 The access-control table lives here, in `acl_config`, and deploy/zenoh/router-*.json5 are its output for
-fleet `demo`, robots r1-r4 (tests/test_compose.py checks that they do not drift apart).
+fleet `demo`, robots r1-r4 (tests/e2e/test_compose.py checks that they do not drift apart). The keys and
+certificates themselves are edgefleet.certs_x509's, the one module that needs `cryptography`.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
-import ipaddress
 import json
 import logging
 import os
@@ -105,59 +105,70 @@ def _wild(keys: Iterable[str]) -> list[str]:
 def _role_rules(ident: Identity, fleet: str) -> list[dict[str, Any]]:
     """The allow rules of one identity (rule ids are prefixed with its name)."""
     pre = f"edgefleet/{fleet}"
-    n = ident.name
     if ident.role == "robot":
-        robot = f"{pre}/robot/{n}"
-        own_adv, all_adv = f"{robot}/sightings/@adv/**", f"{pre}/robot/*/sightings/@adv/**"
-        writes = [f"{robot}/pose", f"{robot}/sightings", f"{robot}/status", f"{robot}/scan"]
-        reads = [f"{robot}/route", f"{robot}/cmd", f"{pre}/edge/map", f"{pre}/edge/fleet"]
-        token = [f"{pre}/alive/robot/{n}"]
-        queries = [f"{pre}/edge/clock"]
-        return [
-            _rule(f"{n}-publish", _PUB_MSGS, ["ingress"], writes),
-            _rule(f"{n}-subscribe", ["declare_subscriber"], ["ingress"], reads),
-            _rule(f"{n}-deliver", ["put"], ["egress"], reads),
-            _rule(f"{n}-liveliness", ["liveliness_token"], ["ingress"], token),
-            _rule(f"{n}-query", ["query"], ["ingress"], queries),
-            _rule(f"{n}-replies", ["reply"], ["egress"], queries),
-            # the edge's and the client's wildcard subscriptions: a publisher hears of them, else it
-            # filters its own samples out (writer-side filtering)
-            _rule(f"{n}-declarations", _DECL_MSGS, ["egress"], [*writes, *_wild(writes), *queries]),
-            # zenoh-ext history and recovery (AdvancedPublisher): its cache's queryable, its liveliness
-            # token and its heartbeats under its own `sightings/@adv/**`; the cache replies on the key
-            _rule(f"{n}-history", ["declare_queryable", "liveliness_token", "put"], ["ingress"], [own_adv]),
-            _rule(f"{n}-history-replies", ["reply"], ["ingress"], [f"{robot}/sightings"]),
-            # the edge's history and recovery queries and its heartbeat subscription name every robot
-            # (`robot/*/sightings/@adv/...`); without the latter the heartbeats are filtered out
-            _rule(f"{n}-history-queries", ["query", "declare_subscriber"], ["egress"], [all_adv]),
-        ]
+        return _robot_rules(ident.name, pre)
     if ident.role == "edge":
-        robot_keys = [f"{pre}/robot/*/{t}" for t in ("pose", "sightings", "status", "goal", "scan")]
-        writes = [f"{pre}/robot/*/route", f"{pre}/robot/*/cmd", f"{pre}/edge/map", f"{pre}/edge/fleet"]
-        served = [f"{pre}/edge/metrics", f"{pre}/edge/clock"]
-        adv = f"{pre}/robot/*/sightings/@adv/**"
-        return [
-            _rule(f"{n}-subscribe", ["declare_subscriber"], ["ingress"], robot_keys),
-            _rule(f"{n}-deliver", ["put"], ["egress"], robot_keys),
-            _rule(f"{n}-publish", _PUB_MSGS, ["ingress"], writes),
-            _rule(f"{n}-serve", ["declare_queryable"], ["ingress"], served),
-            _rule(f"{n}-queries", ["query"], ["egress"], served),
-            _rule(f"{n}-replies", ["reply"], ["ingress"], served),
-            _rule(f"{n}-liveliness", ["liveliness_token"], ["ingress"], [f"{pre}/alive/edge/{n}"]),
-            _rule(f"{n}-presence", ["declare_liveliness_subscriber"], ["ingress"], [f"{pre}/alive/robot/*"]),
-            _rule(f"{n}-presence-tokens", ["liveliness_token"], ["egress"], [f"{pre}/alive/robot/*"]),
-            _rule(f"{n}-declarations", _DECL_MSGS, ["egress"], [*writes, *robot_keys]),
-            # zenoh-ext history and recovery (AdvancedSubscriber): its queries, heartbeat and liveliness
-            # subscriptions under `robot/*/sightings/@adv/**`; the caches reply on the sightings keys
-            _rule(
-                f"{n}-history",
-                ["query", "declare_subscriber", "declare_liveliness_subscriber"],
-                ["ingress"],
-                [adv],
-            ),
-            _rule(f"{n}-history-deliver", ["put", "liveliness_token"], ["egress"], [adv]),
-            _rule(f"{n}-history-replies", ["reply"], ["egress"], [f"{pre}/robot/*/sightings"]),
-        ]
+        return _edge_rules(ident.name, pre)
+    return _client_rules(ident.name, pre)
+
+
+def _robot_rules(n: str, pre: str) -> list[dict[str, Any]]:
+    robot = f"{pre}/robot/{n}"
+    own_adv, all_adv = f"{robot}/sightings/@adv/**", f"{pre}/robot/*/sightings/@adv/**"
+    writes = [f"{robot}/pose", f"{robot}/sightings", f"{robot}/status", f"{robot}/scan"]
+    reads = [f"{robot}/route", f"{robot}/cmd", f"{pre}/edge/map", f"{pre}/edge/fleet"]
+    token = [f"{pre}/alive/robot/{n}"]
+    queries = [f"{pre}/edge/clock"]
+    return [
+        _rule(f"{n}-publish", _PUB_MSGS, ["ingress"], writes),
+        _rule(f"{n}-subscribe", ["declare_subscriber"], ["ingress"], reads),
+        _rule(f"{n}-deliver", ["put"], ["egress"], reads),
+        _rule(f"{n}-liveliness", ["liveliness_token"], ["ingress"], token),
+        _rule(f"{n}-query", ["query"], ["ingress"], queries),
+        _rule(f"{n}-replies", ["reply"], ["egress"], queries),
+        # the edge's and the client's wildcard subscriptions: a publisher hears of them, else it
+        # filters its own samples out (writer-side filtering)
+        _rule(f"{n}-declarations", _DECL_MSGS, ["egress"], [*writes, *_wild(writes), *queries]),
+        # zenoh-ext history and recovery (AdvancedPublisher): its cache's queryable, its liveliness
+        # token and its heartbeats under its own `sightings/@adv/**`; the cache replies on the key
+        _rule(f"{n}-history", ["declare_queryable", "liveliness_token", "put"], ["ingress"], [own_adv]),
+        _rule(f"{n}-history-replies", ["reply"], ["ingress"], [f"{robot}/sightings"]),
+        # the edge's history and recovery queries and its heartbeat subscription name every robot
+        # (`robot/*/sightings/@adv/...`); without the latter the heartbeats are filtered out
+        _rule(f"{n}-history-queries", ["query", "declare_subscriber"], ["egress"], [all_adv]),
+    ]
+
+
+def _edge_rules(n: str, pre: str) -> list[dict[str, Any]]:
+    robot_keys = [f"{pre}/robot/*/{t}" for t in ("pose", "sightings", "status", "goal", "scan")]
+    writes = [f"{pre}/robot/*/route", f"{pre}/robot/*/cmd", f"{pre}/edge/map", f"{pre}/edge/fleet"]
+    served = [f"{pre}/edge/metrics", f"{pre}/edge/clock"]
+    adv = f"{pre}/robot/*/sightings/@adv/**"
+    return [
+        _rule(f"{n}-subscribe", ["declare_subscriber"], ["ingress"], robot_keys),
+        _rule(f"{n}-deliver", ["put"], ["egress"], robot_keys),
+        _rule(f"{n}-publish", _PUB_MSGS, ["ingress"], writes),
+        _rule(f"{n}-serve", ["declare_queryable"], ["ingress"], served),
+        _rule(f"{n}-queries", ["query"], ["egress"], served),
+        _rule(f"{n}-replies", ["reply"], ["ingress"], served),
+        _rule(f"{n}-liveliness", ["liveliness_token"], ["ingress"], [f"{pre}/alive/edge/{n}"]),
+        _rule(f"{n}-presence", ["declare_liveliness_subscriber"], ["ingress"], [f"{pre}/alive/robot/*"]),
+        _rule(f"{n}-presence-tokens", ["liveliness_token"], ["egress"], [f"{pre}/alive/robot/*"]),
+        _rule(f"{n}-declarations", _DECL_MSGS, ["egress"], [*writes, *robot_keys]),
+        # zenoh-ext history and recovery (AdvancedSubscriber): its queries, heartbeat and liveliness
+        # subscriptions under `robot/*/sightings/@adv/**`; the caches reply on the sightings keys
+        _rule(
+            f"{n}-history",
+            ["query", "declare_subscriber", "declare_liveliness_subscriber"],
+            ["ingress"],
+            [adv],
+        ),
+        _rule(f"{n}-history-deliver", ["put", "liveliness_token"], ["egress"], [adv]),
+        _rule(f"{n}-history-replies", ["reply"], ["egress"], [f"{pre}/robot/*/sightings"]),
+    ]
+
+
+def _client_rules(n: str, pre: str) -> list[dict[str, Any]]:
     reads = [f"{pre}/robot/*/pose", f"{pre}/robot/*/status", f"{pre}/edge/map"]
     goals = [f"{pre}/robot/*/goal"]
     queries = [f"{pre}/edge/metrics"]
@@ -271,17 +282,6 @@ class Pki:
         return self.out / "usrpwd" / "dictionary.txt"
 
 
-def _write_private(path: Path, data: bytes) -> None:
-    """Write `data` to `path` readable by its owner only (0600 from the start, no window)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.chmod(tmp, 0o600)
-    tmp.replace(path)
-
-
 def create_pki(
     out: Path,
     robot_ids: Sequence[str],
@@ -293,105 +293,40 @@ def create_pki(
 ) -> Pki:
     """Create (or reuse) the CA in `out` and issue every identity's key and certificate, the passwords and
     the router configs (`out/zenoh/`). Raises FileExistsError for a CA key without its certificate."""
-    # `cryptography` only here: the rest of edgefleet does not need it
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    # `cryptography` only there: the rest of edgefleet does not need it
+    from edgefleet import certs_x509
 
     idents = identities(robot_ids, edge_id=edge_id)
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
-    ca_key_path, ca_cert_path = out / "ca.key", out / "ca.pem"
     now = datetime.datetime.now(datetime.UTC) - datetime.timedelta(minutes=5)  # tolerate clock skew
     until = now + datetime.timedelta(days=days)
-
-    def pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
-        return key.private_bytes(
-            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-        )
-
-    def name(cn: str) -> x509.Name:
-        return x509.Name(
-            [
-                x509.NameAttribute(NameOID.ORGANIZATION_NAME, "edgefleet"),
-                x509.NameAttribute(NameOID.COMMON_NAME, cn),
-            ]
-        )
-
-    if ca_cert_path.exists() and ca_key_path.exists() and not force:
-        ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), password=None)
-        ca_cert = x509.load_pem_x509_certificate(ca_cert_path.read_bytes())
-        if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
-            raise ValueError(f"{ca_key_path}: not an EC key written by edgefleet certs")
-        log.info("reusing the CA in %s (--force replaces it)", out)
-    elif (ca_cert_path.exists() or ca_key_path.exists()) and not force:
-        raise FileExistsError(f"{out}: half a CA (ca.pem or ca.key missing); fix it or pass --force")
-    else:
-        ca_key = ec.generate_private_key(ec.SECP256R1())
-        ca_name = name("edgefleet CA")
-        ca_cert = (
-            x509.CertificateBuilder()
-            .subject_name(ca_name)
-            .issuer_name(ca_name)
-            .public_key(ca_key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now)
-            .not_valid_after(now + datetime.timedelta(days=max(days, 3650)))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(
-                x509.KeyUsage(
-                    digital_signature=True,
-                    content_commitment=False,
-                    key_encipherment=False,
-                    data_encipherment=False,
-                    key_agreement=False,
-                    key_cert_sign=True,
-                    crl_sign=True,
-                    encipher_only=False,
-                    decipher_only=False,
-                ),
-                critical=True,
-            )
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
-            .sign(ca_key, hashes.SHA256())
-        )
-        _write_private(ca_key_path, pem_key(ca_key))
-        ca_cert_path.write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
+    ca, created = certs_x509.load_or_create_ca(out, now=now, days=days, force=force)
+    if created:
         log.info("created a new CA in %s", out)
-
-    ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
+    else:
+        log.info("reusing the CA in %s (--force replaces it)", out)
     leaves = [(ROUTER_CN, "server"), *((i.name, "client") for i in idents)]
     for cn, kind in leaves:
-        key = ec.generate_private_key(ec.SECP256R1())
-        usage = ExtendedKeyUsageOID.SERVER_AUTH if kind == "server" else ExtendedKeyUsageOID.CLIENT_AUTH
-        builder = (
-            x509.CertificateBuilder()
-            .subject_name(name(cn))
-            .issuer_name(ca_cert.subject)
-            .public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now)
-            .not_valid_after(until)
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-            .add_extension(
-                x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski), critical=False
-            )
+        server = kind == "server"
+        dns_names, ip_names = (ROUTER_DNS_NAMES, ROUTER_IP_NAMES) if server else ((cn,), ())
+        certs_x509.issue(
+            out, ca, cn, server=server, dns_names=dns_names, ip_names=ip_names, now=now, until=until
         )
-        if kind == "server":
-            sans: list[x509.GeneralName] = [x509.DNSName(d) for d in ROUTER_DNS_NAMES]
-            sans += [x509.IPAddress(ipaddress.ip_address(a)) for a in ROUTER_IP_NAMES]
-        else:
-            sans = [x509.DNSName(cn)]
-        builder = builder.add_extension(x509.SubjectAlternativeName(sans), critical=False)
-        cert = builder.sign(ca_key, hashes.SHA256())
-        _write_private(out / f"{cn}.key", pem_key(key))
-        (out / f"{cn}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-
-    # user/password variant: a random password per identity; the router reads the dictionary
     pki = Pki(out, tuple(cn for cn, _ in leaves))
+    _write_passwords(pki, idents, force=force)
+    configs = out / "zenoh"
+    configs.mkdir(exist_ok=True)
+    for auth in ("mtls", "usrpwd"):
+        (configs / f"router-{auth}.json5").write_text(router_config_text(fleet, robot_ids, auth=auth))
+    return pki
+
+
+def _write_passwords(pki: Pki, idents: Sequence[Identity], *, force: bool) -> None:
+    """The user/password variant: a random password per identity (an existing one kept unless `force`),
+    and the dictionary the router reads."""
+    from edgefleet.certs_x509 import write_private
+
     lines = []
     for ident in idents:
         pw_file = pki.password_file(ident.name)
@@ -399,15 +334,9 @@ def create_pki(
             password = pw_file.read_text().strip()
         else:
             password = secrets.token_urlsafe(24)
-            _write_private(pw_file, (password + "\n").encode())
+            write_private(pw_file, (password + "\n").encode())
         lines.append(f"{ident.name}:{password}\n")
-    _write_private(pki.dictionary, "".join(lines).encode())
-
-    configs = out / "zenoh"
-    configs.mkdir(exist_ok=True)
-    for auth in ("mtls", "usrpwd"):
-        (configs / f"router-{auth}.json5").write_text(router_config_text(fleet, robot_ids, auth=auth))
-    return pki
+    write_private(pki.dictionary, "".join(lines).encode())
 
 
 def run(args: argparse.Namespace) -> int:
