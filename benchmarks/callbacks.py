@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from edgefleet.demo import free_port
+from edgefleet.procs import free_port
 
 log = logging.getLogger(__name__)
 

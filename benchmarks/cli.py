@@ -11,9 +11,14 @@ import importlib
 from collections.abc import Callable
 from pathlib import Path
 
-from edge_server.edge_cli import add_planner_nice_flag
-from edgefleet.demo import add_robot_nice_flag
-from shared.transport import add_loop_priority_flag, add_net_priority_flag
+from shared.flags import (
+    LARGE_WAREHOUSE,
+    add_loop_priority_flag,
+    add_planner_nice_flag,
+    add_robot_nice_flag,
+    add_scenario_flag,
+)
+from shared.transport.flags import add_net_priority_flag
 
 NET_PRIORITY = 10  # bench fleet's --net-priority: Zenoh network threads under SCHED_FIFO 10
 LOOP_PRIORITY = 5  # bench fleet's --loop-priority: the robots' control loops under SCHED_FIFO 5
@@ -129,7 +134,7 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         help=f"`--loop-priority` of the robot processes: their control loops under SCHED_FIFO at this "
         f"priority, below --net-priority (default {LOOP_PRIORITY}; 0: normal priority)",
     )
-    p.add_argument("--scenario", type=Path, default=root / "scenarios" / "warehouse-large.toml")
+    add_scenario_flag(p, default=LARGE_WAREHOUSE)
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -163,8 +168,7 @@ def _callback_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _tick_arguments(p: argparse.ArgumentParser) -> None:
-    default = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-large.toml"
-    p.add_argument("--scenario", type=Path, default=default, help="scenario TOML (warehouse-large)")
+    add_scenario_flag(p, default=LARGE_WAREHOUSE, help="scenario TOML (warehouse-large)")
     p.add_argument("--robots", type=_positive_int, default=100, help="robots per fleet (default 100)")
     p.add_argument("--warmup", type=_positive_int, default=100, help="rounds with the edges planning (100)")
     p.add_argument("--rounds", type=_positive_int, default=150, help="timed rounds per fleet (default 150)")

@@ -33,8 +33,9 @@ import msgpack
 from benchmarks.cli import LOOP_PRIORITY, NET_PRIORITY
 from benchmarks.hostprobe import WakeProbe
 from edge_server.metrics import Histogram, counts_between
-from edgefleet.demo import ROBOT_NICE, Children, free_port
+from edgefleet.procs import Children, free_port
 from shared.codec import DecodeError, decode
+from shared.flags import ROBOT_NICE
 from shared.keys import Keys
 from shared.messages import Pose
 from shared.procstat import cpu_s, loop_overruns, loop_summary, tree_cpu_delta_s, tree_cpu_s, tree_rss_bytes

@@ -24,7 +24,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from edgefleet.demo import free_port
+from edgefleet.procs import free_port
 from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
 
 log = logging.getLogger(__name__)

@@ -6,33 +6,24 @@ import argparse
 import json
 import logging
 import math
-import signal
 import threading
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING
 
 from shared.bounds import DEFAULT_MAX_LEASE_S
-from shared.transport import add_connection_flags
+from shared.flags import add_fleet_flag, add_planner_nice_flag, add_scenario_flag, load_scenario_arg
+from shared.transport.flags import add_connection_flags
 
 if TYPE_CHECKING:
+    from edge_server.config import EdgeConfig
     from edge_server.rerun_view import RerunView
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
-
-
-def add_planner_nice_flag(p: argparse.ArgumentParser, *, help: str) -> None:
-    """`--planner-nice 0-19` (default 10): the edge's, and the benchmarks' that start an edge."""
-    p.add_argument("--planner-nice", type=int, default=10, choices=range(0, 20), metavar="0-19", help=help)
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (map, robots, stations)"
-    )
-    p.add_argument("--fleet", default="demo", help="fleet name (the key namespace)")
+    add_scenario_flag(p, help="scenario TOML (map, robots, stations)")
+    add_fleet_flag(p, help="fleet name (the key namespace)")
     p.add_argument("--edge-id", default="edge-1")
     p.add_argument("--planner", default="sa", help="planner name (default sa)")
     p.add_argument("--plan-period-s", type=float, default=0.5)
@@ -95,15 +86,38 @@ def _view(spec: list[str] | None) -> RerunView | None:
     raise SystemExit(f"--rerun must be spawn, serve or save FILE, got {' '.join(spec)}")
 
 
-def run(args: argparse.Namespace) -> int:
+def edge_config(args: argparse.Namespace) -> EdgeConfig:
+    """The EdgeConfig the flags describe."""
     from dataclasses import replace
 
+    from edge_server.config import EdgeConfig, PlanningConfig
     from edge_server.routes import RouteConfig
-    from edge_server.server import EdgeConfig, EdgeServer
-    from shared.gcpause import freeze_startup_heap, watch_pauses
-    from shared.maps import MapFormatError
-    from shared.maps.scenario import load_scenario
-    from shared.transport import connection_from_args, init_logging, open_transport, prompt_callbacks
+
+    planning = PlanningConfig(
+        planner=args.planner,
+        period_s=args.plan_period_s,
+        iterations=args.plan_iterations,
+        separation=not args.no_separation,
+        process=args.planner_worker == "process",
+        nice=args.planner_nice,
+        threads=args.planner_threads,
+    )
+    return EdgeConfig(
+        fleet=args.fleet,
+        edge_id=args.edge_id,
+        planning=planning,
+        tasks=not args.no_tasks,
+        seed=args.seed,
+        routes=replace(RouteConfig(), lease_s=args.lease_s),
+        state_path=args.state,
+        standby=args.standby,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from edge_server.server import EdgeServer
+    from shared.host import freeze_startup_heap, prompt_callbacks, stop_on_signals, watch_pauses
+    from shared.transport import connection_from_args, init_logging, open_transport
 
     if not (math.isfinite(args.lease_s) and 0 < args.lease_s <= DEFAULT_MAX_LEASE_S):
         log.error(
@@ -112,27 +126,10 @@ def run(args: argparse.Namespace) -> int:
             args.lease_s,
         )
         return 2
-    try:
-        scenario = load_scenario(args.scenario)
-    except (OSError, MapFormatError) as err:
-        log.error("cannot load scenario: %s", err)
+    scenario = load_scenario_arg(args.scenario, log=log)
+    if scenario is None:
         return 2
-    cfg = EdgeConfig(
-        fleet=args.fleet,
-        edge_id=args.edge_id,
-        planner=args.planner,
-        plan_period_s=args.plan_period_s,
-        plan_iterations=args.plan_iterations,
-        tasks=not args.no_tasks,
-        separation=not args.no_separation,
-        seed=args.seed,
-        routes=replace(RouteConfig(), lease_s=args.lease_s),
-        state_path=args.state,
-        standby=args.standby,
-        planner_process=args.planner_worker == "process",
-        planner_nice=args.planner_nice,
-        planner_threads=args.planner_threads,
-    )
+    cfg = edge_config(args)
     init_logging()
     prompt_callbacks()
     if args.planner_threads > 0:
@@ -146,25 +143,20 @@ def run(args: argparse.Namespace) -> int:
         return 2
     view = _view(args.rerun)
     stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    server = EdgeServer(transport, scenario, cfg, view=view)
-    log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
-    watch = watch_pauses()  # the pauses while serving
-    try:
-        server.start()
-        stop.wait(args.duration_s if args.duration_s > 0 else None)
-    finally:
-        server.stop()
-        if args.metrics_json:
-            args.metrics_json.write_text(json.dumps(server.snapshot(server.clock_ns()), indent=2))
-        if view is not None:
-            view.close()
-        transport.close()
-        watch.close()
+    with stop_on_signals(stop):
+        server = EdgeServer(transport, scenario, cfg, view=view)
+        log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
+        watch = watch_pauses()  # the pauses while serving
+        try:
+            server.start()
+            stop.wait(args.duration_s if args.duration_s > 0 else None)
+        finally:
+            server.stop()
+            if args.metrics_json:
+                args.metrics_json.write_text(json.dumps(server.snapshot(server.clock_ns()), indent=2))
+            if view is not None:
+                view.close()
+            transport.close()
+            watch.close()
     log.info("edge stopped (longest garbage-collector pause %.1f ms)", 1e3 * watch.max_pause_s)
     return 0

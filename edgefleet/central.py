@@ -26,12 +26,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from edgefleet.signals import stop_on_signals
 from shared.codec import DecodeError, decode_for_key, encode
+from shared.flags import add_fleet_flag, add_scenario_flag, load_scenario_arg
+from shared.host import stop_on_signals
 from shared.keys import Keys, RobotTopic
 from shared.messages import Route, Scan, WheelCommand
 from shared.participant import Declarations, RejectLog
-from shared.transport import Inbox, Publisher, Received, Transport, add_connection_flags
+from shared.transport import Inbox, Publisher, Received, Transport
+from shared.transport.flags import add_connection_flags
 
 if TYPE_CHECKING:
     from robot_agent.agent import AgentConfig
@@ -260,10 +262,8 @@ class CentralController:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--scenario", type=Path, default=DEFAULT_SCENARIO, help=f"scenario TOML (default {DEFAULT_SCENARIO})"
-    )
-    p.add_argument("--fleet", default="demo", help="fleet name, the key namespace (default demo)")
+    add_scenario_flag(p, default=DEFAULT_SCENARIO, help=f"scenario TOML (default {DEFAULT_SCENARIO})")
+    add_fleet_flag(p, help="fleet name, the key namespace (default demo)")
     p.add_argument(
         "--duration-s", type=float, default=0.0, help="stop after this long (0: until SIGINT/SIGTERM)"
     )
@@ -274,10 +274,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from shared.host import prompt_callbacks
     from shared.keys import validate_fleet
-    from shared.maps import MapFormatError
-    from shared.maps.scenario import load_scenario
-    from shared.transport import connection_from_args, init_logging, open_transport, prompt_callbacks
+    from shared.transport import connection_from_args, init_logging, open_transport
 
     if not (math.isfinite(args.duration_s) and args.duration_s >= 0):
         log.error("--duration-s must be >= 0, got %s", args.duration_s)
@@ -287,9 +286,15 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         validate_fleet(args.fleet)
-        scenario = load_scenario(args.scenario)
+    except ValueError as err:
+        log.error("%s", err)
+        return 2
+    scenario = load_scenario_arg(args.scenario, log=log)
+    if scenario is None:
+        return 2
+    try:
         conn = connection_from_args(args)
-    except (MapFormatError, ValueError) as err:
+    except ValueError as err:
         log.error("%s", err)
         return 2
     init_logging()

@@ -7,44 +7,43 @@ access control (default deny) on tls/127.0.0.1, every program with its own certi
 from `edgefleet certs`, or `--certs DIR`), robots taking each other's positions from the edge's fleet view.
 
 Every child is started in its own process group and stopped with SIGINT, then SIGKILL after a grace
-period, also when the demo itself is interrupted: no process is left behind.
+period (edgefleet.procs), also when the demo itself is interrupted: no process is left behind.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import itertools
 import json
 import logging
 import math
-import os
 import shutil
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from edgefleet.certs import CLIENT_CN, EDGE_CN, ROUTER_CN, create_pki, identities, router_config_text
+from edgefleet.procs import Children, free_port, wait_for_port
+from shared.flags import add_fleet_flag, add_scenario_flag, load_scenario_arg
+
+if TYPE_CHECKING:
+    from edgefleet.monitor import FleetMonitor
+    from shared.maps.scenario import Scenario
+    from shared.transport import ConnectionConfig, Transport
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
-ROBOT_NICE = 5  # the simulated robots' processes yield the shared cores to the router, edge and links
 ZENOH_CONFIGS = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 CLIENT_MTLS_CONFIG = ZENOH_CONFIGS / "client-mtls.json5"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robots", type=int, default=4, help="number of robot agents (default 4)")
-    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
+    add_scenario_flag(p)
     p.add_argument("--duration", "--duration-s", dest="duration_s", type=float, default=60.0, help="seconds")
-    p.add_argument("--fleet", default="demo")
+    add_fleet_flag(p)
     p.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (0: a free one)")
     p.add_argument("--rerun", nargs="+", metavar=("MODE", "FILE"), help="spawn | serve | save FILE")
     p.add_argument("--json-summary", type=Path, help="write the summary as JSON here")
@@ -78,7 +77,7 @@ class Security:
         cfg = ["--config", str(CLIENT_MTLS_CONFIG)] if identity != "router" else []
         return [*cfg, "--identity", identity, "--tls-dir", str(self.certs)]
 
-    def client_connection(self, endpoint: str) -> Any:
+    def client_connection(self, endpoint: str) -> ConnectionConfig:
         """The monitor's ConnectionConfig: the client identity (it reads poses, statuses, metrics)."""
         from shared.transport import ConnectionConfig, security_json5
 
@@ -109,118 +108,26 @@ def prepare_security(certs: Path | None, *, fleet: str, robot_ids: list[str], lo
     return Security(certs.resolve(), router_config, temporary)
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def add_robot_nice_flag(p: argparse.ArgumentParser) -> None:
-    """`--robot-nice 0-19` (default ROBOT_NICE): the tools that run simulated robots beside the edge."""
-    p.add_argument(
-        "--robot-nice",
-        type=int,
-        default=ROBOT_NICE,
-        choices=range(0, 20),
-        metavar="0-19",
-        help=f"how much the simulated robots' processes lower their CPU priority (default {ROBOT_NICE}): "
-        "on a floor each robot has its own computer, here they share the cores with the router and the "
-        "edge they load, and yield them to those first",
-    )
-
-
-@dataclass
-class Children:
-    """The demo's processes, stopped in reverse start order."""
-
-    procs: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
-    log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="edgefleet-demo-")))
-
-    def start(self, name: str, argv: list[str], *, nice: int = 0) -> subprocess.Popen[bytes]:
-        """Start `edgefleet ARGV` as `name` (its output in `name`.log); `nice` > 0 lowers its CPU
-        priority by that much from its first instruction (`nice -n`)."""
-        out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 - closed by the child's exit
-        env = {**os.environ, "RERUN_ANALYTICS": "0", "PYTHONUNBUFFERED": "1"}
-        prefix = ["nice", "-n", str(nice)] if nice > 0 else []
-        proc = subprocess.Popen(
-            [*prefix, sys.executable, "-m", "edgefleet", *argv],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,  # its own process group: a terminal Ctrl-C reaches only the demo
-            env=env,
-        )
-        out.close()
-        self.procs.append((name, proc))
-        log.debug("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
-        return proc
-
-    def failed(self) -> list[str]:
-        return [f"{n} (exit {p.returncode})" for n, p in self.procs if p.poll() is not None and p.returncode]
-
-    def stop(self, grace_s: float = 8.0) -> dict[str, int | None]:
-        """Stop the children in tiers, newest first: all robots together, then each other process in
-        reverse start order (the edge before the router), each tier with SIGINT, then SIGKILL after
-        `grace_s`. A router that goes at the same time as its clients can leave a client's session
-        close waiting on the dead link, so the router goes last."""
-        robots = [(n, p) for n, p in self.procs if n.startswith("robot")]
-        others = [(n, p) for n, p in reversed(self.procs) if not n.startswith("robot")]
-        codes: dict[str, int | None] = {}
-        for tier in [robots, *([item] for item in others)]:
-            for _, p in tier:
-                if p.poll() is None:
-                    _signal(p, signal.SIGINT)
-            deadline = time.monotonic() + grace_s
-            for name, p in tier:
-                try:
-                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    log.warning("%s did not stop on SIGINT; killing it", name)
-                    _signal(p, signal.SIGKILL)
-                    p.wait(timeout=5)
-                codes[name] = p.returncode
-        return codes
-
-
-def _signal(p: subprocess.Popen[bytes], sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(p.pid, sig)
-
-
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
-def _wait_for_port(port: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
-        time.sleep(0.05)
-    return False
+def demo_robot_ids(scenario: Scenario, robots: int) -> list[str]:
+    """`robots` ids: the scenario's robots first, then r1, r2, ... that it does not list."""
+    ids = [r.robot_id for r in scenario.robots][:robots]
+    extra = (f"r{i}" for i in itertools.count(1) if f"r{i}" not in ids)
+    return ids + list(itertools.islice(extra, robots - len(ids)))
 
 
 def run(args: argparse.Namespace) -> int:
-    from edgefleet.monitor import FleetMonitor
-    from shared.keys import RobotTopic
-    from shared.maps import MapFormatError
-    from shared.maps.scenario import load_scenario
+    from shared.host import interrupt_on_signals
     from shared.transport import ConnectionConfig, init_logging, open_transport
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except (OSError, MapFormatError) as err:
-        log.error("cannot load scenario: %s", err)
+    scenario = load_scenario_arg(args.scenario, log=log)
+    if scenario is None:
         return 2
     if args.robots < 1:
         log.error("--robots must be >= 1, got %d", args.robots)
         return 2
     port = args.port or free_port()
     endpoint = f"{'tls' if args.secure else 'tcp'}/127.0.0.1:{port}"
-    ids = [r.robot_id for r in scenario.robots][: args.robots]
-    extra = (f"r{i}" for i in itertools.count(1) if f"r{i}" not in ids)
-    ids += list(itertools.islice(extra, args.robots - len(ids)))
-    conn = ["--connect", endpoint]
+    ids = demo_robot_ids(scenario, args.robots)
     children = Children()
     security: Security | None = None
     if args.secure:
@@ -230,102 +137,129 @@ def run(args: argparse.Namespace) -> int:
             log.error("%s", err)
             return 2
     interrupted = False
-    # explicit for SIGINT too: a process started in the background inherits SIGINT ignored
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
-    init_logging()
     transport = None
     summary: dict[str, Any] = {}
-    try:
-        router_argv = ["router", "--listen", endpoint]
-        if security is not None:
-            router_argv += ["--config", str(security.router_config), *security.flags("router")]
-        children.start("router", router_argv)
-        if not _wait_for_port(port, 15):
-            log.error("the router did not start listening on %s (log: %s)", endpoint, children.log_dir)
-            return 1
-        edge_argv = [
-            "edge",
-            "--scenario",
-            str(args.scenario),
-            "--fleet",
-            args.fleet,
-            "--seed",
-            str(args.seed),
-            *conn,
-        ]
-        metrics_file = children.log_dir / "edge-metrics.json"
-        edge_argv += ["--metrics-json", str(metrics_file)]
-        if security is not None:
-            edge_argv += security.flags(EDGE_CN)
-        if args.rerun:
-            edge_argv += ["--rerun", *args.rerun]
-        children.start("edge", edge_argv)
-        per = max(1, args.robots_per_process)
-        if security is not None and per > 1:
-            log.warning("--secure: one robot per process (each process has one identity)")
-            per = 1
-        for k in range(0, len(ids), per):
-            group = ids[k : k + per]
-            argv = ["robot", "--scenario", str(args.scenario), "--fleet", args.fleet, *conn]
-            argv += ["--pose-rate-hz", str(args.pose_rate_hz), "--seed", str(args.seed + k)]
-            for rid in group:
-                argv += ["--id", rid]
-            if security is not None:
-                argv += ["--others-from", "edge", *security.flags(group[0])]
-            children.start("robot-" + "-".join(group), argv)
-        if security is None:
-            transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
-            monitor = FleetMonitor(transport, args.fleet, scenario, ids)
-        else:
-            transport = open_transport(security.client_connection(endpoint))
-            readable = (RobotTopic.POSE, RobotTopic.STATUS)  # the client role's access rules
-            monitor = FleetMonitor(transport, args.fleet, scenario, ids, topics=readable)
-        log.info(
-            "demo: %d robots on %s for %.0f s (router %s, logs in %s)",
-            len(ids),
-            scenario.name,
-            args.duration_s,
-            endpoint,
-            children.log_dir,
-        )
-        t0 = time.monotonic()
-        next_line = t0 + 5.0
-        while (elapsed := time.monotonic() - t0) < args.duration_s:
-            monitor.poll()
-            dead = children.failed()
-            if dead:
-                log.error("a process exited early: %s (logs in %s)", ", ".join(dead), children.log_dir)
-                break
-            if not args.quiet and time.monotonic() >= next_line:
-                next_line += 5.0
-                print(f"[{elapsed:5.1f} s] {monitor.progress_line()}", flush=True)
-            time.sleep(0.05)
-        monitor.poll()
-        summary = monitor.summary(duration_s=min(time.monotonic() - t0, args.duration_s))
-        summary["edge_metrics"] = monitor.query_metrics()
-    except KeyboardInterrupt:
-        interrupted = True
-        log.warning("interrupted: stopping the demo")
-    finally:
-        if transport is not None:
-            transport.close()
-        codes = children.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        if security is not None and security.temporary:
-            shutil.rmtree(security.certs, ignore_errors=True)  # no private keys left in /tmp
+    with interrupt_on_signals():
+        init_logging()
+        try:
+            if not _start_fleet(args, children, port, endpoint, ids, security):
+                return 1
+            if security is None:
+                transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
+            else:
+                transport = open_transport(security.client_connection(endpoint))
+            monitor = _monitor(transport, args.fleet, scenario, ids, secure=security is not None)
+            log.info(
+                "demo: %d robots on %s for %.0f s (router %s, logs in %s)",
+                len(ids),
+                scenario.name,
+                args.duration_s,
+                endpoint,
+                children.log_dir,
+            )
+            summary = _watch(monitor, children, duration_s=args.duration_s, quiet=args.quiet)
+        except KeyboardInterrupt:
+            interrupted = True
+            log.warning("interrupted: stopping the demo")
+        finally:
+            if transport is not None:
+                transport.close()
+            codes = children.stop()
+            if security is not None and security.temporary:
+                shutil.rmtree(security.certs, ignore_errors=True)  # no private keys left in /tmp
     summary["exit_codes"] = codes
-    if summary.get("robots") is not None:
-        metrics_file = children.log_dir / "edge-metrics.json"
-        if metrics_file.exists():
-            summary["edge_metrics"] = json.loads(metrics_file.read_text()) or summary.get("edge_metrics")
-        _add_edge_figures(summary)
-        print(format_summary(summary))
-        if args.json_summary:
-            args.json_summary.write_text(json.dumps(summary, indent=2, default=_jsonable))
+    _report(summary, children.log_dir, args.json_summary)
     if interrupted:
         return 130
     return 0 if all(c in (0, None) for c in codes.values()) and summary.get("robots") is not None else 1
+
+
+def _start_fleet(
+    args: argparse.Namespace,
+    children: Children,
+    port: int,
+    endpoint: str,
+    ids: list[str],
+    security: Security | None,
+) -> bool:
+    """Start the router (waited for until it listens: False, logged, if it does not), the edge and the
+    robot processes."""
+    conn = ["--connect", endpoint]
+    router_argv = ["router", "--listen", endpoint]
+    if security is not None:
+        router_argv += ["--config", str(security.router_config), *security.flags("router")]
+    children.start("router", router_argv)
+    if not wait_for_port(port, 15):
+        log.error("the router did not start listening on %s (log: %s)", endpoint, children.log_dir)
+        return False
+    edge_argv = ["edge", "--scenario", str(args.scenario), "--fleet", args.fleet, "--seed", str(args.seed)]
+    edge_argv += [*conn, "--metrics-json", str(children.log_dir / "edge-metrics.json")]
+    if security is not None:
+        edge_argv += security.flags(EDGE_CN)
+    if args.rerun:
+        edge_argv += ["--rerun", *args.rerun]
+    children.start("edge", edge_argv)
+    per = max(1, args.robots_per_process)
+    if security is not None and per > 1:
+        log.warning("--secure: one robot per process (each process has one identity)")
+        per = 1
+    for k in range(0, len(ids), per):
+        group = ids[k : k + per]
+        argv = ["robot", "--scenario", str(args.scenario), "--fleet", args.fleet, *conn]
+        argv += ["--pose-rate-hz", str(args.pose_rate_hz), "--seed", str(args.seed + k)]
+        for rid in group:
+            argv += ["--id", rid]
+        if security is not None:
+            argv += ["--others-from", "edge", *security.flags(group[0])]
+        children.start("robot-" + "-".join(group), argv)
+    return True
+
+
+def _monitor(
+    transport: Transport, fleet: str, scenario: Scenario, ids: list[str], *, secure: bool
+) -> FleetMonitor:
+    from edgefleet.monitor import FleetMonitor
+    from shared.keys import RobotTopic
+
+    if not secure:
+        return FleetMonitor(transport, fleet, scenario, ids)
+    readable = (RobotTopic.POSE, RobotTopic.STATUS)  # the client role's access rules
+    return FleetMonitor(transport, fleet, scenario, ids, topics=readable)
+
+
+def _watch(monitor: FleetMonitor, children: Children, *, duration_s: float, quiet: bool) -> dict[str, Any]:
+    """Watch the fleet for `duration_s` (a progress line every 5 s unless `quiet`; until a process
+    exits early); the monitor's summary."""
+    t0 = time.monotonic()
+    next_line = t0 + 5.0
+    while (elapsed := time.monotonic() - t0) < duration_s:
+        monitor.poll()
+        dead = children.failed()
+        if dead:
+            log.error("a process exited early: %s (logs in %s)", ", ".join(dead), children.log_dir)
+            break
+        if not quiet and time.monotonic() >= next_line:
+            next_line += 5.0
+            print(f"[{elapsed:5.1f} s] {monitor.progress_line()}", flush=True)
+        time.sleep(0.05)
+    monitor.poll()
+    summary = monitor.summary(duration_s=min(time.monotonic() - t0, duration_s))
+    summary["edge_metrics"] = monitor.query_metrics()
+    return summary
+
+
+def _report(summary: dict[str, Any], log_dir: Path, json_summary: Path | None) -> None:
+    """Print the summary of a demo that ran (and write it to `json_summary`), with the edge's own last
+    metrics where it wrote them."""
+    if summary.get("robots") is None:
+        return
+    metrics_file = log_dir / "edge-metrics.json"
+    if metrics_file.exists():
+        summary["edge_metrics"] = json.loads(metrics_file.read_text()) or summary.get("edge_metrics")
+    _add_edge_figures(summary)
+    print(format_summary(summary))
+    if json_summary:
+        json_summary.write_text(json.dumps(summary, indent=2, default=_jsonable))
 
 
 def _add_edge_figures(summary: dict[str, Any]) -> None:

@@ -14,7 +14,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from edgefleet.signals import stop_on_signals
+from shared.host import stop_on_signals
 from shared.linkemu import Address, LinkEmulator, LinkProfile
 
 log = logging.getLogger(__name__)

@@ -14,16 +14,9 @@ import os
 import threading
 from pathlib import Path
 
-from edgefleet.signals import stop_on_signals
-from shared.gcpause import freeze_startup_heap
-from shared.transport import (
-    DEFAULT_ROUTER_ENDPOINT,
-    ConnectionConfig,
-    add_connection_flags,
-    connection_from_args,
-    init_logging,
-    open_transport,
-)
+from shared.host import freeze_startup_heap, stop_on_signals
+from shared.transport import DEFAULT_ROUTER_ENDPOINT, ConnectionConfig, init_logging, open_transport
+from shared.transport.flags import add_connection_flags, connection_from_args
 
 log = logging.getLogger(__name__)
 

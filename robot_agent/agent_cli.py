@@ -8,17 +8,27 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from shared.bounds import DEFAULT_MAX_LEASE_S
 from shared.clock import ClockSync, decode_clock_reply
-from shared.transport import Transport, add_connection_flags, add_loop_priority_flag, loop_priority_problem
+from shared.flags import (
+    add_fleet_flag,
+    add_loop_priority_flag,
+    add_scenario_flag,
+    load_scenario_arg,
+    loop_priority_problem,
+)
+from shared.transport.flags import add_connection_flags
+
+if TYPE_CHECKING:
+    from robot_agent.agent import AgentConfig, RobotAgent
+    from shared.maps.scenario import Scenario
+    from shared.transport import ConnectionConfig, Transport, ZenohTransport
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +40,13 @@ CLOCK_PERIOD_S = 2.0  # one burst of clock pings to the edge this often, per pro
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    _add_fleet_arguments(p)
+    _add_control_arguments(p)
+    add_connection_flags(p, default_mode="client")
+
+
+def _add_fleet_arguments(p: argparse.ArgumentParser) -> None:
+    """Which robots, where, and what they publish."""
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--id", action="append", dest="ids", metavar="ID", help="robot id (repeatable)")
     who.add_argument(
@@ -38,10 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="run N robots: the scenario's first, then r5, r6, ... at free start cells",
     )
-    p.add_argument(
-        "--scenario", type=Path, default=DEFAULT_SCENARIO, help=f"scenario TOML (default {DEFAULT_SCENARIO})"
-    )
-    p.add_argument("--fleet", default="demo", help="fleet name, the key namespace (default demo)")
+    add_scenario_flag(p, default=DEFAULT_SCENARIO, help=f"scenario TOML (default {DEFAULT_SCENARIO})")
+    add_fleet_flag(p, help="fleet name, the key namespace (default demo)")
     p.add_argument("--rate-hz", type=float, default=20.0, help="control rate, Hz (default 20)")
     p.add_argument(
         "--pose-rate-hz", type=float, default=10.0, help="pose publication rate, 10-50 Hz (default 10)"
@@ -72,6 +87,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=LINK_LEASE_S,
         help=f"Zenoh link lease: how soon peers notice a frozen robot, s (default {LINK_LEASE_S})",
     )
+
+
+def _add_control_arguments(p: argparse.ArgumentParser) -> None:
+    """How each robot is driven: on board or from the edge, and its control loop's timing."""
     p.add_argument(
         "--control",
         choices=["onboard", "central"],
@@ -116,7 +135,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="refuse a route leased for longer than this: a lease that never runs out is none "
         f"(default {DEFAULT_MAX_LEASE_S:g})",
     )
-    add_connection_flags(p, default_mode="client")
 
 
 def _check(args: argparse.Namespace) -> str | None:
@@ -159,30 +177,29 @@ def robot_ids(scenario: Any, *, ids: list[str] | None, count: int | None) -> lis
     return out
 
 
-def run(args: argparse.Namespace) -> int:
-    # heavy imports here, so `edgefleet --help` stays fast
-    from robot_agent import kernels
-    from robot_agent.agent import AgentConfig, RobotAgent
-    from robot_agent.fleet import run_loop, spawn_starts
-    from shared.gcpause import freeze_startup_heap
-    from shared.keys import Keys, validate_fleet, validate_robot_id
-    from shared.maps import MapFormatError
-    from shared.maps.scenario import load_scenario
-    from shared.transport import (
-        ZenohTransport,
-        connection_from_args,
-        init_logging,
-        open_transport,
-        prompt_callbacks,
-    )
+class _Setup(NamedTuple):
+    """What the flags name, checked: the scenario, each robot's start pose, the connection."""
 
-    problem = _check(args)
-    if problem:
-        log.error("%s", problem)
-        return 2
+    scenario: Scenario
+    starts: dict[str, tuple[float, float, float]]
+    conn: ConnectionConfig
+
+
+def _setup(args: argparse.Namespace) -> _Setup | None:
+    """The scenario, robots and connection the flags name; None once what is wrong is logged."""
+    from robot_agent.fleet import spawn_starts
+    from shared.keys import validate_fleet, validate_robot_id
+    from shared.transport import connection_from_args
+
     try:
         validate_fleet(args.fleet)
-        scenario = load_scenario(args.scenario)
+    except ValueError as err:
+        log.error("%s", err)
+        return None
+    scenario = load_scenario_arg(args.scenario, log=log)
+    if scenario is None:
+        return None
+    try:
         ids = [validate_robot_id(i) for i in robot_ids(scenario, ids=args.ids, count=args.count)]
         known = {r.robot_id: r.start for r in scenario.robots}
         extra = [i for i in ids if i not in known]
@@ -190,13 +207,17 @@ def run(args: argparse.Namespace) -> int:
         spawned = spawn_starts(scenario, args.spawn_offset + len(extra), taken=taken)[args.spawn_offset :]
         starts = dict(known) | dict(zip(extra, spawned, strict=True))
         conn = connection_from_args(args, lease_s=args.link_lease_s)
-    except (MapFormatError, ValueError) as err:
+    except ValueError as err:
         log.error("%s", err)
-        return 2
-    rate_hz = max(args.rate_hz, args.pose_rate_hz)
-    if rate_hz > args.rate_hz:
-        log.info("control rate raised to the pose rate, %.0f Hz (at most one pose per control tick)", rate_hz)
-    config = AgentConfig(
+        return None
+    return _Setup(scenario, {i: starts[i] for i in ids}, conn)
+
+
+def agent_config(args: argparse.Namespace, rate_hz: float) -> AgentConfig:
+    """Every agent's AgentConfig: the flags, at control rate `rate_hz`."""
+    from robot_agent.agent import AgentConfig
+
+    return AgentConfig(
         rate_hz=rate_hz,
         pose_rate_hz=args.pose_rate_hz,
         sensor_beams=args.sensor_beams,
@@ -205,6 +226,25 @@ def run(args: argparse.Namespace) -> int:
         others_from=args.others_from,
         max_lease_s=args.max_lease_s,
     )
+
+
+def run(args: argparse.Namespace) -> int:
+    # heavy imports here, so `edgefleet --help` stays fast
+    from robot_agent import kernels
+    from shared.host import prompt_callbacks, stop_on_signals
+    from shared.transport import init_logging
+
+    problem = _check(args)
+    if problem:
+        log.error("%s", problem)
+        return 2
+    setup = _setup(args)
+    if setup is None:
+        return 2
+    rate_hz = max(args.rate_hz, args.pose_rate_hz)
+    if rate_hz > args.rate_hz:
+        log.info("control rate raised to the pose rate, %.0f Hz (at most one pose per control tick)", rate_hz)
+    config = agent_config(args, rate_hz)
     if args.control == "central":
         log.info("central control: pose and scan every tick, wheel commands from `edgefleet central`")
 
@@ -212,47 +252,82 @@ def run(args: argparse.Namespace) -> int:
     init_logging()
     prompt_callbacks()
     stop = threading.Event()
-    previous = _install_signal_handlers(stop)
     transports: list[ZenohTransport] = []
     agents: list[RobotAgent] = []
-    pinger: ClockPinger | None = None
-    try:
-        for k, robot_id in enumerate(ids):
-            try:
-                transport = open_transport(conn)
-            except Exception as err:  # zenoh raises its own ZError (no route to the router, bad config)
-                log.error(
-                    "%s: cannot open a Zenoh session (%s): %s", robot_id, conn.connect or conn.mode, err
-                )
+    with stop_on_signals(stop):
+        try:
+            if not _start_agents(args, setup, config, transports, agents):
                 return 1
-            transports.append(transport)
-            agent = RobotAgent(
-                robot_id,
-                scenario,
-                transport,
-                fleet=args.fleet,
-                config=config,
-                seed=args.seed + k,
-                start=starts[robot_id],
-            )
-            agents.append(agent)
-            x, y, theta = agent.robot.pose
-            log.info(
-                "%s: started at (%.2f, %.2f) heading %.0f deg on %s, fleet %s",
-                robot_id,
-                x,
-                y,
-                math.degrees(theta),
-                scenario.name,
-                args.fleet,
-            )
-
-        def hand_clock(offset_ns: int, rtt_ns: int) -> None:
+            return _drive(args, agents, transports[0], rate_hz, stop)
+        finally:
             for agent in agents:
-                agent.set_clock(offset_ns, rtt_ns)
+                agent.close()
+            for transport in transports:
+                transport.close()
 
-        pinger = ClockPinger(transports[0], Keys(args.fleet).clock(), hand_clock)
-        pinger.start()
+
+def _start_agents(
+    args: argparse.Namespace,
+    setup: _Setup,
+    config: AgentConfig,
+    transports: list[ZenohTransport],
+    agents: list[RobotAgent],
+) -> bool:
+    """One session and agent per robot, into `transports` and `agents`; False (logged) when a session
+    cannot be opened."""
+    from robot_agent.agent import RobotAgent
+    from shared.transport import open_transport
+
+    scenario, conn = setup.scenario, setup.conn
+    for k, robot_id in enumerate(setup.starts):
+        try:
+            transport = open_transport(conn)
+        except Exception as err:  # zenoh raises its own ZError (no route to the router, bad config)
+            log.error("%s: cannot open a Zenoh session (%s): %s", robot_id, conn.connect or conn.mode, err)
+            return False
+        transports.append(transport)
+        agent = RobotAgent(
+            robot_id,
+            scenario,
+            transport,
+            fleet=args.fleet,
+            config=config,
+            seed=args.seed + k,
+            start=setup.starts[robot_id],
+        )
+        agents.append(agent)
+        x, y, theta = agent.robot.pose
+        log.info(
+            "%s: started at (%.2f, %.2f) heading %.0f deg on %s, fleet %s",
+            robot_id,
+            x,
+            y,
+            math.degrees(theta),
+            scenario.name,
+            args.fleet,
+        )
+    return True
+
+
+def _drive(
+    args: argparse.Namespace,
+    agents: list[RobotAgent],
+    transport: Transport,
+    rate_hz: float,
+    stop: threading.Event,
+) -> int:
+    """Tick `agents` until `stop` (or `--duration-s`), their clocks kept by pings over `transport`."""
+    from robot_agent.fleet import run_loop
+    from shared.host import freeze_startup_heap
+    from shared.keys import Keys
+
+    def hand_clock(offset_ns: int, rtt_ns: int) -> None:
+        for agent in agents:
+            agent.set_clock(offset_ns, rtt_ns)
+
+    pinger = ClockPinger(transport, Keys(args.fleet).clock(), hand_clock)
+    pinger.start()
+    try:
         log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
         ticks = run_loop(
             agents,
@@ -262,18 +337,12 @@ def run(args: argparse.Namespace) -> int:
             priority=args.loop_priority,
             phase=args.loop_phase,
         )
-        log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
-        for agent in agents:
-            log.info("%s: published %d poses", agent.robot_id, agent.poses_published)
-        return 0
     finally:
-        if pinger is not None:
-            pinger.stop()
-        for agent in agents:
-            agent.close()
-        for transport in transports:
-            transport.close()
-        _restore_signal_handlers(previous)
+        pinger.stop()
+    log.info("stopping %d robot(s) after %d ticks", len(agents), ticks)
+    for agent in agents:
+        log.info("%s: published %d poses", agent.robot_id, agent.poses_published)
+    return 0
 
 
 class ClockPinger:
@@ -337,27 +406,3 @@ class ClockPinger:
                 self.on_estimate(estimate.offset_ns, estimate.rtt_ns)
                 log.debug("clock: offset %d ns, rtt %d ns", estimate.offset_ns, estimate.rtt_ns)
             self._stop.wait(self.period_s)
-
-
-_Handler = Any  # what signal.getsignal returns: a callable, SIG_DFL, SIG_IGN or None
-
-
-def _install_signal_handlers(stop: threading.Event) -> dict[int, _Handler]:
-    """SIGINT and SIGTERM set `stop` (only the main thread can install handlers; elsewhere, none)."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        log.info("received %s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    previous: dict[int, _Handler] = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.getsignal(sig)
-        signal.signal(sig, on_signal)
-    return previous
-
-
-def _restore_signal_handlers(previous: dict[int, _Handler]) -> None:
-    for sig, handler in previous.items():
-        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)

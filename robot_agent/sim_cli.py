@@ -7,7 +7,10 @@ import json
 import logging
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from robot_agent.sim import SimConfig
 
 log = logging.getLogger(__name__)
 
@@ -55,11 +58,29 @@ def _check(args: argparse.Namespace) -> str | None:
     return None
 
 
+def sim_config(args: argparse.Namespace) -> SimConfig:
+    """The SimConfig the flags describe."""
+    from robot_agent.kinematics import Perturbation
+    from robot_agent.sim import SimConfig
+
+    return SimConfig(
+        speed_mps=args.speed,
+        rate_hz=args.rate,
+        initial_offset_m=args.initial_offset,
+        perturbation=Perturbation(
+            noise_v_mps=args.noise_v,
+            noise_w_radps=args.noise_w,
+            slip_radps=args.slip,
+            slip_tau_s=args.slip_tau,
+            delay_s=args.delay,
+        ),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     # heavy imports here, so `edgefleet --help` stays fast
-    from robot_agent.kinematics import Perturbation
     from robot_agent.paths import PathFileError, named_path
-    from robot_agent.sim import SimConfig, metrics, run_once, summarize
+    from robot_agent.sim import metrics, run_once, summarize
     from robot_agent.world import SimWorld
     from shared.maps import MapFormatError, load_map
 
@@ -79,18 +100,7 @@ def run(args: argparse.Namespace) -> int:
         except MapFormatError as exc:
             log.error("%s", exc)
             return 2
-    config = SimConfig(
-        speed_mps=args.speed,
-        rate_hz=args.rate,
-        initial_offset_m=args.initial_offset,
-        perturbation=Perturbation(
-            noise_v_mps=args.noise_v,
-            noise_w_radps=args.noise_w,
-            slip_radps=args.slip,
-            slip_tau_s=args.slip_tau,
-            delay_s=args.delay,
-        ),
-    )
+    config = sim_config(args)
     from tqdm import tqdm
 
     traces = {}
