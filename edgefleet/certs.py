@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from shared.flags import add_fleet_flag
 from shared.keys import validate_edge_id, validate_fleet, validate_robot_id
 
 log = logging.getLogger(__name__)
@@ -50,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=",".join(DEFAULT_ROBOTS),
         help="comma-separated robot ids, one certificate each (default r1,r2,r3,r4)",
     )
-    p.add_argument("--fleet", default="demo", help="fleet name the access rules are written for")
+    add_fleet_flag(p, help="fleet name the access rules are written for")
     p.add_argument("--edge-id", default=EDGE_CN, help=f"the edge's certificate CN (default {EDGE_CN})")
     p.add_argument("--days", type=int, default=VALIDITY_DAYS, help="validity of the new certificates")
     p.add_argument("--force", action="store_true", help="replace an existing CA (invalidates old certs)")
