@@ -34,13 +34,13 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from edge_server.planning.penalty_tables import box_offsets, bucket_pairs, corner_cos, halfplane_table
 from shared.geometry import ConvexPolygon
 
 # Temperature of the AND neuron (dimensionless); the hidden temperature is the annealed one. A point that
 # violates exactly one edge inequality (beside an obstacle, in line with it) still gets Z = f(−0.5) =
 # σ(−0.5/T_o), 4.5e-5 here; lower would sharpen the boundary beyond what the hidden temperature sets.
 OUTPUT_TEMPERATURE = 0.05
-_BIG = 1e4  # metres: a half-plane row this far off is exactly satisfied (or violated) by every point
 _BUCKET_TABLE_MAX_BYTES = 64 << 20  # beyond this, gather the rows per point through the obstacle ids
 # evaluate (point, obstacle) pairs rather than points × Kp where the buckets hold on average at most this
 # share of Kp (the pairs cost a few index operations more per point)
@@ -73,54 +73,78 @@ class ObstacleField:
         self.bucket_m = float(bucket_m)
         self.reach_m = float(reach_m)
         k = len(polygons)
-        e_max = max((len(p.vertices) for p in polygons), default=3)
-        # Row k is a dummy obstacle that no point is inside (every row 0·x + 0·y + BIG < 0 fails, so Z = 0
-        # exactly); the buckets pad with it. A polygon's unused rows are 0·x + 0·y − BIG < 0, always true
-        # (h = 1 exactly). Both have h(1 − h) = 0: no gradient, and no masks in the hot loop.
-        hp = np.zeros((k + 1, e_max, 3))
-        hp[:, :, 2] = -_BIG
-        hp[k, :, 2] = _BIG
-        boxes = np.zeros((max(k, 1), 4))
-        for i, poly in enumerate(polygons):
-            rows = poly.halfplanes()
-            hp[i, : len(rows)] = rows
-            boxes[i] = poly.bounds()
+        hp, boxes = halfplane_table(polygons)
         self.count = k
-        self.edges = e_max
+        self.edges = e_max = hp.shape[1]
         self.halfplanes = torch.as_tensor(hp, dtype=dtype)
-        # bucket table
+        coarse = self._init_buckets(boxes[:k], bounds, reach_m, bucket_m)
+        # Rows laid out coefficient-, edge- and obstacle-major with the point last, (3, E, Kp, N) once
+        # gathered: every op of the hot path then runs on contiguous length-N vectors, and the sums over
+        # edges and obstacles add whole slices instead of reducing short inner rows.
+        self._rows = self.halfplanes.permute(2, 1, 0).reshape(3 * e_max, k + 1).contiguous()  # (3E, K+1)
+        self.cutoff_z = cutoff_z
+        csr_ids = self._init_pairs(boxes[:k], bounds, reach_m, float(pair_bucket_m or bucket_m))
+        # x of the cutoff: h ≤ σ(−x) makes Z ≤ cutoff_z; κ of the obstacles' sharpest corner
+        self._cutoff_x = 0.0 if cutoff_z is None else _cutoff_x(cutoff_z, polygons)
+        self.sparse = bool(coarse.mean() <= SPARSE_FILL * self.per_point)
+        # axis-aligned rectangles (the grid's merged cells at radius 0): each edge's u is one coordinate
+        # minus a bound, so a pair needs 4 numbers instead of 3E, and the gradient is two differences
+        self._csr_boxes: torch.Tensor | None = None
+        boxes_c = box_offsets(hp[:k]) if k else None
+        if boxes_c is not None:
+            self._csr_boxes = torch.as_tensor(boxes_c, dtype=dtype).t()[:, csr_ids].contiguous()  # (4, nnz)
+        size = self.nx * self.ny * 3 * self.per_point * e_max * self._rows.element_size()
+        self._bucket_rows: torch.Tensor | None = None
+        if size <= _BUCKET_TABLE_MAX_BYTES:
+            # (3E·Kp, buckets): the rows of every bucket's obstacles, gathered once
+            gathered = self._rows[:, self.table.t()]  # (3E, Kp, buckets)
+            self._bucket_rows = gathered.reshape(3 * e_max * self.per_point, -1).contiguous()
+
+    def _init_buckets(
+        self, boxes: np.ndarray, bounds: tuple[float, float, float, float], reach_m: float, bucket_m: float
+    ) -> np.ndarray:
+        """The padded bucket table: per bucket of the `bucket_m` grid the ids of the obstacles (bounding
+        `boxes` (K, 4)) within `reach_m`, padded with the dummy to the most any bucket holds (Kp). Returns
+        each bucket's count."""
+        k = len(boxes)
         x0, y0, x1, y1 = bounds
         self.x0 = x0 - reach_m
         self.y0 = y0 - reach_m
         self.nx = max(1, math.ceil((x1 - x0 + 2 * reach_m) / bucket_m))
         self.ny = max(1, math.ceil((y1 - y0 + 2 * reach_m) / bucket_m))
-        c_bucket, c_id, _ = _bucket_pairs(boxes[:k], reach_m, bucket_m, self.x0, self.y0, self.nx, self.ny)
+        c_bucket, c_id, _ = bucket_pairs(boxes, reach_m, bucket_m, self.x0, self.y0, self.nx, self.ny)
         coarse = np.bincount(c_bucket, minlength=self.nx * self.ny)
         self.per_point = max(1, int(coarse.max(initial=0)))
         table = np.full((self.nx * self.ny, self.per_point), k, dtype=np.int64)
         rank = np.arange(len(c_bucket)) - (np.cumsum(coarse) - coarse)[c_bucket]
         table[c_bucket, rank] = c_id
         self.table = torch.as_tensor(table)
-        # Rows laid out coefficient-, edge- and obstacle-major with the point last, (3, E, Kp, N) once
-        # gathered: every op of the hot path then runs on contiguous length-N vectors, and the sums over
-        # edges and obstacles add whole slices instead of reducing short inner rows.
-        self._rows = self.halfplanes.permute(2, 1, 0).reshape(3 * e_max, k + 1).contiguous()  # (3E, K+1)
-        # the same lists without the padding (CSR), on the pairs' own grid: a point costs only the obstacles
-        # its bucket really has, which on most maps is about half of Kp; `evaluate` works on (point,
-        # obstacle) pairs. Each bucket's obstacles are sorted by distance, with a count per reach level.
-        self.cutoff_z = cutoff_z
-        self._pb = float(pair_bucket_m or bucket_m)
+        return coarse
+
+    def _init_pairs(
+        self,
+        boxes: np.ndarray,
+        bounds: tuple[float, float, float, float],
+        reach_m: float,
+        pair_bucket_m: float,
+    ) -> torch.Tensor:
+        """The bucket lists without the padding (CSR), on the pairs' own grid of `pair_bucket_m`: a point
+        costs only the obstacles its bucket really has, which on most maps is about half of Kp; `evaluate`
+        works on (point, obstacle) pairs. Each bucket's obstacles are sorted by distance, with a count per
+        reach level. Returns the obstacle id of each CSR entry."""
+        x0, y0, x1, y1 = bounds
+        self._pb = pair_bucket_m
         self._px0, self._py0 = x0 - reach_m, y0 - reach_m
         self._pnx = max(1, math.ceil((x1 - x0 + 2 * reach_m) / self._pb))
         self._pny = max(1, math.ceil((y1 - y0 + 2 * reach_m) / self._pb))
-        p_bucket, p_id, p_dist = _bucket_pairs(
-            boxes[:k], reach_m, self._pb, self._px0, self._py0, self._pnx, self._pny
+        p_bucket, p_id, p_dist = bucket_pairs(
+            boxes, reach_m, self._pb, self._px0, self._py0, self._pnx, self._pny
         )
         n_buckets = self._pnx * self._pny
         # reach levels: reach_m, then down by √2 to a quarter of the pairs' bucket (every level keeps the
         # obstacles whose box touches the bucket, so the hard test sees the same obstacles at each)
         levels = [float(reach_m)]
-        while cutoff_z is not None and levels[-1] > self._pb / 4:
+        while self.cutoff_z is not None and levels[-1] > self._pb / 4:
             levels.append(levels[-1] / math.sqrt(2))
         self._levels = levels
         self._level_counts = [
@@ -132,26 +156,7 @@ class ObstacleField:
         self._start = torch.as_tensor(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
         csr_ids = torch.as_tensor(p_id)
         self._csr_rows = self._rows.index_select(1, csr_ids).contiguous()  # (3E, Σ counts)
-        # x of the cutoff: h ≤ σ(−x) makes Z ≤ cutoff_z; κ of the obstacles' sharpest corner
-        self._cutoff_x = 0.0
-        if cutoff_z is not None:
-            h_max = 0.5 + OUTPUT_TEMPERATURE * math.log(cutoff_z / (1 - cutoff_z))
-            if h_max <= 0:
-                raise ValueError(f"cutoff_z {cutoff_z} is below the AND neuron's floor")
-            self._cutoff_x = math.log(1 / h_max - 1) / _corner_cos(polygons)
-        self.sparse = bool(coarse.mean() <= SPARSE_FILL * self.per_point)
-        # axis-aligned rectangles (the grid's merged cells at radius 0): each edge's u is one coordinate
-        # minus a bound, so a pair needs 4 numbers instead of 3E, and the gradient is two differences
-        self._csr_boxes: torch.Tensor | None = None
-        boxes_c = _box_offsets(hp[:k]) if k else None
-        if boxes_c is not None:
-            self._csr_boxes = torch.as_tensor(boxes_c, dtype=dtype).t()[:, csr_ids].contiguous()  # (4, nnz)
-        size = self.nx * self.ny * 3 * self.per_point * e_max * self._rows.element_size()
-        self._bucket_rows: torch.Tensor | None = None
-        if size <= _BUCKET_TABLE_MAX_BYTES:
-            # (3E·Kp, buckets): the rows of every bucket's obstacles, gathered once
-            gathered = self._rows[:, self.table.t()]  # (3E, Kp, buckets)
-            self._bucket_rows = gathered.reshape(3 * e_max * self.per_point, -1).contiguous()
+        return csr_ids
 
     def bucket(self, points: torch.Tensor) -> torch.Tensor:
         """(...,) int64 bucket of each point of `points` (..., 2), clamped to the table."""
@@ -317,65 +322,10 @@ class ObstacleField:
         return (u.amax(0).amin(0) < -slack_m).view(points.shape[:-1])
 
 
-def _bucket_pairs(
-    boxes: np.ndarray, reach_m: float, bucket_m: float, x0: float, y0: float, nx: int, ny: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every (bucket, obstacle) pair of a grid (cells `bucket_m`, origin x0, y0, nx × ny) whose bucket lies
-    within `reach_m` of the obstacle's bounding box (`boxes` (K, 4) [x0, y0, x1, y1]), sorted by bucket,
-    then by that distance: (bucket, obstacle id, distance), each (P,)."""
-    k = len(boxes)
-    if k == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    c0 = np.clip(np.floor((boxes[:, 0] - reach_m - x0) / bucket_m), 0, nx - 1).astype(np.int64)
-    c1 = np.clip(np.floor((boxes[:, 2] + reach_m - x0) / bucket_m), 0, nx - 1).astype(np.int64)
-    r0 = np.clip(np.floor((boxes[:, 1] - reach_m - y0) / bucket_m), 0, ny - 1).astype(np.int64)
-    r1 = np.clip(np.floor((boxes[:, 3] + reach_m - y0) / bucket_m), 0, ny - 1).astype(np.int64)
-    w, h = c1 - c0 + 1, r1 - r0 + 1
-    ids = np.repeat(np.arange(k), w * h)
-    local = np.arange(len(ids)) - np.repeat(np.cumsum(w * h) - w * h, w * h)
-    col = c0[ids] + local % w[ids]
-    row = r0[ids] + local // w[ids]
-    # distance between the bucket's square and the obstacle's box
-    dx = np.maximum(
-        0.0, np.maximum(boxes[ids, 0] - (x0 + (col + 1) * bucket_m), x0 + col * bucket_m - boxes[ids, 2])
-    )
-    dy = np.maximum(
-        0.0, np.maximum(boxes[ids, 1] - (y0 + (row + 1) * bucket_m), y0 + row * bucket_m - boxes[ids, 3])
-    )
-    dist = np.hypot(dx, dy)
-    keep = dist <= reach_m
-    bucket = (row * nx + col)[keep]
-    ids, dist = ids[keep], dist[keep]
-    order = np.lexsort((ids, dist, bucket))
-    return bucket[order], ids[order], dist[order]
-
-
-def _corner_cos(polygons: Sequence[ConvexPolygon]) -> float:
-    """κ = min over the polygons' corners of cos(θ/2), θ the corner's exterior angle: outside a convex
-    polygon at distance d, the edge violated by the most has u ≥ κ·d."""
-    kappa = 1.0
-    for poly in polygons:
-        v = np.asarray(poly.vertices, dtype=np.float64)
-        d = np.roll(v, -1, axis=0) - v  # edge directions
-        a = d / np.linalg.norm(d, axis=1, keepdims=True)
-        b = np.roll(a, -1, axis=0)
-        turn = np.arccos(np.clip((a * b).sum(1), -1.0, 1.0))  # exterior angle at each vertex
-        kappa = min(kappa, float(np.cos(turn.max() / 2)))
-    return max(kappa, 1e-3)
-
-
-def _box_offsets(hp: np.ndarray) -> np.ndarray | None:
-    """(K, 4) offsets [c0, c1, c2, c3] of the rows [−1, 0, c0], [1, 0, c1], [0, −1, c2], [0, 1, c3] where
-    every obstacle of the half-plane table `hp` (K, E, 3) is an axis-aligned rectangle (four edges, unit
-    normals −x, +x, −y, +y in any order, up to rounding); None otherwise."""
-    if hp.shape[1] != 4:
-        return None
-    normals = ((-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
-    out = np.empty((hp.shape[0], 4))
-    for i, rows in enumerate(hp):
-        for j, (a, b) in enumerate(normals):
-            hit = np.nonzero((np.abs(rows[:, 0] - a) < 1e-9) & (np.abs(rows[:, 1] - b) < 1e-9))[0]
-            if len(hit) != 1:
-                return None
-            out[i, j] = rows[hit[0], 2]
-    return out
+def _cutoff_x(cutoff_z: float, polygons: Sequence[ConvexPolygon]) -> float:
+    """x/κ of the temperature cutoff (module docstring): h ≤ σ(−x) makes Z ≤ `cutoff_z`, and κ is the
+    polygons' sharpest corner's, so a pair further than T·x/κ from its point is skipped."""
+    h_max = 0.5 + OUTPUT_TEMPERATURE * math.log(cutoff_z / (1 - cutoff_z))
+    if h_max <= 0:
+        raise ValueError(f"cutoff_z {cutoff_z} is below the AND neuron's floor")
+    return math.log(1 / h_max - 1) / corner_cos(polygons)
