@@ -10,6 +10,7 @@ import os
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
@@ -130,17 +131,12 @@ def run_loop(
     if phase is not None and not (math.isfinite(phase) and 0.0 <= phase < 1.0):
         raise ValueError(f"loop phase must be in [0, 1), got {phase}")
     period_s = 1.0 / rate_hz
-    start = time.monotonic()
-    if phase is not None:  # the first slot of the grid from now
-        start += (phase * period_s - time.time()) % period_s
-        stop.wait(start - time.monotonic())
+    start = _first_round(period_s, phase, stop)
     raised = priority > 0 and raise_thread_priority(priority, "the control loop")
     log.info("control loop: %d robot(s) at %g Hz", len(agents), rate_hz)  # its first round now
     deadline = start + duration_s if duration_s > 0 else math.inf
-    next_tick = start
+    schedule = _Schedule(period_s, phase, next_tick=start, next_overrun_log=start)
     next_log = start
-    overruns = 0
-    next_overrun_log = start
     ticks = 0
     tick_cpu_s = 0.0  # this thread's CPU time in the agents' ticks
     try:
@@ -149,63 +145,99 @@ def run_loop(
             if now >= deadline:
                 break
             if now >= next_log:
-                for agent in agents:
-                    _log_agent(agent)
+                _log_agents(agents)
                 next_log = now + log_every_s
-            cpu0 = time.thread_time()
-            for agent in agents:
-                # each robot's tick is stamped when it runs: what it measures and publishes is of then
-                tick_safely(agent, time.time_ns())
-            tick_cpu_s += time.thread_time() - cpu0
+            tick_cpu_s += _tick_round(agents)
             ticks += 1
-            next_tick += period_s
-            after = time.monotonic()
-            if after > next_tick:
-                overruns += 1
-                if after >= next_overrun_log:
-                    log.warning(
-                        "control loop overran its %.0f ms period (%d times so far; this round took %.1f ms "
-                        "for %d robots)",
-                        period_s * 1e3,
-                        overruns,
-                        (after - now) * 1e3,
-                        len(agents),
-                    )
-                    next_overrun_log = after + 10.0
-                if after - next_tick >= period_s:  # a period or more behind: no burst of catch-up rounds
-                    # restart the phase here, or on a phase grid wait for its next slot
-                    next_tick = (
-                        after
-                        if phase is None
-                        else next_tick + period_s * math.ceil((after - next_tick) / period_s)
-                    )
-            wait_s = min(next_tick, deadline) - time.monotonic()
+            schedule.round_done(now, len(agents))
+            wait_s = min(schedule.next_tick, deadline) - time.monotonic()
             stop.wait(max(REALTIME_IDLE_SHARE * period_s, wait_s) if raised else max(0.0, wait_s))
     finally:
         if raised:  # back to normal for what this thread does next (closing the sessions)
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if ticks and agents:
-        log.info(
-            "control loop: %d rounds, %.3f ms CPU per robot tick, %d overruns",
-            ticks,
-            1e3 * tick_cpu_s / (ticks * len(agents)),
-            overruns,
-        )
+        _log_summary(ticks, len(agents), tick_cpu_s, schedule.overruns)
     return ticks
 
 
-def _log_agent(agent: RobotAgent) -> None:
-    x, y, theta = agent.robot.pose
+def _log_summary(ticks: int, robots: int, tick_cpu_s: float, overruns: int) -> None:
     log.info(
-        "%s: %s at (%.2f, %.2f) heading %.0f deg, goals reached %d, %.1f m driven",
-        agent.robot_id,
-        agent.mode,
-        x,
-        y,
-        math.degrees(theta),
-        agent.goals_reached,
-        agent.distance_m,
+        "control loop: %d rounds, %.3f ms CPU per robot tick, %d overruns",
+        ticks,
+        1e3 * tick_cpu_s / (ticks * robots),
+        overruns,
     )
+
+
+def _tick_round(agents: Sequence[RobotAgent]) -> float:
+    """Tick every agent once; returns this thread's CPU time in their ticks (s)."""
+    cpu0 = time.thread_time()
+    for agent in agents:
+        # each robot's tick is stamped when it runs: what it measures and publishes is of then
+        tick_safely(agent, time.time_ns())
+    return time.thread_time() - cpu0
+
+
+def _first_round(period_s: float, phase: float | None, stop: threading.Event) -> float:
+    """When the first round starts (monotonic clock): now, or on a phase grid its first slot from now,
+    waited for."""
+    start = time.monotonic()
+    if phase is not None:
+        start += (phase * period_s - time.time()) % period_s
+        stop.wait(start - time.monotonic())
+    return start
+
+
+@dataclass
+class _Schedule:
+    """When the loop's next round is due, and its overruns (logged at most every 10 s)."""
+
+    period_s: float
+    phase: float | None
+    next_tick: float
+    next_overrun_log: float
+    overruns: int = 0
+
+    def round_done(self, round_start: float, robots: int) -> None:
+        """Book the round that started at `round_start` and has just ended."""
+        period_s = self.period_s
+        self.next_tick += period_s
+        after = time.monotonic()
+        if after <= self.next_tick:
+            return
+        self.overruns += 1
+        if after >= self.next_overrun_log:
+            log.warning(
+                "control loop overran its %.0f ms period (%d times so far; this round took %.1f ms "
+                "for %d robots)",
+                period_s * 1e3,
+                self.overruns,
+                (after - round_start) * 1e3,
+                robots,
+            )
+            self.next_overrun_log = after + 10.0
+        if after - self.next_tick >= period_s:  # a period or more behind: no burst of catch-up rounds
+            # restart the phase here, or on a phase grid wait for its next slot
+            self.next_tick = (
+                after
+                if self.phase is None
+                else self.next_tick + period_s * math.ceil((after - self.next_tick) / period_s)
+            )
+
+
+def _log_agents(agents: Sequence[RobotAgent]) -> None:
+    for agent in agents:
+        x, y, theta = agent.robot.pose
+        log.info(
+            "%s: %s at (%.2f, %.2f) heading %.0f deg, goals reached %d, %.1f m driven",
+            agent.robot_id,
+            agent.mode,
+            x,
+            y,
+            math.degrees(theta),
+            agent.goals_reached,
+            agent.distance_m,
+        )
 
 
 __all__ = ["REALTIME_IDLE_SHARE", "raise_thread_priority", "run_loop", "spawn_starts", "tick_safely"]
