@@ -9,13 +9,11 @@ import argparse
 import logging
 import math
 import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
+from robot_agent.clock_ping import ClockPinger
 from shared.bounds import DEFAULT_MAX_LEASE_S
-from shared.clock import ClockSync, decode_clock_reply
 from shared.flags import (
     add_fleet_flag,
     add_loop_priority_flag,
@@ -36,7 +34,6 @@ DEFAULT_SCENARIO = Path("scenarios/warehouse-small.toml")
 SENSOR_BEAMS = 180  # AgentConfig.sensor_beams
 LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after this long (design.md)
 COMMAND_TIMEOUT_S = 0.5  # AgentConfig.command_timeout_s
-CLOCK_PERIOD_S = 2.0  # one burst of clock pings to the edge this often, per process
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -343,66 +340,3 @@ def _drive(
     for agent in agents:
         log.info("%s: published %d poses", agent.robot_id, agent.poses_published)
     return 0
-
-
-class ClockPinger:
-    """Pings the edge's clock queryable from a background thread (a query blocks: never in the control
-    loop), `burst` pings every `period_s`, and hands each new min-RTT estimate (shared.clock) to
-    `on_estimate(offset_ns, rtt_ns)`: edge clock − this host's clock."""
-
-    def __init__(
-        self,
-        transport: Transport,
-        key: str,
-        on_estimate: Callable[[int, int], None],
-        *,
-        period_s: float = CLOCK_PERIOD_S,
-        burst: int = 3,
-        timeout_s: float = 1.0,
-    ) -> None:
-        self.transport = transport
-        self.key = key
-        self.on_estimate = on_estimate
-        self.period_s = period_s
-        self.burst = burst
-        self.timeout_s = timeout_s
-        self.sync = ClockSync()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="clock-ping", daemon=True)
-        self._logged = False
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=self.timeout_s + 2.0)
-
-    def ping(self) -> bool:
-        """One exchange; whether it gave a valid sample."""
-        t0_ns = time.time_ns()
-        try:
-            replies = self.transport.query(self.key, timeout_s=self.timeout_s)
-        except Exception as err:  # zenoh's own errors (session closing, no route): try again later
-            log.debug("clock ping failed: %s", err)
-            return False
-        for reply in replies[:1]:
-            try:
-                r = decode_clock_reply(reply.payload)
-            except ValueError as err:
-                if not self._logged:
-                    self._logged = True
-                    log.warning("bad clock reply on %s: %s", self.key, err)
-                return False
-            return self.sync.add(t0_ns, r.t1_ns, r.t2_ns, reply.received_ns)
-        return False
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            got = [self.ping() for _ in range(self.burst) if not self._stop.is_set()]
-            estimate = self.sync.estimate()
-            if any(got) and estimate is not None:
-                self.on_estimate(estimate.offset_ns, estimate.rtt_ns)
-                log.debug("clock: offset %d ns, rtt %d ns", estimate.offset_ns, estimate.rtt_ns)
-            self._stop.wait(self.period_s)
