@@ -135,6 +135,23 @@ def clearance_field(world: PlanningWorld) -> _Field:
     return _Field(clearance, np.asarray(grad_row, dtype=float), np.asarray(grad_col, dtype=float))
 
 
+@dataclass
+class _Descent:
+    """One problem's descent so far, in cell units: where it is, the points it went through, the steps
+    and escapes taken, the next random walk's length, the best potential of the current basin and the
+    steps since, and the filled minima."""
+
+    x: float
+    y: float
+    trajectory: list[tuple[float, float]]
+    walk: int
+    bumps: list[tuple[float, float]]
+    steps: int = 0
+    escapes: int = 0
+    best_u: float = math.inf
+    since_best: int = 0
+
+
 @register("apf")
 class PotentialFieldPlanner(SequentialPlanner):
     """Artificial potential field planner; deterministic for a seed.
@@ -205,71 +222,89 @@ class PotentialFieldPlanner(SequentialPlanner):
     def plan_one(
         self, world: PlanningWorld, problem: PlanProblem, *, budget: PlanBudget, seed: int, t0: float
     ) -> PlanResult:
-        cfg = self.config
-        field, fast = self._prepare(world)
         res, (ox, oy) = world.resolution_m, world.origin
         x, y = (problem.start[0] - ox) / res, (problem.start[1] - oy) / res
-        gx, gy = (problem.goal[0] - ox) / res, (problem.goal[1] - oy) / res
+        goal = (problem.goal[0] - ox) / res, (problem.goal[1] - oy) / res
         max_steps = budget.max_iterations or self.default_iterations(world)
         deadline = budget.deadline(t0)
         rng = np.random.default_rng(seed)
-        step = cfg.step_cells
-        trajectory = [(x, y)]
-        best_u, since_best, escapes, walk, steps = math.inf, 0, 0, cfg.walk_steps, 0
-        bumps: list[tuple[float, float]] = []
-        reached = False
-        failure = PlanFailure.NO_PATH
-        while steps < max_steps:
-            if steps % _CHECK_EVERY == 0:
-                if budget.cancelled():
-                    failure = PlanFailure.CANCELLED
-                    break
-                if deadline is not None and time.perf_counter() > deadline:
-                    failure = PlanFailure.TIMEOUT
-                    break
-            rho = math.hypot(x - gx, y - gy)
-            if rho <= step or (rho <= cfg.snap_cells and self._visible(fast, (x, y), (gx, gy))):
-                reached = True
-                break
-            u, ux, uy = self._gradient(field, x, y, gx, gy, bumps)
-            norm = math.hypot(ux, uy)
-            if u < best_u - 1e-3 * step:
-                best_u, since_best = u, 0
-            else:
-                since_best += 1
-            if since_best >= cfg.stall_steps or norm < 1e-12:
-                # a local minimum: fill it (optionally), random walk, then descend again from wherever
-                # the walk ends (best_u is reset: the next basin is judged on its own)
-                if cfg.fill_minima:
-                    bumps.append((x, y))
-                steps, (x, y) = self._random_walk(fast, field, trajectory, rng, walk, steps, max_steps)
-                escapes += 1
-                walk = min(2 * walk, cfg.max_walk_steps)
-                best_u, since_best = math.inf, 0
-                continue
-            nx, ny = x - step * ux / norm, y - step * uy / norm
-            if not self._step_free(fast, field, (x, y), (nx, ny)):
-                since_best = cfg.stall_steps  # the step would hit an obstacle: treat as stuck
-                continue
-            x, y = nx, ny
-            trajectory.append((x, y))
-            steps += 1
-        info: dict[str, Any] = {"steps": steps, "escapes": escapes, "trajectory_points": len(trajectory)}
+        state = _Descent(x, y, [(x, y)], walk=self.config.walk_steps, bumps=[])
+        reached, failure = self._descend(world, state, goal, rng, max_steps, budget, deadline)
+        info: dict[str, Any] = {
+            "steps": state.steps,
+            "escapes": state.escapes,
+            "trajectory_points": len(state.trajectory),
+        }
         if not reached:
             if failure is PlanFailure.NO_PATH:
                 info["reason"] = "stuck in a local minimum within the step budget"
-            info["final_distance_m"] = math.hypot(x - gx, y - gy) * res
-            return PlanResult.failed(failure, time_s=time.perf_counter() - t0, iterations=steps, **info)
-        path_m = np.asarray(trajectory, dtype=float) * res + world.origin
+            info["final_distance_m"] = math.hypot(state.x - goal[0], state.y - goal[1]) * res
+            return PlanResult.failed(failure, time_s=time.perf_counter() - t0, iterations=state.steps, **info)
+        path_m = np.asarray(state.trajectory, dtype=float) * res + world.origin
         path_m[0] = problem.start  # exact endpoints (no round trip through cell units)
         path_m = np.vstack([path_m, np.asarray(problem.goal, dtype=float)[None]])
         waypoints = self._thin(world, path_m)
         if waypoints is None:
             info["reason"] = "the descent trajectory has a segment that fails exact validation"
             return PlanResult.failed(
-                PlanFailure.INVALID_PATH, time_s=time.perf_counter() - t0, iterations=steps, **info
+                PlanFailure.INVALID_PATH, time_s=time.perf_counter() - t0, iterations=state.steps, **info
             )
-        return finish(world, waypoints, t0=t0, iterations=steps, **info)
+        return finish(world, waypoints, t0=t0, iterations=state.steps, **info)
+
+    def _descend(
+        self,
+        world: PlanningWorld,
+        state: _Descent,
+        goal: tuple[float, float],
+        rng: np.random.Generator,
+        max_steps: int,
+        budget: PlanBudget,
+        deadline: float | None,
+    ) -> tuple[bool, PlanFailure]:
+        """Descend the potential from `state` towards `goal` (cell units), escaping local minima by random
+        walks, until the goal is in reach or the steps run out; returns whether it reached the goal and
+        else why not (NO_PATH, CANCELLED or TIMEOUT)."""
+        cfg = self.config
+        field, fast = self._prepare(world)
+        gx, gy = goal
+        step = cfg.step_cells
+        while state.steps < max_steps:
+            if state.steps % _CHECK_EVERY == 0:
+                if budget.cancelled():
+                    return False, PlanFailure.CANCELLED
+                if deadline is not None and time.perf_counter() > deadline:
+                    return False, PlanFailure.TIMEOUT
+            x, y = state.x, state.y
+            rho = math.hypot(x - gx, y - gy)
+            if rho <= step or (rho <= cfg.snap_cells and self._visible(fast, (x, y), (gx, gy))):
+                return True, PlanFailure.NO_PATH
+            u, ux, uy = self._gradient(field, x, y, gx, gy, state.bumps)
+            norm = math.hypot(ux, uy)
+            if u < state.best_u - 1e-3 * step:
+                state.best_u, state.since_best = u, 0
+            else:
+                state.since_best += 1
+            if state.since_best >= cfg.stall_steps or norm < 1e-12:
+                # a local minimum: fill it (optionally), random walk, then descend again from wherever
+                # the walk ends (best_u is reset: the next basin is judged on its own)
+                if cfg.fill_minima:
+                    state.bumps.append((x, y))
+                walked = self._random_walk(
+                    fast, field, state.trajectory, rng, state.walk, state.steps, max_steps
+                )
+                state.steps, (state.x, state.y) = walked
+                state.escapes += 1
+                state.walk = min(2 * state.walk, cfg.max_walk_steps)
+                state.best_u, state.since_best = math.inf, 0
+                continue
+            nx, ny = x - step * ux / norm, y - step * uy / norm
+            if not self._step_free(fast, field, (x, y), (nx, ny)):
+                state.since_best = cfg.stall_steps  # the step would hit an obstacle: treat as stuck
+                continue
+            state.x, state.y = nx, ny
+            state.trajectory.append((nx, ny))
+            state.steps += 1
+        return False, PlanFailure.NO_PATH
 
     @staticmethod
     def _visible(fast: FastValidator, p: tuple[float, float], q: tuple[float, float]) -> bool:

@@ -187,10 +187,41 @@ class RRTStarPlanner(SequentialPlanner):
     ) -> PlanResult:
         lib = load_ompl()
         assert lib is not None  # plan() answered UNAVAILABLE otherwise
-        ob, og, ou = lib.ob, lib.og, lib.ou
-        cfg = self.config
-        ou.RNG.setSeed(seed % 0x7FFFFFFF + 1)  # OMPL's seed must be positive
+        lib.ou.RNG.setSeed(seed % 0x7FFFFFFF + 1)  # OMPL's seed must be positive
+        setup = self._setup(lib, world, problem)
+        ss, planner = setup.ss, setup.planner
+        time_budget_s = budget.time_budget_s
+        if time_budget_s is None and budget.max_iterations is None:
+            time_budget_s = self.config.time_budget_s
+        deadline = None if time_budget_s is None else t0 + time_budget_s
+        max_iterations = budget.max_iterations
 
+        def stop() -> bool:
+            if max_iterations is not None and planner.numIterations() >= max_iterations:
+                return True
+            if deadline is not None and time.perf_counter() >= deadline:
+                return True
+            return budget.cancelled()
+
+        status = ss.solve(lib.ob.PlannerTerminationCondition(stop))
+        iterations = int(planner.numIterations())
+        info: dict[str, Any] = {"ompl_status": str(status)}
+        if not ss.haveExactSolutionPath():
+            elapsed = time.perf_counter() - t0
+            if budget.cancelled():
+                failure = PlanFailure.CANCELLED
+            elif deadline is not None and time.perf_counter() >= deadline:
+                failure = PlanFailure.TIMEOUT
+            else:
+                failure = PlanFailure.NO_PATH
+            ss.clear()
+            return PlanResult.failed(failure, time_s=elapsed, iterations=iterations, **info)
+        return self._solution(world, ss, t0=t0, iterations=iterations, info=info)
+
+    def _setup(self, lib: SimpleNamespace, world: PlanningWorld, problem: PlanProblem) -> _Setup:
+        """OMPL's RRT* for `problem` on the map's plane, its checks answered by `world`'s validator."""
+        ob, og = lib.ob, lib.og
+        cfg = self.config
         space = ob.RealVectorStateSpace(2)
         bounds = ob.RealVectorBounds(2)
         x0, y0, x1, y1 = world.bounds
@@ -202,7 +233,8 @@ class RRTStarPlanner(SequentialPlanner):
         si = ob.SpaceInformation(space)
         validator = self._validator(world)
         si.setStateValidityChecker(lambda s: validator.point_free(s[0], s[1]))
-        si.setMotionValidator(lib.MotionValidator(si, validator))
+        motions = lib.MotionValidator(si, validator)
+        si.setMotionValidator(motions)
         si.setup()
 
         ss = og.SimpleSetup(si)
@@ -217,38 +249,16 @@ class RRTStarPlanner(SequentialPlanner):
         if cfg.range_cells is not None:
             planner.setRange(cfg.range_cells * world.resolution_m)
         ss.setPlanner(planner)
+        return _Setup(ss, planner, (space, bounds, si, motions, start, goal))
 
-        time_budget_s = budget.time_budget_s
-        if time_budget_s is None and budget.max_iterations is None:
-            time_budget_s = cfg.time_budget_s
-        deadline = None if time_budget_s is None else t0 + time_budget_s
-        max_iterations = budget.max_iterations
-
-        def stop() -> bool:
-            if max_iterations is not None and planner.numIterations() >= max_iterations:
-                return True
-            if deadline is not None and time.perf_counter() >= deadline:
-                return True
-            return budget.cancelled()
-
-        status = ss.solve(ob.PlannerTerminationCondition(stop))
-        iterations = int(planner.numIterations())
-        info: dict[str, Any] = {"ompl_status": str(status)}
-        if not ss.haveExactSolutionPath():
-            elapsed = time.perf_counter() - t0
-            if budget.cancelled():
-                failure = PlanFailure.CANCELLED
-            elif deadline is not None and time.perf_counter() >= deadline:
-                failure = PlanFailure.TIMEOUT
-            else:
-                failure = PlanFailure.NO_PATH
-            ss.clear()
-            return PlanResult.failed(failure, time_s=elapsed, iterations=iterations, **info)
-
+    def _solution(
+        self, world: PlanningWorld, ss: Any, *, t0: float, iterations: int, info: dict[str, Any]
+    ) -> PlanResult:
+        """The result of a solved problem: OMPL's path, simplified where that stays valid."""
         raw = _states_xy(ss.getSolutionPath())
         info.update(raw_length_m=path_length(raw), vertices=len(raw), simplified=False)
         waypoints = raw
-        if cfg.simplify:
+        if self.config.simplify:
             ss.simplifySolution(0.0)  # 0: simplifyMax, a fixed amount of work (repeatable)
             simplified = _states_xy(ss.getSolutionPath())
             if world.path_valid(simplified):
@@ -258,6 +268,16 @@ class RRTStarPlanner(SequentialPlanner):
                 log.warning("OMPL's simplified path failed validation; returning the raw RRT* path")
         ss.clear()
         return finish(world, waypoints, t0=t0, iterations=iterations, **info)
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """One problem's OMPL objects; `keep` holds the ones the setup only refers to (the space, the
+    validators, the states), alive until the solve is done as they were as one function's locals."""
+
+    ss: Any  # og.SimpleSetup
+    planner: Any  # og.RRTstar
+    keep: tuple[Any, ...]
 
 
 def _states_xy(path: Any) -> np.ndarray[Any, np.dtype[np.float64]]:
