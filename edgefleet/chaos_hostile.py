@@ -24,7 +24,7 @@ from shared.messages import MapUpdate, Message, Pose
 from shared.transport import Handle, Inbox, Received, Transport
 
 if TYPE_CHECKING:
-    from edgefleet.chaos import ChaosRig, ChaosSettings
+    from edgefleet.chaos_rig import ChaosRig, ChaosSettings
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +136,19 @@ def _rejected(snap: dict[str, Any] | None) -> dict[str, dict[str, int]]:
         for kind, reasons in table.items()
         if isinstance(reasons, dict)
     }
+
+
+def _rejected_since(
+    before: dict[str, dict[str, int]], after: dict[str, dict[str, int]]
+) -> dict[str, dict[str, int]]:
+    """The edge's rejections counted between `before` and `after`, per kind and reason (nonzero only)."""
+    rejected: dict[str, dict[str, int]] = {}
+    for kind, reasons in after.items():
+        for reason, n in reasons.items():
+            d = n - before.get(kind, {}).get(reason, 0)
+            if d:
+                rejected.setdefault(kind, {})[reason] = d
+    return rejected
 
 
 def _pose_age_p99_s(snap: dict[str, Any] | None, robot_id: str) -> float | None:
@@ -254,54 +267,22 @@ class HostilePeerAttack(Fault):
         }
         snap = _fresh_metrics(rig, since_ns=t_end, timeout_s=4.0)
         self.maps.poll()
-        after = _rejected(snap)
-        rejected: dict[str, dict[str, int]] = {}
-        for kind, reasons in after.items():
-            for reason, n in reasons.items():
-                d = n - self.rejected_before.get(kind, {}).get(reason, 0)
-                if d:
-                    rejected.setdefault(kind, {})[reason] = d
+        rejected = _rejected_since(self.rejected_before, _rejected(snap))
         by_reason: dict[str, int] = {}
         for reasons in rejected.values():
             for reason, n in reasons.items():
                 by_reason[reason] = by_reason.get(reason, 0) + n
         ages = {rid: _pose_age_p99_s(snap, rid) for rid in rig.robot_ids}
         known = [a for a in ages.values() if a is not None]
-        reach = self.reach.mask
-        target = self.target.cell_mask(rig.scenario.grid)
-        measured = self.maps.after > 0
-        poisoned = self.maps.changed & ~reach
         crashed = [
             {"process": name, "exit": code, "at_s": since_s(at_ns, window.start_ns)}
             for name, (code, at_ns) in sorted(rig.crashed.items(), key=lambda item: item[1][1])
         ]
-        counters: dict[str, dict[str, int]] = {}
-        driven: dict[str, float] = {}
-        for rid, st in sorted(rig.monitor.status.items()):
-            routes0, payloads0, distance0_m = self.robot_counters_before.get(rid, (0, 0, 0.0))
-            counters[rid] = {
-                "routes_rejected": st.routes_rejected - routes0,
-                "payloads_rejected": st.payloads_rejected - payloads0,
-            }
-            driven[rid] = round(st.distance_m - distance0_m, 2)
+        counters, driven = self._robot_counters(rig)
         return {
             "crashed_processes": len(crashed),
             "crashed": crashed,
-            "poisoned_cells": int(poisoned.sum()) if measured else None,
-            "poisoned_cells_in_target": int((poisoned & target).sum()) if measured else None,
-            "changed_cells_in_reach": int((self.maps.changed & reach).sum()) if measured else None,
-            "genuine_reach_share": round(float(reach.mean()), 4),
-            "target": {
-                "region": self.target.as_json(),
-                "cells": int(target.sum()),
-                "cells_out_of_reach": int((target & ~reach).sum()),
-            },
-            "map_updates": {
-                "before_attack": self.maps.before,
-                "after_attack": self.maps.after,
-                "reference": self.maps.reference_source or None,
-                "unusable": self.maps.unusable,
-            },
+            **self._map_findings(rig.scenario.grid),
             "genuine_pose_age_p99_s": max(known) if known and len(known) == len(ages) else None,
             "genuine_pose_age_p99_per_robot_s": ages,
             # the edge's pose ages count only the poses that came: a hung robot sends none
@@ -317,6 +298,46 @@ class HostilePeerAttack(Fault):
             "driven_after_attack_m": driven,
             "observer_ignored": rig.monitor.ignored,
         }
+
+    def _map_findings(self, grid: OccupancyGrid) -> dict[str, Any]:
+        """The fused map's cells the attack changed, outside and inside the genuine robots' reach, and the
+        target region's cells; None where no full map update came after the attack."""
+        reach = self.reach.mask
+        target = self.target.cell_mask(grid)
+        measured = self.maps.after > 0
+        poisoned = self.maps.changed & ~reach
+        return {
+            "poisoned_cells": int(poisoned.sum()) if measured else None,
+            "poisoned_cells_in_target": int((poisoned & target).sum()) if measured else None,
+            "changed_cells_in_reach": int((self.maps.changed & reach).sum()) if measured else None,
+            "genuine_reach_share": round(float(reach.mean()), 4),
+            "target": {
+                "region": self.target.as_json(),
+                "cells": int(target.sum()),
+                "cells_out_of_reach": int((target & ~reach).sum()),
+            },
+            "map_updates": {
+                "before_attack": self.maps.before,
+                "after_attack": self.maps.after,
+                "reference": self.maps.reference_source or None,
+                "unusable": self.maps.unusable,
+            },
+        }
+
+    def _robot_counters(self, rig: ChaosRig) -> tuple[dict[str, dict[str, int]], dict[str, float]]:
+        """Per robot, from its statuses: the routes and payloads it rejected, and the distance it drove,
+        since the attack."""
+        assert rig.monitor is not None
+        counters: dict[str, dict[str, int]] = {}
+        driven: dict[str, float] = {}
+        for rid, st in sorted(rig.monitor.status.items()):
+            routes0, payloads0, distance0_m = self.robot_counters_before.get(rid, (0, 0, 0.0))
+            counters[rid] = {
+                "routes_rejected": st.routes_rejected - routes0,
+                "payloads_rejected": st.payloads_rejected - payloads0,
+            }
+            driven[rid] = round(st.distance_m - distance0_m, 2)
+        return counters, driven
 
     def problems(self, result: dict[str, Any], settings: ChaosSettings) -> list[str]:
         problems = []
