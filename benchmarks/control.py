@@ -81,48 +81,9 @@ def measure(
             rng.uniform(-cfg.centre_range_m, cfg.centre_range_m, n),
         )
 
-    # scikit-fuzzy, one compute() per decision, distinct inputs (its cache never hits)
-    sim = build_skfuzzy_controller(cfg)
-    skf_angle, skf_centre = inputs(skfuzzy_calls)
-    skfuzzy_decide(sim, cfg, 0.0, 0.0)  # warm-up
-    skf_ns, skf_out = [], []
-    for a, d in zip(skf_angle.tolist(), skf_centre.tolist(), strict=True):
-        t0 = time.perf_counter_ns()
-        skf_out.append(skfuzzy_decide(sim, cfg, a, d))
-        skf_ns.append(time.perf_counter_ns() - t0)
-    skfuzzy_us = statistics.median(skf_ns) / 1e3
-    scalar_diff = np.abs(fast.decide_batch(skf_angle, skf_centre) - np.array(skf_out))
-
-    # fast, one decision at a time (the loop's own overhead is included)
-    single_angle, single_centre = inputs(SINGLE_BLOCK_CALLS)
-    pairs = list(zip(single_angle.tolist(), single_centre.tolist(), strict=True))
-    decide = fast.decide
-
-    def single_block() -> None:
-        for a, d in pairs:
-            decide(a, d)
-
-    fast_us_single = _median_block_us(single_block, repeats=repeats, decisions_per_block=len(pairs))
-
-    # batched over 100 robots: per decision = batch time / 100
-    batch_angle, batch_centre = inputs(BATCH_ROBOTS)
-    calls = 200
-
-    def batch_block() -> None:
-        for _ in range(calls):
-            fast.decide_batch(batch_angle, batch_centre)
-
-    def exact_block() -> None:
-        for _ in range(calls // 10):
-            fast.decide_exact_batch(batch_angle, batch_centre)
-
-    fast_us_batch100 = _median_block_us(
-        batch_block, repeats=repeats, decisions_per_block=calls * BATCH_ROBOTS
-    )
-    exact_us_batch100 = _median_block_us(
-        exact_block, repeats=repeats, decisions_per_block=calls // 10 * BATCH_ROBOTS
-    )
-
+    skfuzzy_us, scalar_diff = _time_skfuzzy(cfg, fast, *inputs(skfuzzy_calls))
+    fast_us_single = _time_single(fast, *inputs(SINGLE_BLOCK_CALLS), repeats=repeats)
+    fast_us_batch100, exact_us_batch100 = _time_batches(fast, *inputs(BATCH_ROBOTS), repeats=repeats)
     agree = agreement(cfg, n=n_agreement, seed=seed, progress=progress)
     results: dict[str, Any] = {
         "skfuzzy_us": skfuzzy_us,
@@ -152,6 +113,53 @@ def measure(
         "max_diff_frac": results["max_diff_frac"] <= TARGETS["max_diff_frac"],
     }
     return results
+
+
+def _time_skfuzzy(
+    cfg: FuzzyConfig, fast: FastFuzzyController, angle: np.ndarray, centre: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """scikit-fuzzy, one compute() per decision on distinct inputs (its cache never hits): the median µs
+    per decision, and the fast form's |difference| from each of those decisions."""
+    sim = build_skfuzzy_controller(cfg)
+    skfuzzy_decide(sim, cfg, 0.0, 0.0)  # warm-up
+    skf_ns, skf_out = [], []
+    for a, d in zip(angle.tolist(), centre.tolist(), strict=True):
+        t0 = time.perf_counter_ns()
+        skf_out.append(skfuzzy_decide(sim, cfg, a, d))
+        skf_ns.append(time.perf_counter_ns() - t0)
+    return statistics.median(skf_ns) / 1e3, np.abs(fast.decide_batch(angle, centre) - np.array(skf_out))
+
+
+def _time_single(fast: FastFuzzyController, angle: np.ndarray, centre: np.ndarray, *, repeats: int) -> float:
+    """The fast form, one decision at a time (the loop's own overhead is included), µs per decision."""
+    pairs = list(zip(angle.tolist(), centre.tolist(), strict=True))
+    decide = fast.decide
+
+    def single_block() -> None:
+        for a, d in pairs:
+            decide(a, d)
+
+    return _median_block_us(single_block, repeats=repeats, decisions_per_block=len(pairs))
+
+
+def _time_batches(
+    fast: FastFuzzyController, angle: np.ndarray, centre: np.ndarray, *, repeats: int
+) -> tuple[float, float]:
+    """The tabulated and the exact form batched over `BATCH_ROBOTS` robots (`angle`, `centre`): per
+    decision = batch time / robots, µs."""
+    calls = 200
+
+    def batch_block() -> None:
+        for _ in range(calls):
+            fast.decide_batch(angle, centre)
+
+    def exact_block() -> None:
+        for _ in range(calls // 10):
+            fast.decide_exact_batch(angle, centre)
+
+    fast_us = _median_block_us(batch_block, repeats=repeats, decisions_per_block=calls * BATCH_ROBOTS)
+    exact_us = _median_block_us(exact_block, repeats=repeats, decisions_per_block=calls // 10 * BATCH_ROBOTS)
+    return fast_us, exact_us
 
 
 def format_table(r: dict[str, Any]) -> str:

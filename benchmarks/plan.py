@@ -4,7 +4,7 @@ Four parts, all measured in one run: the method's Table 1 (path length vs iterat
 with ~100 m paths), optimality on the MovingAI `even-1` scenarios (length ÷ the exact any-angle optimum
 from `visibility`, success = a collision-free path), batching (problems per second for several batch
 sizes vs the same problems one by one), and what annealing adds over `sa`'s own initial path.
-Writes docs/benchmarks/planning.md, planning.json and planning.png.
+Writes docs/benchmarks/planning.json, and planning.md and planning.png from it (benchmarks.plan_report).
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import platform
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from benchmarks.plan_report import plot, render_markdown
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
 from shared.maps import load_movingai_map, load_movingai_scen
 
@@ -125,8 +125,26 @@ def run(args: argparse.Namespace) -> int:
     }
     steps = len(MOVINGAI_MAPS) * (len(planners) + 1) + len(args.iterations) + 2
     bar = tqdm(total=steps, desc="bench plan", unit="step")
+    report["optimality"], report["sa_vs_initial"] = _optimality(maps_dir, planners, slow, args, bar)
+    report["table1"] = _table1(maps_dir, planners, args, bar)
+    report["batching"] = _batching(maps_dir, args, bar)
+    bar.close()
 
-    # --- optimality on even-1 -----------------------------------------------------------------
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "planning.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "planning.md").write_text(render_markdown(report, planners, args))
+    plot(report, planners, out / "planning.png")
+    print((out / "planning.md").read_text())
+    log.info("wrote %s, planning.json and planning.png", out / "planning.md")
+    return 0
+
+
+def _optimality(
+    maps_dir: Path, planners: list[str], slow: set[str], args: argparse.Namespace, bar: Any
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Optimality on the even-1 scenarios of every map: each planner's ratio statistics against the
+    exact optimum, and for `sa` what annealing added over its initial path."""
     optimality: dict[str, Any] = {}
     sa_initial: dict[str, Any] = {}
     for name in MOVINGAI_MAPS:
@@ -151,22 +169,28 @@ def run(args: argparse.Namespace) -> int:
             results, wall = solve(planner, probs.world, sub, batch=batch, **budget)
             row[planner] = ratio_stats(results, [optimum[i] for i in idx], wall)
             if planner == "sa":
-                init = np.array([r.info.get("initial_length_m", math.nan) for r in results])
-                opt = np.array([optimum[i] for i in idx])
-                sa_len = np.array([r.length_m if r.ok else math.nan for r in results])
-                sources = [r.info.get("source", "") for r in results]
-                sa_initial[name] = {
-                    "initial_over_optimum_median": float(np.nanmedian(init / opt)),
-                    "sa_over_optimum_median": float(np.nanmedian(sa_len / opt)),
-                    "sa_over_initial_median": float(np.nanmedian(sa_len / init)),
-                    "fell_back_to_initial": sum(s == "initial" for s in sources),
-                }
+                sa_initial[name] = _sa_over_initial(results, [optimum[i] for i in idx])
             bar.update()
         optimality[name] = row
-    report["optimality"] = optimality
-    report["sa_vs_initial"] = sa_initial
+    return optimality, sa_initial
 
-    # --- Table 1: length vs iterations --------------------------------------------------------
+
+def _sa_over_initial(results: Sequence[PlanResult], optimum: Sequence[float]) -> dict[str, Any]:
+    """`sa`'s initial paths and its annealed ones against the optimum and each other (medians)."""
+    init = np.array([r.info.get("initial_length_m", math.nan) for r in results])
+    opt = np.array(optimum)
+    sa_len = np.array([r.length_m if r.ok else math.nan for r in results])
+    sources = [r.info.get("source", "") for r in results]
+    return {
+        "initial_over_optimum_median": float(np.nanmedian(init / opt)),
+        "sa_over_optimum_median": float(np.nanmedian(sa_len / opt)),
+        "sa_over_initial_median": float(np.nanmedian(sa_len / init)),
+        "fell_back_to_initial": sum(s == "initial" for s in sources),
+    }
+
+
+def _table1(maps_dir: Path, planners: list[str], args: argparse.Namespace, bar: Any) -> dict[str, Any]:
+    """The method's Table 1: mean path length per iteration budget on ~100 m problems of TABLE1_MAP."""
     t1 = load_problems(maps_dir, TABLE1_MAP)
     pick = [i for i, o in enumerate(t1.octile) if 96.0 <= o <= 112.0][: args.table1_problems]
     t1_probs = [t1.problems[i] for i in pick]
@@ -194,9 +218,11 @@ def run(args: argparse.Namespace) -> int:
             }
         table1["rows"][str(iters)] = cells
         bar.update()
-    report["table1"] = table1
+    return table1
 
-    # --- batching -----------------------------------------------------------------------------
+
+def _batching(maps_dir: Path, args: argparse.Namespace, bar: Any) -> dict[str, Any]:
+    """`sa`'s throughput per batch size against the same problems one by one, in two configurations."""
     bp = load_problems(maps_dir, BATCH_MAP)
     n = max(args.batch_sizes)
     step = max(1, len(bp.problems) // n)
@@ -216,149 +242,4 @@ def run(args: argparse.Namespace) -> int:
             }
         batching["configs"][label] = {"one_by_one_s": one_s, "rows": rows}
         bar.update()
-    report["batching"] = batching
-    bar.close()
-
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "planning.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "planning.md").write_text(render_markdown(report, planners, args))
-    plot(report, planners, out / "planning.png")
-    print((out / "planning.md").read_text())
-    log.info("wrote %s, planning.json and planning.png", out / "planning.md")
-    return 0
-
-
-def render_markdown(report: dict[str, Any], planners: list[str], args: argparse.Namespace) -> str:
-    lines = [
-        "# Planning benchmark",
-        "",
-        f"Made by `edgefleet bench plan {' '.join(sys.argv[3:])}` on {report['machine']['platform']}, "
-        f"Python {report['machine']['python']}, torch {report['machine']['torch']}. Maps: MovingAI MAPF "
-        "benchmarks (Stern et al., SoCS 2019, ODC-By), from `../shared/maps/`. Radius 0, geometry convention of "
-        "`../shared/maps/README.md`; the optimum is the exact any-angle shortest path (`visibility`).",
-        "",
-        "## Optimality on the even-1 scenarios",
-        "",
-        "Success = a collision-free path (validated segment by segment). Ratio = length ÷ exact optimum, over "
-        "successes. Time = median per problem (for `sa`, the wall time of its batch of "
-        f"{args.batch}, shared by the problems solved together; `per problem` divides the total).",
-        "",
-        "| map | planner | problems | success | median ratio | p95 ratio | max ratio | median time (s) | per problem (s) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, row in report["optimality"].items():
-        for planner in ["visibility", *planners]:
-            s = row[planner]
-            lines.append(
-                f"| {name} | {planner} | {s['n']} | {100 * s['success_rate']:.1f} % | {s['median_ratio']:.4f} | "
-                f"{s['p95_ratio']:.4f} | {s['max_ratio']:.4f} | {s['median_time_s']:.4f} | {s['time_per_problem_s']:.4f} |"
-            )
-    lines += [
-        "",
-        "The scenario files' own `optimal_length` is the 8-connected grid optimum; median octile ÷ any-angle "
-        "optimum per map: "
-        + ", ".join(f"{k} {v['octile_over_optimum_median']:.3f}" for k, v in report["optimality"].items())
-        + ".",
-        "",
-        "## What annealing adds over its initial path",
-        "",
-        "| map | initial ÷ optimum (median) | sa ÷ optimum (median) | sa ÷ initial (median) | kept the initial path |",
-        "|---|---|---|---|---|",
-    ]
-    for name, s in report["sa_vs_initial"].items():
-        lines.append(
-            f"| {name} | {s['initial_over_optimum_median']:.4f} | {s['sa_over_optimum_median']:.4f} | "
-            f"{s['sa_over_initial_median']:.4f} | {s['fell_back_to_initial']} |"
-        )
-    t1 = report["table1"]
-    lines += [
-        "",
-        "## The method's Table 1: path length vs iterations",
-        "",
-        f"{t1['problems']} problems of {TABLE1_MAP} with octile length 96-112 m; exact optimum mean "
-        f"{t1['optimum_mean_m']:.1f} m. Mean length of the successful paths (success count). `astar` and "
-        "`thetastar` do not iterate: the same at every budget. `apf` iterations are descent steps; `rrtstar` "
-        "iterations are OMPL planner iterations.",
-        "",
-        "| iterations | " + " | ".join(planners) + " |",
-        "|---|" + "---|" * len(planners),
-    ]
-    for iters, cells in t1["rows"].items():
-        lines.append(
-            f"| {iters} | "
-            + " | ".join(f"{cells[p]['mean_length_m']:.1f} m ({cells[p]['success']})" for p in planners)
-            + " |"
-        )
-    b = report["batching"]
-    lines += [
-        "",
-        "## Batching",
-        "",
-        f"`sa` on {b['problems']} problems of {b['map']}, in batches of each size, against the same problems "
-        "one by one (batch size 1 is that run again). The default `sa` starts chains from `anyangle` and A* "
-        "paths (both searched for a whole batch in one multi-source Dijkstra call); the second configuration "
-        "starts from A* paths only. The machine is shared: compare rows of one run only.",
-        "",
-        "| configuration | batch size | wall (s) | problems/s | speed-up vs one by one |",
-        "|---|---|---|---|---|",
-    ]
-    for label, cfg in b["configs"].items():
-        lines.append(
-            f"| {label} | one by one | {cfg['one_by_one_s']:.2f} | {b['problems'] / cfg['one_by_one_s']:.2f} | 1.00x |"
-        )
-        for size, s in cfg["rows"].items():
-            lines.append(
-                f"| {label} | {size} | {s['wall_s']:.2f} | {s['problems_per_s']:.2f} | {s['speedup_vs_one_by_one']:.2f}x |"
-            )
-    lines.append("")
-    return "\n".join(lines)
-
-
-def plot(report: dict[str, Any], planners: list[str], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
-    ax = axes[0]
-    maps = list(report["optimality"])
-    width = 0.8 / max(1, len(planners))
-    for k, planner in enumerate(planners):
-        vals = [report["optimality"][m][planner]["median_ratio"] for m in maps]
-        ax.bar(np.arange(len(maps)) + k * width, vals, width, label=planner)
-    ax.axhline(1.0, color="k", lw=0.8)
-    ax.set_xticks(
-        np.arange(len(maps)) + 0.4 - width / 2, [m.replace("warehouse", "wh") for m in maps], rotation=20
-    )
-    ax.set_ylim(0.98, None)
-    ax.set_ylabel("median length ÷ exact optimum")
-    ax.set_title("optimality (even-1, radius 0)")
-    ax.legend(fontsize=8)
-    ax = axes[1]
-    iters = [int(i) for i in report["table1"]["rows"]]
-    for planner in planners:
-        ax.plot(
-            iters,
-            [report["table1"]["rows"][str(i)][planner]["mean_length_m"] for i in iters],
-            "o-",
-            label=planner,
-        )
-    ax.axhline(report["table1"]["optimum_mean_m"], color="k", ls="--", lw=0.8, label="exact optimum")
-    ax.set_xlabel("iterations")
-    ax.set_ylabel("mean path length (m)")
-    ax.set_title("Table 1: length vs iterations")
-    ax.legend(fontsize=8)
-    ax = axes[2]
-    for label, cfg in report["batching"]["configs"].items():
-        sizes = [int(k) for k in cfg["rows"]]
-        ax.plot(sizes, [cfg["rows"][str(k)]["speedup_vs_one_by_one"] for k in sizes], "o-", label=label)
-    ax.set_xscale("log", base=2)
-    ax.set_xlabel("batch size")
-    ax.set_ylabel("speed-up vs one by one")
-    ax.set_title("sa batching")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return batching
