@@ -28,8 +28,13 @@ lock: $(VENV)/.dev
 demo: $(VENV)/.base
 	$(VENV)/bin/edgefleet demo $(ARGS)
 
+# Everything: the unit, integration and e2e layers (tests/conftest.py), under 20 minutes on 2 cores.
 test: $(VENV)/.dev
 	$(PY) -m pytest $(ARGS)
+
+# The unit layer only: no network, no subprocess (its guard enforces it), under 90 s.
+test-fast: $(VENV)/.dev
+	$(PY) -m pytest tests/unit -q $(ARGS)
 
 lint: $(VENV)/.dev
 	$(VENV)/bin/ruff check .

@@ -15,6 +15,7 @@ tests/support/fleet.py). Every session and process they open is closed after the
 from __future__ import annotations
 
 import multiprocessing.process
+import platform
 import socket
 import subprocess
 from collections import Counter
@@ -29,6 +30,7 @@ from tests.support.fleet import Fleet, free_port, running_fleet
 from tests.support.paths import MAPS_MISSING
 
 LAYERS = ("unit", "integration", "e2e")
+platform.processor()  # computed once, by `uname -p`: that child of the standard library is not a test's
 TESTS = Path(__file__).resolve().parent
 
 

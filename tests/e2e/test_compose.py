@@ -16,8 +16,8 @@ import zenoh
 
 from edgefleet.certs import CERTS_MOUNT, ROUTER_CN, ROUTER_DNS_NAMES, identities, router_config_text
 from edgefleet.cli import COMMANDS, build_parser
+from tests.support.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
 SERVICES: dict[str, dict[str, Any]] = COMPOSE["services"]
 EDGEFLEET = {name: s for name, s in SERVICES.items() if s.get("image", "").startswith("edgefleet")}

@@ -1,5 +1,5 @@
-"""`edgefleet measure`: the report's aggregation and the observer's recording on synthetic input, and one
-short real sweep (router, edge, robots behind link emulators) whose report holds every required field."""
+"""`edgefleet measure`: one short real sweep (router, edge, robots behind link emulators) writes a complete
+report and leaves no process behind."""
 
 from __future__ import annotations
 

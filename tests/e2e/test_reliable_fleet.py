@@ -1,10 +1,4 @@
-"""No lost sightings (issue 7, part 2): reliable publishers keep their recent samples, reliable subscribers
-get them as history and again after a cut, and the edge takes each sighting once.
-
-In memory (the bus's caches, `MemoryTransport.set_link`, the edge's `SightingLedger`), over real Zenoh
-sessions on loopback (a late subscriber, a link cut through `LinkEmulator`), and end to end with real
-processes (the edge SIGKILLed while a robot keeps sighting, then restarted).
-"""
+"""No lost sightings end to end: sightings made while the edge is down are integrated after it restarts."""
 
 from __future__ import annotations
 

@@ -1,7 +1,4 @@
-"""A standby edge (`edgefleet edge --standby`): it follows the active edge's map and routes, takes over
-when the active edge's liveliness token goes, and the higher term wins a split brain. In memory on a fake
-clock, and with real processes (e2e): the primary SIGKILLed, robots get the standby's routes within 3 s.
-"""
+"""A warm standby edge as a process: robots get the standby's routes within 3 s of the primary's SIGKILL."""
 
 from __future__ import annotations
 

@@ -22,10 +22,10 @@ import shared.linkemu
 from shared.linkemu import LinkEmulator, LinkProfile
 from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
 from tests.support.fleet import free_port
+from tests.support.paths import ROOT
 
 pytestmark = pytest.mark.timeout(60)
 
-ROOT = Path(__file__).resolve().parents[2]
 SOCK_TIMEOUT_S = 5.0
 REPLY_BYTES = 12_345
 

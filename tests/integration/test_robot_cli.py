@@ -9,7 +9,6 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,10 +20,10 @@ from shared.keys import Keys, RobotTopic, parse_key
 from shared.maps.scenario import load_scenario
 from shared.messages import Pose
 from shared.transport import Inbox, PresenceEvent, Received, ZenohTransport
+from tests.support.paths import ROOT
 
 pytestmark = pytest.mark.timeout(120)
 
-ROOT = Path(__file__).resolve().parents[2]
 KEYS = Keys("clitest")
 WAIT_S = 40.0
 

@@ -15,10 +15,10 @@ import pytest
 from edgefleet.router import DEFAULT_CONFIG_FILE
 from shared.transport import ConnectionConfig, Inbox, Received, ZenohTransport, open_transport
 from tests.support.fleet import free_port
+from tests.support.paths import ROOT
 
 pytestmark = pytest.mark.timeout(60)
 
-ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 10.0
 

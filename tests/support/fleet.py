@@ -24,9 +24,8 @@ import msgpack
 
 from shared.keys import Keys
 from shared.transport import ConnectionConfig, ZenohTransport, open_transport
+from tests.support.paths import DATA, ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
-DATA = Path(__file__).resolve().parents[1] / "data"
 CROSSING = DATA / "crossing.toml"
 FLEET = "demo"
 KEYS = Keys(FLEET)

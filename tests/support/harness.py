@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from shared.keys import Keys
 from shared.messages import Route
 from tests.support.memfleet import MemFleet
+from tests.support.paths import DATA
 
-DATA = Path(__file__).resolve().parents[1] / "data"
 CROSSING = DATA / "crossing.toml"
 KEYS = Keys("demo")
 EDGE_TOPICS = ("pose", "sightings", "status", "goal")

@@ -68,6 +68,11 @@ class MemFleet:
         self.edges.append(edge)
         return edge
 
+    def replace_edge(self, new: EdgeServer) -> None:
+        """`new` takes the first edge's place (a restart on the same bus); the old one is not stepped."""
+        self.edges[self.edges.index(self.edge)] = new
+        self.edge = new
+
     def tick(self, *, agents: bool = True) -> None:
         self.now += TICK_NS
         if agents:

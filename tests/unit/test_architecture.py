@@ -1,4 +1,6 @@
-"""The import rules of docs/architecture.md, checked on the source tree."""
+"""The import rules of docs/architecture.md, checked on the source tree: what each package may import,
+Zenoh only behind the transport seam, no import cycle (TYPE_CHECKING imports included), and no edge
+module that takes the whole server."""
 
 from __future__ import annotations
 
@@ -7,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support.imports import cycles, graph
+from tests.support.paths import ROOT
+
 PROJECT = {"shared", "robot_agent", "edge_server", "benchmarks", "edgefleet"}
 ALLOWED = {
     "shared": {"shared"},
@@ -44,4 +48,31 @@ def test_zenoh_is_only_used_behind_the_transport_seam() -> None:
         for p in (ROOT / pkg).rglob("*.py")
         if "zenoh" in _imports(p)
     ]
-    assert all(u == "shared/transport.py" for u in users), users
+    assert users and all(u.startswith("shared/transport/zenoh") for u in users), users
+
+
+def test_no_import_cycles_including_type_checking_imports() -> None:
+    found = cycles(graph(ROOT, sorted(PROJECT)))
+    assert not found, "import cycles:\n" + "\n".join(" ↔ ".join(c) for c in found)
+
+
+def test_the_cycle_check_finds_a_cycle_closed_under_type_checking(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "server.py").write_text("from pkg.part import helper\n")
+    (pkg / "part.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg.server import Server\n"
+        "def helper():\n    from pkg import server  # inside a function: lazy, not an edge\n"
+    )
+    (pkg / "lazy.py").write_text("def f():\n    from pkg.server import Server\n")
+    assert cycles(graph(tmp_path, ["pkg"])) == [["pkg.part", "pkg.server"]]
+
+
+def test_no_module_of_the_edge_imports_the_server() -> None:
+    users = [
+        mod
+        for mod, targets in graph(ROOT, ["edge_server"]).items()
+        if "edge_server.server" in targets and mod not in ("edge_server.server", "edge_server.edge_cli")
+    ]
+    assert not users, f"these edge modules import the server class: {users}"

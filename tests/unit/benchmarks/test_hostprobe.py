@@ -53,23 +53,6 @@ def test_summary_of_no_lines_is_empty() -> None:
     assert r["wake_delay_p99_ms"] is None and r["wake_stalls_per_min"] is None
 
 
-def test_probe_process_reports_its_window_only() -> None:
-    probe = WakeProbe(period_s=0.002)
-    try:
-        time.sleep(1.5)  # its first line is before the mark
-        mark = probe.snapshot()
-        deadline = time.monotonic() + 10.0
-        while probe.report(mark)["wake_ups"] == 0 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        r = probe.report(mark)
-    finally:
-        probe.close()
-    # one line is about a second of wake-ups (at most 500 at 2 ms); a loaded host wakes it later
-    assert 10 <= r["wake_ups"] <= 1.2 * (time.monotonic() - mark) / 0.002
-    assert 0.0 <= r["wake_delay_p50_ms"] <= r["wake_delay_p99_ms"]
-    assert probe._proc.poll() is not None, "closed with its process"
-
-
 def test_period_out_of_range_is_refused() -> None:
     with pytest.raises(ValueError, match="period_s"):
         WakeProbe(period_s=0.0)

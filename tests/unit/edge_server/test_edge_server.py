@@ -30,8 +30,8 @@ from shared.membus import MemoryBus
 from shared.messages import Goal, Pose, Route, Sightings
 from shared.transport import Inbox, Received
 from tests.support.memfleet import MemFleet
+from tests.support.paths import DATA
 
-DATA = Path(__file__).resolve().parents[1] / "data"
 TICK_NS = 50_000_000
 
 
@@ -264,26 +264,6 @@ def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
         assert route.cause_stamp_ns == sighting_ns
         assert route.seq in plans[route.robot_id].sighting_seqs
         assert world.path_valid(plans[route.robot_id].waypoints)  # the detour goes round the crate
-
-
-def test_the_planner_worker_process_plans_the_fleets_routes() -> None:
-    """With `planner_process` the planning ticks run in a child process (edge_server.planner_worker):
-    robot b still gets its route from a planning tick, valid on the map, and drives it."""
-    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False, planner_process=True)
-    try:
-        assert fleet.edge.replanner.worker is not None
-        fleet.edge.replanner.worker.pid.result(timeout=60)  # started with the edge
-        fleet.step(1.0)
-        routes = _routes_of(fleet, "b")
-        assert routes, "b got no route"
-        world = fleet.edge.fusion.planning_world(fleet.edge.radius_m)
-        assert world.path_valid(fleet.edge.plans["b"].waypoints)
-        assert fleet.edge.metrics.snapshot(fleet.now)["plan_batch"]["count"] >= 1
-        start = fleet.agents["b"].robot.pose
-        fleet.step(2.0)
-        assert fleet.agents["b"].robot.pose[0] > start[0] + 0.3  # driving east along it
-    finally:
-        fleet.close()
 
 
 @pytest.mark.timeout(60)

@@ -260,7 +260,7 @@ def test_an_edge_resumes_its_map_goals_and_routes_with_a_higher_term(tmp_path: P
         assert path.exists()
 
         new = EdgeServer(fleet.bus.transport(), scenario, old.cfg, clock_ns=lambda: fleet.now)
-        fleet.edge = new
+        fleet.replace_edge(new)
         assert new.fusion.version == version
         np.testing.assert_array_equal(new.fusion.discovered_mask(), mask)
         assert new.fusion.discovered_obstacles() == obstacles

@@ -6,7 +6,6 @@ clock, and with real processes (e2e): the primary SIGKILLed, robots get the stan
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,9 +20,9 @@ from shared.maps.scenario import Scenario, load_scenario
 from shared.membus import MemoryBus, MemoryTransport
 from shared.messages import Route
 from shared.transport import Inbox, Received
+from tests.support.paths import DATA
 from tests.support.scans import simulated_scan
 
-DATA = Path(__file__).resolve().parents[1] / "data"
 TICK_NS = 50_000_000
 
 

@@ -3,8 +3,6 @@ where one applies, the line; `edgefleet edge --scenario BAD` exits non-zero with
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,7 +10,6 @@ import pytest
 from edgefleet.cli import main
 from shared.maps import MapFormatError
 from shared.maps.scenario import load_scenario
-from tests.support.fleet import ROOT
 
 GOOD_MAP = "type octile\nheight 3\nwidth 4\nmap\n@@@@\n@..@\n@@@@\n"
 SCENARIO = """name = "bad"
@@ -99,17 +96,3 @@ def test_edge_cli_exits_non_zero_on_a_bad_scenario(tmp_path: Path, caplog: pytes
     assert main(["edge", "--scenario", str(path)]) == 2
     assert f"{path}:6" in caplog.text
     assert main(["edge", "--scenario", str(tmp_path / "missing.toml")]) == 2
-
-
-@pytest.mark.timeout(120)
-def test_edgefleet_edge_process_reports_a_bad_scenario(tmp_path: Path) -> None:
-    path = _scenario(tmp_path, "trunc.map", GOOD_MAP[:-9].encode())
-    proc = subprocess.run(
-        [sys.executable, "-m", "edgefleet", "edge", "--scenario", str(path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=90,
-    )
-    assert proc.returncode == 2
-    assert "cannot load scenario" in proc.stderr and "trunc.map" in proc.stderr, proc.stderr

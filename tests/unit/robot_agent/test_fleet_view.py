@@ -23,12 +23,12 @@ from shared.maps.scenario import Scenario, ScenarioRobot, load_scenario
 from shared.membus import MemoryBus, MemoryTransport
 from shared.messages import FleetView, Pose, Route
 from shared.transport import Inbox, Received
+from tests.support.paths import DATA
 
 pytestmark = pytest.mark.timeout(60)
 
 KEYS = Keys("demo")
 TICK_NS = 50_000_000
-DATA = Path(__file__).resolve().parents[2] / "data"
 
 
 def view(*robots: tuple[str, float, float, float, float], stamp_ns: int = 5) -> FleetView:

@@ -24,10 +24,10 @@ from shared.keys import Keys
 from shared.maps.scenario import load_scenario
 from shared.membus import MemoryBus
 from shared.messages import FleetView, Route
+from tests.support.paths import ROOT
 
 pytestmark = pytest.mark.timeout(120)
 
-ROOT = Path(__file__).resolve().parents[3]
 SEEDS = st.integers(0, 2**32 - 1)
 
 
