@@ -41,8 +41,9 @@ def wait_for_port(port: int, timeout_s: float) -> bool:
 
 
 def signal_group(p: subprocess.Popen[bytes], sig: int) -> None:
-    """Send `sig` to the process group of `p` (a child started here), if it is still there."""
-    with contextlib.suppress(ProcessLookupError):
+    """Send `sig` to the process group of `p` (a child started here), if it is still there (and still
+    its: a group id that another user's process took over refuses the signal)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(p.pid, sig)
 
 

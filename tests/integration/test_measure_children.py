@@ -11,7 +11,7 @@ from pathlib import Path
 
 def test_a_child_started_with_nice_runs_below_this_process(tmp_path: Path) -> None:
     # measure starts the simulated robots so (`--robot-nice`): they yield the shared cores
-    from edgefleet.demo import Children, free_port
+    from edgefleet.procs import Children, free_port
 
     children = Children(log_dir=tmp_path)
     try:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ from typing import Any, TypeVar
 
 import msgpack
 
+from edgefleet.procs import child_env, free_port, signal_group
 from shared.keys import Keys
 from shared.transport import ConnectionConfig, ZenohTransport, open_transport
 from tests.support.paths import DATA, ROOT
@@ -33,13 +33,6 @@ STARTUP_S = 60.0  # a cold process imports torch and zenoh: on a loaded 2-core m
 STOP_GRACE_S = 10.0
 
 T = TypeVar("T")
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_for(cond: Callable[[], T | None], timeout_s: float, what: str, *, period_s: float = 0.05) -> T:
@@ -113,18 +106,13 @@ ROBOT_PRELOAD = ",".join(
 )
 
 
-def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(popen.pid, sig)
-
-
 def stop_process(popen: subprocess.Popen[bytes], *, grace_s: float = STOP_GRACE_S) -> int | None:
     """SIGINT the process group, SIGKILL it after `grace_s`; returns the exit code."""
     if popen.poll() is None:
-        _signal_group(popen, signal.SIGINT)
+        signal_group(popen, signal.SIGINT)
         with contextlib.suppress(subprocess.TimeoutExpired):
             popen.wait(timeout=grace_s)
-    _signal_group(popen, signal.SIGKILL)  # also reaps any grandchild left in the group
+    signal_group(popen, signal.SIGKILL)  # also reaps any grandchild left in the group
     with contextlib.suppress(subprocess.TimeoutExpired):
         popen.wait(timeout=10)
     return popen.returncode
@@ -160,7 +148,7 @@ class Fleet:
         else:
             ready_path = log_path.with_suffix(".ready")
             argv = [sys.executable, "-m", "tests.support.held_start", str(ready_path), preload, "--", *args]
-        env = {**os.environ, "RERUN_ANALYTICS": "0", "PYTHONUNBUFFERED": "1"}
+        env = child_env()
         with open(log_path, "wb") as out:
             popen = subprocess.Popen(
                 argv,
@@ -207,7 +195,7 @@ class Fleet:
 
     def kill(self, proc: Proc, sig: int = signal.SIGKILL) -> None:
         """Send `sig` to `proc`'s process group and, for SIGKILL, reap it."""
-        _signal_group(proc.popen, sig)
+        signal_group(proc.popen, sig)
         if sig == signal.SIGKILL:
             proc.popen.wait(timeout=10)
 

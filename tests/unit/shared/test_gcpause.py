@@ -1,10 +1,10 @@
-"""The garbage-collector helpers the long-running processes use (shared.gcpause)."""
+"""The garbage-collector helpers the long-running processes use (shared.host)."""
 
 from __future__ import annotations
 
 import gc
 
-from shared.gcpause import PauseWatch, freeze_startup_heap
+from shared.host import PauseWatch, freeze_startup_heap
 
 
 def test_freezing_exempts_the_startup_heap_from_collections() -> None:
