@@ -11,7 +11,7 @@ from collections.abc import Iterable
 import numpy as np
 import numpy.typing as npt
 
-from shared.geometry.shapes import ConvexPolygon
+from shared.geometry.convex import ConvexPolygon
 
 Rect = tuple[int, int, int, int]
 """(col0, row0, col1, row1): the half-open cell ranges [col0, col1) × [row0, row1)."""

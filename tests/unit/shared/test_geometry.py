@@ -50,7 +50,8 @@ def boundary_samples(poly: ConvexPolygon, per_edge: int = 50) -> np.ndarray:
 
 
 def test_public_api_is_all() -> None:
-    public = {n for n in dir(shared.geometry) if not n.startswith("_")} - {"grid_decomp", "shapes"}
+    modules = {"convex", "grid_decomp", "primitives", "raycast", "shapes"}
+    public = {n for n in dir(shared.geometry) if not n.startswith("_")} - modules
     assert public == set(shared.geometry.__all__)
 
 
