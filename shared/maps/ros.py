@@ -182,15 +182,8 @@ def occupancy_from_pixels(
     return out
 
 
-def load_ros_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
-    """Load a map_server map: the YAML at `yaml_path` and the PGM image it names (relative to the YAML's
-    folder unless absolute). Returns a grid with the YAML's resolution and origin, row 0 at origin y.
-
-    Raises MapFormatError with the YAML line for a missing, misspelt, duplicate or ill-typed key, a
-    rotated origin (yaw != 0), or a missing image; image errors name the image file.
-    """
-    p = Path(yaml_path)
-    entries = _read_yaml(p)
+def _check_keys(p: Path, entries: dict[str, _Entry]) -> None:
+    """Refuse a near miss of a key we read and a missing required key; warn about other unknown keys."""
     for key, entry in entries.items():
         if key in _KNOWN:
             continue
@@ -203,9 +196,10 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
     for key in _REQUIRED:
         if key not in entries:
             raise MapFormatError(p, f"missing key '{key}'")
-    image = entries["image"]
-    if not isinstance(image.value, str) or not image.value.strip():
-        raise MapFormatError(p, f"'image' must be a file name, got {image.value!r}", line=image.line)
+
+
+def _placement(p: Path, entries: dict[str, _Entry]) -> tuple[float, float, float]:
+    """The map's resolution (> 0) and its origin's x and y (an unrotated origin only)."""
     resolution = _number(p, "resolution", entries["resolution"])
     if resolution <= 0:
         raise MapFormatError(
@@ -217,6 +211,12 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
     ox, oy, yaw = (_number(p, "origin", _Entry(v, origin.line)) for v in origin.value)
     if yaw != 0.0:
         raise MapFormatError(p, f"rotated maps are not supported (origin yaw {yaw} rad)", line=origin.line)
+    return resolution, ox, oy
+
+
+def _pixel_rules(p: Path, entries: dict[str, _Entry]) -> tuple[bool, float, float, str]:
+    """How pixels read as occupancy (`occupancy_from_pixels`): negate, occupied_thresh, free_thresh and
+    the mode."""
     negate = entries["negate"]
     if negate.value not in (0, 1) or isinstance(negate.value, float):
         raise MapFormatError(p, f"'negate' must be 0 or 1, got {negate.value!r}", line=negate.line)
@@ -234,6 +234,24 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
                 p, f"'mode' must be one of {MODES}, got {mode_entry.value!r}", line=mode_entry.line
             )
         mode = str(mode_entry.value)
+    return bool(negate.value), occupied, free, mode
+
+
+def load_ros_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
+    """Load a map_server map: the YAML at `yaml_path` and the PGM image it names (relative to the YAML's
+    folder unless absolute). Returns a grid with the YAML's resolution and origin, row 0 at origin y.
+
+    Raises MapFormatError with the YAML line for a missing, misspelt, duplicate or ill-typed key, a
+    rotated origin (yaw != 0), or a missing image; image errors name the image file.
+    """
+    p = Path(yaml_path)
+    entries = _read_yaml(p)
+    _check_keys(p, entries)
+    image = entries["image"]
+    if not isinstance(image.value, str) or not image.value.strip():
+        raise MapFormatError(p, f"'image' must be a file name, got {image.value!r}", line=image.line)
+    resolution, ox, oy = _placement(p, entries)
+    negate, occupied, free, mode = _pixel_rules(p, entries)
     image_path = Path(image.value)
     if not image_path.is_absolute():
         image_path = p.parent / image_path
@@ -241,7 +259,7 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
         raise MapFormatError(p, f"image file not found: {image_path}", line=image.line)
     pixels, maxval = read_pgm(image_path)
     occ = occupancy_from_pixels(
-        pixels, maxval, mode=mode, negate=bool(negate.value), occupied_thresh=occupied, free_thresh=free
+        pixels, maxval, mode=mode, negate=negate, occupied_thresh=occupied, free_thresh=free
     )
     log.debug(
         "loaded %s (%s): %d x %d px at %g m", p, image_path.name, occ.shape[1], occ.shape[0], resolution

@@ -31,7 +31,6 @@ import logging
 import math
 import os
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,6 +42,7 @@ from shared.maps.errors import MapFormatError
 from shared.maps.grid import OccupancyGrid
 from shared.maps.movingai import load_movingai_map, occupancy_from_rows
 from shared.maps.ros import load_ros_map
+from shared.maps.tomlcheck import Checker, FieldPath, TomlLines, read_toml, schema_error
 
 log = logging.getLogger(__name__)
 
@@ -143,137 +143,7 @@ class Scenario:
         raise KeyError(name)
 
 
-FieldPath = tuple[str | int, ...]
-
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
-_KEY = re.compile(
-    r"""^\s*((?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*')(?:\s*\.\s*(?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*'))*)\s*="""
-)
-_STRING = re.compile(r""""(?:[^"\\\n]|\\.)*"|'[^'\n]*'""")
-
-
-def _split_key(text: str) -> list[str]:
-    parts = re.findall(r"""[A-Za-z0-9_-]+|"[^"]*"|'[^']*'""", text)
-    return [q[1:-1] if q[:1] in "\"'" else q for q in parts]
-
-
-def _bracket_balance(line: str) -> int:
-    """Opening minus closing brackets and braces on a TOML line, outside strings and comments."""
-    code = _STRING.sub('""', line).split("#", 1)[0]
-    return code.count("[") + code.count("{") - code.count("]") - code.count("}")
-
-
-class _TomlLines:
-    """Best-effort map from a field path (e.g. ("robots", 0, "start")) to its 1-based line in TOML text.
-
-    Enough for error messages: it follows [table] and [[array]] headers and `key =` lines, and skips
-    multi-line strings; it does not follow inline tables.
-    """
-
-    def __init__(self, text: str) -> None:
-        self.text = text
-        self.lines: dict[FieldPath, int] = {}
-        self.offsets: dict[FieldPath, int] = {}  # text offset just after the key's '='
-        counts: dict[tuple[str, ...], int] = {}
-        table: FieldPath = ()
-        in_multiline = False  # inside a multi-line string
-        depth = 0  # open brackets of a multi-line array or inline table
-        offset = 0
-        for number, raw in enumerate(text.splitlines(keepends=True), start=1):
-            line = raw.rstrip("\r\n")
-            start = offset
-            offset += len(raw)
-            quotes = line.count('"""') + line.count("'''")
-            if in_multiline:
-                in_multiline = quotes % 2 == 0
-                continue
-            if depth > 0:
-                depth += _bracket_balance(line)
-                continue
-            header = _HEADER.match(line)
-            if header and not _KEY.match(line):
-                names = tuple(_split_key(header.group(2)))
-                if header.group(1) == "[[":
-                    idx = counts.get(names, 0)
-                    counts[names] = idx + 1
-                    table = (*names, idx)
-                else:
-                    table = names
-                self.lines.setdefault(table, number)
-                continue
-            key = _KEY.match(line)
-            if key:
-                path = (*table, *_split_key(key.group(1)))
-                self.lines.setdefault(path, number)
-                self.offsets.setdefault(path, start + key.end())
-                depth = max(0, _bracket_balance(line[key.end() :]))
-            in_multiline = quotes % 2 == 1
-
-    def line_of(self, path: FieldPath) -> int | None:
-        """The line of `path`, of its i-th string element, or of its nearest enclosing key or table."""
-        if path in self.lines:
-            return self.lines[path]
-        if path and isinstance(path[-1], int) and path[:-1] in self.offsets:
-            element = self._string_element_line(path[:-1], path[-1])
-            if element is not None:
-                return element
-        for n in range(len(path) - 1, 0, -1):
-            if path[:n] in self.lines:
-                return self.lines[path[:n]]
-        return None
-
-    def _string_element_line(self, path: FieldPath, index: int) -> int | None:
-        for k, m in enumerate(_STRING.finditer(self.text, self.offsets[path])):
-            if k == index:
-                return self.text.count("\n", 0, m.start()) + 1
-        return None
-
-
-_AT = re.compile(r"^(?P<detail>.*?)(?: - at `(?P<at>\$[^`]*)`)?$", re.DOTALL)
-
-
-def _parse_field_path(at: str) -> FieldPath:
-    """'$.robots[0].start[1]' -> ("robots", 0, "start", 1)."""
-    out: list[str | int] = []
-    for name, index in re.findall(r"\.([^.\[]+)|\[(\d+)\]", at[1:]):
-        out.append(int(index) if index else name)
-    return tuple(out)
-
-
-def _dotted(path: FieldPath) -> str:
-    text = ""
-    for part in path:
-        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else part)
-    return text or "(top level)"
-
-
-class _Checker:
-    """Raises MapFormatError at the line of a field path."""
-
-    def __init__(self, path: Path, index: _TomlLines) -> None:
-        self.path = path
-        self.index = index
-
-    def fail(self, field: FieldPath, message: str) -> MapFormatError:
-        return MapFormatError(self.path, f"{_dotted(field)}: {message}", line=self.index.line_of(field))
-
-    def finite(self, field: FieldPath, values: tuple[float, ...]) -> None:
-        if not all(math.isfinite(v) for v in values):
-            raise self.fail(field, f"values must be finite, got {list(values)}")
-
-
-def _schema_error(checker: _Checker, exc: msgspec.ValidationError) -> MapFormatError:
-    m = _AT.match(str(exc))
-    detail = m.group("detail") if m else str(exc)
-    field = _parse_field_path(m.group("at")) if m and m.group("at") else ()
-    unknown = re.match(r"Object contains unknown field `([^`]+)`", detail)
-    if unknown:
-        field = (*field, unknown.group(1))
-        detail = "unknown field (a typo?)"
-    return checker.fail(field, detail)
-
-
-def _load_grid(checker: _Checker, spec: _MapSpec, name: str) -> OccupancyGrid:
+def _load_grid(checker: Checker, spec: _MapSpec, name: str) -> OccupancyGrid:
     if (spec.file is None) == (spec.rows is None):
         raise checker.fail(("map",), "give exactly one of 'file' and 'rows'")
     resolution = spec.resolution_m
@@ -300,7 +170,7 @@ def _load_grid(checker: _Checker, spec: _MapSpec, name: str) -> OccupancyGrid:
     raise checker.fail(("map", "file"), f"unsupported map file type {suffix!r} (use .map, .yaml or .yml)")
 
 
-def _obstacle(checker: _Checker, k: int, spec: _CircleSpec | _PolygonSpec | _BoxSpec) -> Obstacle:
+def _obstacle(checker: Checker, k: int, spec: _CircleSpec | _PolygonSpec | _BoxSpec) -> Obstacle:
     field: FieldPath = ("hidden_obstacles", k)
     try:
         match spec:
@@ -325,7 +195,7 @@ def _obstacle(checker: _Checker, k: int, spec: _CircleSpec | _PolygonSpec | _Box
 
 
 def _check_point(
-    checker: _Checker,
+    checker: Checker,
     field: FieldPath,
     what: str,
     xy: tuple[float, float],
@@ -351,45 +221,13 @@ def _check_point(
             raise checker.fail(field, f"{what} ({xy[0]}, {xy[1]}) lies inside hidden obstacle {k}")
 
 
-def _read_toml(path: Path) -> tuple[str, dict[str, object]]:
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise MapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise MapFormatError(path, f"not UTF-8 text: {exc.reason}") from exc
-    try:
-        return text, tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        message = str(exc)
-        where = re.search(r"\(at line (\d+), column \d+\)", message)
-        line = int(where.group(1)) if where else text.count("\n") + 1
-        raise MapFormatError(path, f"invalid TOML: {message}", line=line) from exc
-
-
-def load_scenario(path: str | os.PathLike[str]) -> Scenario:
-    """Load and check a scenario TOML file (layout in the module docstring).
-
-    Raises MapFormatError with the line for TOML syntax errors, schema errors (unknown or missing
-    field, wrong type: the message names the field path) and semantic errors: an invalid or duplicate
-    robot id, a duplicate station name, a start, goal or station outside the map, in a blocked cell or
-    inside a hidden obstacle, a non-positive radius, an invalid hidden obstacle, a bad map.
-    """
-    p = Path(path)
-    text, data = _read_toml(p)
-    checker = _Checker(p, _TomlLines(text))
-    try:
-        spec = msgspec.convert(data, type=_ScenarioSpec)
-    except msgspec.ValidationError as exc:
-        raise _schema_error(checker, exc) from exc
-    if not spec.name.strip():
-        raise checker.fail(("name",), "must not be empty")
-    grid = _load_grid(checker, spec.map, spec.name)
-    hidden = tuple(_obstacle(checker, k, h) for k, h in enumerate(spec.hidden_obstacles))
-
+def _robots(
+    checker: Checker, specs: list[_RobotSpec], grid: OccupancyGrid, hidden: tuple[Obstacle, ...]
+) -> list[ScenarioRobot]:
+    """The scenario's robots, checked: valid unique ids, positive radii, free starts and goals."""
     robots: list[ScenarioRobot] = []
     seen: dict[str, int] = {}
-    for k, r in enumerate(spec.robots):
+    for k, r in enumerate(specs):
         field: FieldPath = ("robots", k)
         if not ROBOT_ID_PATTERN.fullmatch(r.id):
             raise checker.fail(
@@ -405,10 +243,16 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         if r.goal is not None:
             _check_point(checker, (*field, "goal"), "goal", r.goal, grid, hidden)
         robots.append(ScenarioRobot(r.id, r.start, r.goal, r.radius_m))
+    return robots
 
+
+def _stations(
+    checker: Checker, specs: list[_StationSpec], grid: OccupancyGrid, hidden: tuple[Obstacle, ...]
+) -> list[Station]:
+    """The scenario's stations, checked: unique non-empty names at free positions."""
     stations: list[Station] = []
     names: dict[str, int] = {}
-    for k, s in enumerate(spec.stations):
+    for k, s in enumerate(specs):
         if not s.name.strip():
             raise checker.fail(("stations", k, "name"), "must not be empty")
         if s.name in names:
@@ -418,7 +262,31 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         names[s.name] = k
         _check_point(checker, ("stations", k, "position"), "station", s.position, grid, hidden)
         stations.append(Station(s.name, s.position))
+    return stations
 
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Load and check a scenario TOML file (layout in the module docstring).
+
+    Raises MapFormatError with the line for TOML syntax errors, schema errors (unknown or missing
+    field, wrong type: the message names the field path) and semantic errors: an invalid or duplicate
+    robot id, a duplicate station name, a start, goal or station outside the map, in a blocked cell or
+    inside a hidden obstacle, a non-positive radius, an invalid hidden obstacle, a bad map.
+    """
+    p = Path(path)
+    text, data = read_toml(p)
+    checker = Checker(p, TomlLines(text))
+    try:
+        spec = msgspec.convert(data, type=_ScenarioSpec)
+    except msgspec.ValidationError as exc:
+        raise schema_error(checker, exc) from exc
+    if not spec.name.strip():
+        raise checker.fail(("name",), "must not be empty")
+    grid = _load_grid(checker, spec.map, spec.name)
+    hidden = tuple(_obstacle(checker, k, h) for k, h in enumerate(spec.hidden_obstacles))
+
+    robots = _robots(checker, spec.robots, grid, hidden)
+    stations = _stations(checker, spec.stations, grid, hidden)
     log.debug("loaded scenario %s: %d robots, %d stations", p, len(robots), len(stations))
     return Scenario(
         name=spec.name,

@@ -75,7 +75,7 @@ def check(exc: pytest.ExceptionInfo[MapFormatError], path: Path, line: int | Non
 
 
 def test_public_api_is_all() -> None:
-    modules = {"errors", "grid", "loader", "movingai", "ros", "scenario"}
+    modules = {"errors", "grid", "loader", "movingai", "ros", "scenario", "tomlcheck"}
     public = {n for n in dir(shared.maps) if not n.startswith("_")} - modules
     assert public == set(shared.maps.__all__)
 
