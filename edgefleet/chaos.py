@@ -20,7 +20,6 @@ import argparse
 import json
 import logging
 import math
-import signal
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from edgefleet.chaos_rig import DEFAULT_SCENARIO, ChaosRig, ChaosSettings, edge_
 from edgefleet.chaos_scenarios import BASIC_FAULTS, Fault, FaultWindow
 from edgefleet.chaos_sightings import compare_sightings
 from shared.flags import add_fleet_flag, add_scenario_flag, load_scenario_arg
+from shared.host import interrupt_on_signals
 from shared.maps.scenario import load_scenario
 from shared.transport import init_logging
 
@@ -239,25 +239,16 @@ def run(args: argparse.Namespace) -> int:
         **({"log_dir": args.log_dir} if args.log_dir is not None else {}),
     )
     init_logging()
-    # explicit for SIGINT too: a process started in the background inherits SIGINT ignored
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
-    # the emulators' "cannot reach upstream" while the router restarts or stops is expected here
-    logging.getLogger("shared.linkemu").setLevel(logging.ERROR)
-    try:
+    with interrupt_on_signals():
+        # the emulators' "cannot reach upstream" while the router restarts or stops is expected here
+        logging.getLogger("shared.linkemu").setLevel(logging.ERROR)
         result = run_chaos(settings)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")
     print(format_result(result))
     if result.get("unavailable"):
         return EXIT_UNAVAILABLE
     return 1 if "error" in result else 0
-
-
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
 
 
 def format_result(r: dict[str, Any]) -> str:

@@ -16,18 +16,25 @@ import logging
 import math
 import os
 import shlex
-import signal
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from shared.flags import ROBOT_NICE, add_robot_nice_flag
+from shared.flags import (
+    ROBOT_NICE,
+    SMALL_WAREHOUSE,
+    add_fleet_flag,
+    add_robot_nice_flag,
+    add_scenario_flag,
+    load_scenario_arg,
+)
+from shared.host import interrupt_on_signals
 
 if TYPE_CHECKING:
     from edgefleet.measure_fleet import RunSettings
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "warehouse-small.toml"
+DEFAULT_SCENARIO = SMALL_WAREHOUSE
 MODES = ("edge", "central")
 STARTUP_TIMEOUT_S = 120.0  # cold processes import torch and zenoh: slow on a loaded 2-core machine
 
@@ -61,7 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--jitter-ms", type=float, default=0.0, help="per-chunk jitter of every link")
     p.add_argument("--bandwidth-kbps", type=float, default=None, help="per link and direction (unlimited)")
-    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
+    add_scenario_flag(p, default=DEFAULT_SCENARIO)
     p.add_argument(
         "--robots-per-process",
         type=int,
@@ -79,14 +86,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_robot_nice_flag(p)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report folder")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--fleet", default="measure")
+    add_fleet_flag(p, default="measure")
     p.add_argument("--startup-timeout-s", type=float, default=STARTUP_TIMEOUT_S)
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,8 +128,6 @@ def _load_sweep(args: argparse.Namespace) -> tuple[Any, list[str]] | None:
     """The scenario and the robots' ids of a sweep whose flags make sense; None (logged) if they do not."""
     from edgefleet.cli import COMMANDS
     from robot_agent.agent_cli import robot_ids
-    from shared.maps import MapFormatError
-    from shared.maps.scenario import load_scenario
 
     if args.robots < 1 or not (math.isfinite(args.duration_s) and args.duration_s > 0):
         log.error("--robots must be >= 1 and --duration > 0")
@@ -134,13 +135,10 @@ def _load_sweep(args: argparse.Namespace) -> tuple[Any, list[str]] | None:
     if "central" in args.modes and "central" not in COMMANDS:
         log.error("central mode needs the `edgefleet central` command, which this build does not have")
         return None
-    try:
-        scenario = load_scenario(args.scenario)
-        ids = robot_ids(scenario, ids=None, count=args.robots)
-    except (OSError, MapFormatError, ValueError) as err:
-        log.error("cannot load scenario: %s", err)
+    scenario = load_scenario_arg(args.scenario, log=log)
+    if scenario is None:
         return None
-    return scenario, ids
+    return scenario, robot_ids(scenario, ids=None, count=args.robots)
 
 
 def _settings_doc(args: argparse.Namespace, per: int) -> dict[str, Any]:
@@ -175,34 +173,31 @@ def _sweep(
     from edgefleet.measure_fleet import measure_run
     from edgefleet.measure_report import run_name, write_report
 
-    # explicit for SIGINT too: a process started in the background inherits SIGINT ignored
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     combos = [(m, d) for m in args.modes for d in args.delays_ms]
     raws: list[dict[str, Any]] = []
-    bar = tqdm(
-        total=len(combos) * args.duration_s,
-        unit="s",
-        disable=args.quiet,
-        mininterval=1.0,
-        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
-    )
     interrupted = broken = False
-    try:
-        for i, (mode, delay) in enumerate(combos):
-            bar.set_description(f"run {i + 1}/{len(combos)} {run_name(mode, delay)}")
-            settings = _run_settings(args, scenario, ids, per, mode, delay)
-            raws.append(measure_run(settings, scenario, progress=bar))
-            write_report(args.out, raws, command=command, settings=settings_doc, plots=False)
-    except KeyboardInterrupt:
-        interrupted = True
-        log.warning("interrupted: writing the report of the %d finished runs", len(raws))
-    except RuntimeError as err:  # a process died or did not start: report the runs that finished
-        broken = True
-        log.error("%s", err)
-    finally:
-        bar.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with interrupt_on_signals():
+        bar = tqdm(
+            total=len(combos) * args.duration_s,
+            unit="s",
+            disable=args.quiet,
+            mininterval=1.0,
+            bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
+        )
+        try:
+            for i, (mode, delay) in enumerate(combos):
+                bar.set_description(f"run {i + 1}/{len(combos)} {run_name(mode, delay)}")
+                settings = _run_settings(args, scenario, ids, per, mode, delay)
+                raws.append(measure_run(settings, scenario, progress=bar))
+                write_report(args.out, raws, command=command, settings=settings_doc, plots=False)
+        except KeyboardInterrupt:
+            interrupted = True
+            log.warning("interrupted: writing the report of the %d finished runs", len(raws))
+        except RuntimeError as err:  # a process died or did not start: report the runs that finished
+            broken = True
+            log.error("%s", err)
+        finally:
+            bar.close()
     return raws, interrupted, broken
 
 
