@@ -20,17 +20,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import heapq
 import itertools
 import logging
 import random
-import socket
-import struct
 import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
+
+from shared.linkconn import Connection, TokenBucket, abort_with_rst
+from shared.linkprofile import LinkProfile
 
 log = logging.getLogger(__name__)
 
@@ -40,109 +38,6 @@ _MAX_READ_BYTES = 65536
 _QUEUE_CHUNKS = 1024  # per direction and connection; a full queue stops reading (TCP backpressure)
 _CONNECT_TIMEOUT_S = 5.0
 _Queue: TypeAlias = "asyncio.Queue[tuple[float, bytes]]"  # (release time, chunk); b"" ends the stream
-
-
-@dataclass(frozen=True)
-class LinkProfile:
-    """What the emulated link does. Times relative to the proxy's start; delays are one-way, per direction.
-
-    `jitter_ms` is per chunk: the half-width of a uniform distribution around `delay_ms`, or the standard
-    deviation of a normal one (the total delay is clamped at 0). `bandwidth_kbps` (1000 bit/s) is None
-    for unlimited. `cuts` are (start_s, duration_s); random cuts start after exponential gaps of mean
-    `random_cut_mean_interval_s` (counted from the end of the previous random cut) and last
-    `random_cut_duration_s`.
-    """
-
-    delay_ms: float = 0.0
-    jitter_ms: float = 0.0
-    jitter_distribution: Literal["uniform", "normal"] = "uniform"
-    bandwidth_kbps: float | None = None
-    cuts: tuple[tuple[float, float], ...] = ()
-    random_cut_mean_interval_s: float | None = None
-    random_cut_duration_s: float = 1.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.delay_ms < 0 or self.jitter_ms < 0:
-            raise ValueError("delay_ms and jitter_ms must be >= 0")
-        if self.bandwidth_kbps is not None and self.bandwidth_kbps <= 0:
-            raise ValueError("bandwidth_kbps must be > 0 (None for unlimited)")
-        if any(start < 0 or duration <= 0 for start, duration in self.cuts):
-            raise ValueError("cuts need start_s >= 0 and duration_s > 0")
-        if self.random_cut_mean_interval_s is not None and self.random_cut_mean_interval_s <= 0:
-            raise ValueError("random_cut_mean_interval_s must be > 0")
-        if self.random_cut_duration_s <= 0:
-            raise ValueError("random_cut_duration_s must be > 0")
-
-    def iter_cuts(self) -> Iterator[tuple[float, float]]:
-        """Every cut as (start_s, duration_s) in start order: the set ones merged with the random ones
-        (endless when random cuts are on). The same seed gives the same schedule."""
-        fixed = iter(sorted(self.cuts))
-        if self.random_cut_mean_interval_s is None:
-            return fixed
-        return heapq.merge(fixed, self._random_cuts(self.random_cut_mean_interval_s))
-
-    def _random_cuts(self, mean_interval_s: float) -> Iterator[tuple[float, float]]:
-        rng = random.Random(f"cuts:{self.seed}")
-        t_s = 0.0
-        while True:
-            t_s += rng.expovariate(1.0 / mean_interval_s)
-            yield (t_s, self.random_cut_duration_s)
-            t_s += self.random_cut_duration_s
-
-
-class _TokenBucket:
-    """Reservation form: `reserve` says when n bytes will have been sent (it may run into debt)."""
-
-    def __init__(self, rate_bytes_per_s: float, now_s: float) -> None:
-        self.rate_bytes_per_s = rate_bytes_per_s
-        self.burst_bytes = max(1500.0, rate_bytes_per_s * 0.005)
-        self._tokens = self.burst_bytes
-        self._t_s = now_s
-
-    def reserve(self, n_bytes: int, now_s: float) -> float:
-        self._tokens = min(self.burst_bytes, self._tokens + (now_s - self._t_s) * self.rate_bytes_per_s)
-        self._t_s = now_s
-        self._tokens -= n_bytes
-        return now_s if self._tokens >= 0 else now_s - self._tokens / self.rate_bytes_per_s
-
-
-@dataclass
-class _Connection:
-    conn_id: int
-    peer: str
-    bytes_up: int = 0
-    bytes_down: int = 0
-    open: bool = True
-    transports: list[asyncio.BaseTransport] = field(default_factory=list)
-    tasks: list[asyncio.Task[None]] = field(default_factory=list)
-
-    def snapshot(self) -> dict[str, Any]:
-        return dict(
-            id=self.conn_id,
-            peer=self.peer,
-            bytes_up=self.bytes_up,
-            bytes_down=self.bytes_down,
-            open=self.open,
-        )
-
-    def reset(self) -> None:
-        """Drop both ends with RST (SO_LINGER 0) and stop forwarding; queued bytes are lost."""
-        for task in self.tasks:
-            task.cancel()
-        for transport in self.transports:
-            _abort_with_rst(transport)
-
-
-def _abort_with_rst(transport: asyncio.BaseTransport) -> None:
-    sock = transport.get_extra_info("socket")
-    if sock is not None:
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-    if isinstance(transport, asyncio.WriteTransport):
-        transport.abort()
-    else:
-        transport.close()
 
 
 class LinkEmulator:
@@ -162,7 +57,7 @@ class LinkEmulator:
         self.upstream = upstream
         self.profile = profile if profile is not None else LinkProfile()
         self._lock = threading.Lock()  # guards the counters below, read by stats()
-        self._connections: dict[int, _Connection] = {}
+        self._connections: dict[int, Connection] = {}
         self._refused = 0
         self._cuts_started = 0
         self._cuts_done = 0
@@ -176,7 +71,7 @@ class LinkEmulator:
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
-        self._buckets: dict[Direction, _TokenBucket] = {}
+        self._buckets: dict[Direction, TokenBucket] = {}
 
     # --- control, from any thread ------------------------------------------------------------------
 
@@ -265,7 +160,7 @@ class LinkEmulator:
         self._t0_s = loop.time()
         if self.profile.bandwidth_kbps is not None:
             rate = self.profile.bandwidth_kbps * 1000.0 / 8.0
-            self._buckets = {"up": _TokenBucket(rate, self._t0_s), "down": _TokenBucket(rate, self._t0_s)}
+            self._buckets = {"up": TokenBucket(rate, self._t0_s), "down": TokenBucket(rate, self._t0_s)}
         server = await asyncio.start_server(self._on_client, self.listen[0], self.listen[1])
         self._port = int(server.sockets[0].getsockname()[1])
         log.info(
@@ -322,18 +217,18 @@ class LinkEmulator:
                 self._refused += 1
         if not link_up:
             log.debug("link down: resetting new connection from %s", peer)
-            _abort_with_rst(client_w.transport)
+            abort_with_rst(client_w.transport)
             return
         try:
             up_r, up_w = await asyncio.wait_for(asyncio.open_connection(*self.upstream), _CONNECT_TIMEOUT_S)
         except (OSError, TimeoutError) as err:
             log.warning("cannot reach upstream %s:%d for %s: %s", *self.upstream, peer, err)
-            _abort_with_rst(client_w.transport)
+            abort_with_rst(client_w.transport)
             return
         except asyncio.CancelledError:  # stopped while connecting
-            _abort_with_rst(client_w.transport)
+            abort_with_rst(client_w.transport)
             raise
-        conn = _Connection(next(self._ids), peer, transports=[client_w.transport, up_w.transport])
+        conn = Connection(next(self._ids), peer, transports=[client_w.transport, up_w.transport])
         with self._lock:
             self._connections[conn.conn_id] = conn
             link_up = self._link_up  # a cut may have begun while connecting
@@ -346,7 +241,7 @@ class LinkEmulator:
 
     async def _forward(
         self,
-        conn: _Connection,
+        conn: Connection,
         client_r: asyncio.StreamReader,
         client_w: asyncio.StreamWriter,
         up_r: asyncio.StreamReader,
@@ -372,7 +267,7 @@ class LinkEmulator:
                 log.debug("connection %d (%s) ended: %r", conn.conn_id, conn.peer, t.exception())
 
     async def _read(
-        self, conn: _Connection, direction: Direction, reader: asyncio.StreamReader, queue: _Queue
+        self, conn: Connection, direction: Direction, reader: asyncio.StreamReader, queue: _Queue
     ) -> None:
         """Timestamp each chunk on receipt with its release time; an empty chunk is the end of stream."""
         loop = asyncio.get_running_loop()
@@ -399,7 +294,7 @@ class LinkEmulator:
                 return
 
     async def _write(
-        self, conn: _Connection, direction: Direction, writer: asyncio.StreamWriter, queue: _Queue
+        self, conn: Connection, direction: Direction, writer: asyncio.StreamWriter, queue: _Queue
     ) -> None:
         """Deliver each chunk at its release time and count it; half-close at end of stream."""
         loop = asyncio.get_running_loop()
