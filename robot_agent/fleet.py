@@ -227,7 +227,7 @@ class _Schedule:
 
 def _log_agents(agents: Sequence[RobotAgent]) -> None:
     for agent in agents:
-        x, y, theta = agent.robot.pose
+        x, y, theta = agent.pose
         log.info(
             "%s: %s at (%.2f, %.2f) heading %.0f deg, goals reached %d, %.1f m driven",
             agent.robot_id,

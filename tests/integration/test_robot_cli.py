@@ -105,11 +105,7 @@ class _Ticker:
         self.stamps: list[int] = []
         self.mode, self.goals_reached, self.distance_m = "idle", 0, 0.0
         self._work_s = work_s  # of its k-th tick
-
-        class _Robot:
-            pose = (0.0, 0.0, 0.0)
-
-        self.robot = _Robot()
+        self.pose = (0.0, 0.0, 0.0)
 
     def tick(self, now_ns: int) -> None:
         self.stamps.append(now_ns)
@@ -250,10 +246,10 @@ def test_pose_trigger_takes_every_due_tick_through_jitter_and_never_runs_fast(
     the trigger fires once per period, not skipping one for a tick that came early against the last;
     at a control rate twice the pose rate, every other tick, not the ticks between (the first tick,
     which sets the phase, the latest of all or on time)."""
-    from robot_agent.agent import _Every
+    from robot_agent.telemetry import RateTrigger
 
     rng = np.random.default_rng(7)
-    every = _Every(rate_hz, tick_hz)
+    every = RateTrigger(rate_hz, tick_hz)
     tick_ns = int(1e9 / tick_hz)
     n = 2000
     late = rng.uniform(0.0, jitter_ms * 1e6, size=n).astype(np.int64)

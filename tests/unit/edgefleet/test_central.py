@@ -15,7 +15,7 @@ import pytest
 
 from edgefleet.central import CentralController
 from robot_agent.agent import AgentConfig, RobotAgent
-from robot_agent.brain import CommandFollower, TrackingMeter
+from robot_agent.following import CommandFollower, TrackingMeter
 from shared.codec import decode, encode
 from shared.geometry import ConvexPolygon, Obstacle
 from shared.keys import Keys
@@ -118,7 +118,7 @@ def test_the_robot_drives_the_route_with_the_loop_closed_over_the_bus(rig: Rig) 
     assert 0.0 < last.max_lateral_dev_m < 0.05  # measured on board, against the route
     assert last.progress_m == pytest.approx(10.0, abs=0.35)
     assert last.collisions_obstacle == 0
-    assert rig.agent.command_latency_ns == 0  # on the bus, each command answers the scan just sent
+    assert rig.agent.core.command_latency_ns == 0  # on the bus, each command answers the scan just sent
     assert rig.host is not None and not rig.host.stats.bad_payloads
 
 
@@ -207,7 +207,7 @@ def test_malformed_scans_and_commands_are_counted_and_dropped(rig: Rig) -> None:
     rig.hosting = False
     rig.tick()
     assert dict(rig.agent.bad_payloads) == {"malformed": 1, "not_finite": 1}
-    assert rig.agent.follower.rejected == 1
+    assert rig.agent.core.follower.rejected == 1
     assert rig.agent.robot.twist == (0.0, 0.0)
     rig.hosting = True
     rig.route(1, ROUTE)  # both sides still work
@@ -221,7 +221,8 @@ def test_a_command_for_an_older_route_does_not_report_the_new_goal_reached(rig: 
     rig.route(2, [(3.0, 5.0), (8.0, 5.0)], goal_id="g2")
     assert rig.host is not None
     rig.host._route_inbox.drain()
-    stale = WheelCommand("r1", 10_000, 1, 0.0, 0.0, for_seq=rig.agent._scan_seq, mode="arrived", route_seq=1)
+    last_scan = rig.agent.core.scans_sent
+    stale = WheelCommand("r1", 10_000, 1, 0.0, 0.0, for_seq=last_scan, mode="arrived", route_seq=1)
     rig.edge.put(KEYS.cmd("r1"), encode(stale))
     rig.tick()
     assert rig.agent.mode == "tracking" and rig.agent.goals_reached == 1

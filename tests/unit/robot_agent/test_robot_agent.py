@@ -201,10 +201,10 @@ def test_stale_robot_poses_are_forgotten(rig: Rig) -> None:
     rig.edge.put(KEYS.pose("r9"), encode(Pose("r9", 1, rig.now_ns, 7.0, 5.0, 0.0)))
     rig.tick()
     assert rig.agent.other_robots(rig.now_ns) == [(7.0, 5.0, 0.25)]
-    assert rig.agent.world.dynamic_obstacles
+    assert rig.agent.body.world.dynamic_obstacles
     rig.tick(25)  # 1.25 s without a new pose
     assert rig.agent.other_robots(rig.now_ns) == []
-    assert not rig.agent.world.dynamic_obstacles
+    assert not rig.agent.body.world.dynamic_obstacles
 
 
 def test_sightings_are_rate_limited_and_carry_the_hidden_obstacles_hits() -> None:
@@ -234,10 +234,10 @@ def test_a_full_pose_inbox_is_drained_without_waiting(rig: Rig) -> None:
         for seq in range(1, 10_001):
             other.put(KEYS.pose("r2"), encode(Pose("r2", seq, rig.now_ns, 8.0, 2.0 + seq * 1e-4, 0.0)))
         other.put(KEYS.pose("r3"), b"junk")
-        assert len(rig.agent._pose_inbox) == 10_000
+        assert rig.agent.link.others_queued == 10_000
         rig.tick()
         # drained, with the pose the agent published itself at the start of the tick (skipped)
-        assert len(rig.agent._pose_inbox) == 0
+        assert rig.agent.link.others_queued == 0
         assert rig.agent.others["r2"].y_m == pytest.approx(2.0 + 10_000 * 1e-4)  # the newest one wins
         assert sum(rig.agent.bad_payloads.values()) == 1  # r3's junk, counted and dropped
     finally:
@@ -251,6 +251,6 @@ def test_close_undeclares_the_token_and_the_subscriptions(rig: Rig) -> None:
     rig.agent.close()
     assert [(e.key, e.alive) for e in presence.drain()] == [(KEYS.alive_robot("r1"), False)]
     rig.route(1, [(2.0, 5.0), (12.0, 5.0)])
-    assert len(rig.agent._route_inbox) == 0
+    assert rig.agent.link.routes_queued == 0
     rig.tick(5)  # a closed agent does nothing
     assert rig.agent.mode == "idle"
