@@ -16,245 +16,39 @@ both against scikit-fuzzy.
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import skfuzzy.control as ctrl
-from skfuzzy.membership import trimf
 from tqdm import tqdm
 
-FloatArray = npt.NDArray[np.float64]
-
-TERM_LABELS: tuple[str, ...] = ("NB", "NM", "NS", "Z", "PS", "PM", "PB")
-ANGLE_INPUT = "angle_dev_deg"  # scikit-fuzzy works in the method's units: degrees ...
-CENTRE_INPUT = "centre_dev_mm"  # ... and millimetres
-OUTPUT = "wheel_diff_norm"  # Δ / max_diff_mps, in [-1, 1]
-
-# The expert rule base: the classic Mamdani tracking table, PD-like. Rows are the angle-deviation term,
-# columns the centre-deviation term, entries the output term; output index = clamp(−(i_θ + i_d), −3, 3)
-# with NB..PB = −3..3. Left of the path and/or pointing left (positive inputs) → negative Δ (turn right).
-RULE_TABLE: tuple[tuple[str, ...], ...] = (
-    # centre:  NB    NM    NS    Z     PS    PM    PB
-    ("PB", "PB", "PB", "PB", "PM", "PS", "Z"),  # angle NB
-    ("PB", "PB", "PB", "PM", "PS", "Z", "NS"),  # angle NM
-    ("PB", "PB", "PM", "PS", "Z", "NS", "NM"),  # angle NS
-    ("PB", "PM", "PS", "Z", "NS", "NM", "NB"),  # angle Z
-    ("PM", "PS", "Z", "NS", "NM", "NB", "NB"),  # angle PS
-    ("PS", "Z", "NS", "NM", "NB", "NB", "NB"),  # angle PM
-    ("Z", "NS", "NM", "NB", "NB", "NB", "NB"),  # angle PB
+from robot_agent.control.fuzzy_exact import ExactSurface as _ExactSurface
+from robot_agent.control.fuzzy_system import (
+    RULE_TABLE,
+    TERM_LABELS,
+    FuzzyConfig,
+    build_skfuzzy_controller,
+    build_skfuzzy_system,
+    skfuzzy_decide,
+    skfuzzy_decide_batch,
 )
 
+__all__ = [
+    "RULE_TABLE",
+    "TERM_LABELS",
+    "FastFuzzyController",
+    "FuzzyConfig",
+    "_ExactSurface",
+    "agreement",
+    "agreement_inputs",
+    "build_skfuzzy_controller",
+    "build_skfuzzy_system",
+    "skfuzzy_decide",
+    "skfuzzy_decide_batch",
+]
 
-@dataclass(frozen=True, slots=True)
-class FuzzyConfig:
-    """The controller's universes and resolutions.
-
-    Grid sizes are chosen so that every triangle vertex (and, for the table, every half-way line between
-    vertices) is a grid point: `(points − 1)` must be a multiple of `terms − 1` (of `2·(terms − 1)` for
-    the table). Then scikit-fuzzy's sampled triangles are the exact triangles. With half-triangle
-    shoulders the largest output is |Δ| = (1 − w/3)·max_diff_mps (w = one term spacing, 1/3 here),
-    0.889 m/s for the defaults.
-    """
-
-    angle_range_rad: float = math.radians(10.0)  # universe [−range, range] of e_θ
-    centre_range_m: float = 0.100  # universe [−range, range] of e_d
-    terms: int = 7  # NB NM NS Z PS PM PB on each universe
-    input_points: int = 601  # discretisation of the scikit-fuzzy input universes
-    output_points: int = 241  # discretisation of the normalised output universe [−1, 1]
-    table_points: int = 421  # per axis, for the tabulated form
-    max_diff_mps: float = 1.0  # output scale: Δ = max_diff_mps × normalised output (ω = Δ / axle length)
-
-    def __post_init__(self) -> None:
-        if self.terms != len(RULE_TABLE):
-            raise ValueError(f"the expert rule base is written for {len(RULE_TABLE)} terms, not {self.terms}")
-        for name in ("angle_range_rad", "centre_range_m", "max_diff_mps"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be finite and positive, got {value}")
-        spacing = self.terms - 1
-        for name, multiple in (("input_points", spacing), ("output_points", spacing)):
-            points = getattr(self, name)
-            if points < 2 or (points - 1) % multiple:
-                raise ValueError(f"{name} − 1 must be a positive multiple of {multiple}, got {points}")
-        if self.table_points < 2 or (self.table_points - 1) % (2 * spacing):
-            raise ValueError(f"table_points − 1 must be a positive multiple of {2 * spacing}")
-
-    @property
-    def output_range_mps(self) -> float:
-        """Width of the output universe, 2 × max_diff_mps: the reference for agreement fractions."""
-        return 2.0 * self.max_diff_mps
-
-
-def _rule_consequents() -> npt.NDArray[np.intp]:
-    """(terms, terms) output term index of the rule for (angle term, centre term)."""
-    index = {label: k for k, label in enumerate(TERM_LABELS)}
-    return np.array([[index[label] for label in row] for row in RULE_TABLE], dtype=np.intp)
-
-
-def _triangles(universe: FloatArray, terms: int) -> list[tuple[float, float, float]]:
-    """trimf vertices [a, b, c] of the uniform terms, taken from the grid so they are exact grid points."""
-    step = (len(universe) - 1) // (terms - 1)
-    nodes = universe[::step]
-    last = terms - 1
-    return [
-        (float(nodes[max(k - 1, 0)]), float(nodes[k]), float(nodes[min(k + 1, last)])) for k in range(terms)
-    ]
-
-
-def build_skfuzzy_system(cfg: FuzzyConfig) -> ctrl.ControlSystem:
-    """The controller as a scikit-fuzzy ControlSystem (inputs in degrees and mm, output normalised)."""
-    angle_deg = math.degrees(cfg.angle_range_rad)
-    centre_mm = cfg.centre_range_m * 1000.0
-    angle = ctrl.Antecedent(np.linspace(-angle_deg, angle_deg, cfg.input_points), ANGLE_INPUT)
-    centre = ctrl.Antecedent(np.linspace(-centre_mm, centre_mm, cfg.input_points), CENTRE_INPUT)
-    out = ctrl.Consequent(np.linspace(-1.0, 1.0, cfg.output_points), OUTPUT, defuzzify_method="centroid")
-    for var in (angle, centre, out):
-        for label, abc in zip(TERM_LABELS, _triangles(var.universe, cfg.terms), strict=True):
-            var[label] = trimf(var.universe, abc)
-    rules = [
-        ctrl.Rule(
-            angle[angle_label] & centre[centre_label],
-            out[RULE_TABLE[i][j]],
-            label=f"{angle_label}&{centre_label}",
-            and_func=np.fmin,
-        )
-        for i, angle_label in enumerate(TERM_LABELS)
-        for j, centre_label in enumerate(TERM_LABELS)
-    ]
-    return ctrl.ControlSystem(rules)
-
-
-def build_skfuzzy_controller(cfg: FuzzyConfig) -> ctrl.ControlSystemSimulation:
-    """A scikit-fuzzy simulation of the controller; feed it with `skfuzzy_decide`."""
-    return ctrl.ControlSystemSimulation(build_skfuzzy_system(cfg))
-
-
-def skfuzzy_decide(
-    sim: ctrl.ControlSystemSimulation, cfg: FuzzyConfig, angle_dev_rad: float, centre_dev_m: float
-) -> float:
-    """Δ in m/s from one scikit-fuzzy `compute()` (milliseconds per call)."""
-    sim.input[ANGLE_INPUT] = math.degrees(angle_dev_rad)
-    sim.input[CENTRE_INPUT] = centre_dev_m * 1000.0
-    sim.compute()
-    # `lenient` scikit-fuzzy leaves the output out when no rule fires: Δ = 0 then.
-    return float(sim.output.get(OUTPUT, 0.0)) * cfg.max_diff_mps
-
-
-def skfuzzy_decide_batch(
-    system: ctrl.ControlSystem, cfg: FuzzyConfig, angle_dev_rad: npt.ArrayLike, centre_dev_m: npt.ArrayLike
-) -> FloatArray:
-    """(B,) Δ in m/s from one scikit-fuzzy `compute()` on array inputs (same arithmetic, per element)."""
-    sim = ctrl.ControlSystemSimulation(system)  # a fresh one: array shapes may not change on a simulation
-    sim.input[ANGLE_INPUT] = np.degrees(np.asarray(angle_dev_rad, dtype=np.float64))
-    sim.input[CENTRE_INPUT] = np.asarray(centre_dev_m, dtype=np.float64) * 1000.0
-    sim.compute()
-    return np.asarray(sim.output[OUTPUT], dtype=np.float64) * cfg.max_diff_mps
-
-
-class _ExactSurface:
-    """scikit-fuzzy's Mamdani evaluation, vectorised over a batch, on normalised inputs in [−1, 1]."""
-
-    def __init__(self, cfg: FuzzyConfig) -> None:
-        self.terms = cfg.terms
-        self.width = 2.0 / (cfg.terms - 1)  # term spacing = triangle half-base, normalised
-        self.peaks = np.linspace(-1.0, 1.0, cfg.terms)
-        # rules grouped by consequent, for one max-reduceat per output term
-        consequents = _rule_consequents().ravel()
-        self.rule_order = np.argsort(consequents, kind="stable")
-        self.group_starts = np.searchsorted(consequents[self.rule_order], np.arange(cfg.terms))
-        if len(np.unique(consequents)) != cfg.terms:
-            raise ValueError("every output term needs at least one rule")
-        # the output universe exactly as scikit-fuzzy discretises it, with each grid point's pair of
-        # neighbouring terms: uniform triangles sum to one, so m_j(u) = 1 − τ and m_{j+1}(u) = τ
-        self.grid = np.linspace(-1.0, 1.0, cfg.output_points)
-        self.grid_term, self.grid_tau = self._pair(self.grid)
-        # Σ area and Σ moment of the trapezoids over the grid are linear in the grid values: weights
-        x1, step = self.grid[:-1], np.diff(self.grid)
-        self.area_weights = np.zeros_like(self.grid)
-        self.area_weights[:-1] += 0.5 * step
-        self.area_weights[1:] += 0.5 * step
-        self.moment_weights = np.zeros_like(self.grid)
-        self.moment_weights[:-1] += step * (0.5 * x1 + step / 6.0)
-        self.moment_weights[1:] += step * (0.5 * x1 + step / 3.0)
-
-    def _pair(self, u: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
-        s = (u + 1.0) / self.width
-        j = np.clip(np.floor(s).astype(np.intp), 0, self.terms - 2)
-        return j, np.clip(s - j, 0.0, 1.0)
-
-    def memberships(self, x: FloatArray) -> FloatArray:
-        """(B, terms) membership degrees of normalised inputs x: (B,), clipped to the universe."""
-        x = np.clip(x, -1.0, 1.0)
-        return np.clip(1.0 - np.abs(x[:, None] - self.peaks) / self.width, 0.0, 1.0)
-
-    def cuts(self, angle_norm: FloatArray, centre_norm: FloatArray) -> FloatArray:
-        """(B, terms) activation of each output term: max over its rules of min(μ_θ, μ_d)."""
-        firing = np.minimum(
-            self.memberships(angle_norm)[:, :, None], self.memberships(centre_norm)[:, None, :]
-        )
-        firing = firing.reshape(len(angle_norm), -1)[:, self.rule_order]
-        return np.maximum.reduceat(firing, self.group_starts, axis=1)
-
-    def _aggregate(self, cut: FloatArray, u: FloatArray) -> FloatArray:
-        """Aggregated output membership max_k min(c_k, m_k(u)) at points u: (B, P), cut: (B, terms)."""
-        j, tau = self._pair(u)
-        left = np.take_along_axis(cut, j, axis=1)
-        right = np.take_along_axis(cut, j + 1, axis=1)
-        return np.maximum(np.minimum(left, 1.0 - tau), np.minimum(right, tau))
-
-    @staticmethod
-    def _segments(
-        x1: FloatArray, y1: FloatArray, x2: FloatArray, y2: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Area and first moment of the linear pieces (x1, y1)–(x2, y2), exactly as skfuzzy's centroid."""
-        h = x2 - x1
-        return 0.5 * h * (y1 + y2), h * (0.5 * x1 * (y1 + y2) + h * (y1 + 2.0 * y2) / 6.0)
-
-    def centroid(self, cut: FloatArray) -> FloatArray:
-        """(B,) normalised output for output-term activations cut: (B, terms)."""
-        # defuzzification: J_0 = Σ ω(J_i)·J_i / Σ ω(J_i), as scikit-fuzzy does it: the piecewise-linear
-        # centroid over its output grid plus the points where each term's triangle crosses its cut level.
-        grid = self.grid
-        on_grid = np.maximum(
-            np.minimum(cut[:, self.grid_term], 1.0 - self.grid_tau),
-            np.minimum(cut[:, self.grid_term + 1], self.grid_tau),
-        )
-        area, moment = on_grid @ self.area_weights, on_grid @ self.moment_weights
-
-        off = self.width * (1.0 - cut)
-        crossings = np.clip(np.concatenate([self.peaks - off, self.peaks + off], axis=1), -1.0, 1.0)
-        crossings.sort(axis=1)
-        at_crossing = self._aggregate(cut, crossings)
-        cell = np.clip(np.searchsorted(grid, crossings, side="right") - 1, 0, len(grid) - 2)
-        # Re-sum each grid interval that holds crossings over its sub-pieces: interval start, the
-        # crossings in order, interval end. Replace the interval's plain trapezoid by them.
-        first = np.ones_like(cell, dtype=bool)
-        first[:, 1:] = cell[:, 1:] != cell[:, :-1]
-        last = np.ones_like(cell, dtype=bool)
-        last[:, :-1] = first[:, 1:]
-        rows = np.arange(len(cut))[:, None]
-        start_y, end_y = on_grid[rows, cell], on_grid[rows, cell + 1]
-        prev_x = np.where(first, grid[cell], np.roll(crossings, 1, axis=1))
-        prev_y = np.where(first, start_y, np.roll(at_crossing, 1, axis=1))
-        a_cell, m_cell = self._segments(grid[cell], start_y, grid[cell + 1], end_y)
-        a_in, m_in = self._segments(prev_x, prev_y, crossings, at_crossing)
-        a_out, m_out = self._segments(crossings, at_crossing, grid[cell + 1], end_y)
-        area += (a_in + np.where(last, a_out, 0.0) - np.where(first, a_cell, 0.0)).sum(axis=1)
-        moment += (m_in + np.where(last, m_out, 0.0) - np.where(first, m_cell, 0.0)).sum(axis=1)
-        # no rule fired (cannot happen with full coverage): Δ = 0
-        fired = area > 0.0
-        return np.where(fired, moment / np.where(fired, area, 1.0), 0.0)
-
-    def evaluate(self, angle_norm: FloatArray, centre_norm: FloatArray, *, chunk: int = 8192) -> FloatArray:
-        """(B,) normalised output for normalised inputs (B,), in chunks to bound memory."""
-        out = np.empty(len(angle_norm))
-        for start in range(0, len(angle_norm), chunk):
-            part = slice(start, start + chunk)
-            out[part] = self.centroid(self.cuts(angle_norm[part], centre_norm[part]))
-        return out
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
