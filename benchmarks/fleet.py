@@ -31,11 +31,7 @@ from typing import Any
 import msgpack
 
 from benchmarks.cli import LOOP_PRIORITY, NET_PRIORITY
-from benchmarks.fleet_logs import PUBLISHED_RE as _PUBLISHED_RE  # the names the unit tests import
-from benchmarks.fleet_logs import pose_rate_hz as _pose_rate_hz
 from benchmarks.fleet_logs import published_counts
-from benchmarks.fleet_logs import robot_run_s as _robot_run_s
-from benchmarks.fleet_logs import tick_rate_hz as _tick_rate_hz
 from benchmarks.fleet_report import COLUMNS, markdown, plot
 from benchmarks.fleet_row import Window, row
 from benchmarks.fleet_watch import PoseWatch
@@ -371,10 +367,6 @@ def run(args: argparse.Namespace) -> int:
 __all__ = [
     "COLUMNS",
     "WATCH_EVERY",
-    "_PUBLISHED_RE",
-    "_pose_rate_hz",
-    "_robot_run_s",
-    "_tick_rate_hz",
     "markdown",
     "plot",
     "published_counts",

@@ -28,8 +28,8 @@ def _header(report: dict[str, Any], args: argparse.Namespace) -> list[str]:
         "",
         f"Made by `edgefleet bench plan {' '.join(sys.argv[3:])}` on {report['machine']['platform']}, "
         f"Python {report['machine']['python']}, torch {report['machine']['torch']}. Maps: MovingAI MAPF "
-        "benchmarks (Stern et al., SoCS 2019, ODC-By), from `../shared/maps/`. Radius 0, geometry convention of "
-        "`../shared/maps/README.md`; the optimum is the exact any-angle shortest path (`visibility`).",
+        'benchmarks (Stern et al., SoCS 2019, ODC-By; docs/design.md, "Reference maps"). Radius 0, the grid '
+        "geometry of docs/design.md; the optimum is the exact any-angle shortest path (`visibility`).",
         "",
         "## Optimality on the even-1 scenarios",
         "",

@@ -5,18 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.fleet import (
-    _PUBLISHED_RE,
-    COLUMNS,
-    WATCH_EVERY,
-    _pose_rate_hz,
-    _robot_run_s,
-    _tick_rate_hz,
-    markdown,
-    published_counts,
-    watched_robots,
-)
+from benchmarks.fleet import COLUMNS, WATCH_EVERY, markdown, published_counts, watched_robots
 from benchmarks.fleet import DEFAULT_SCENARIO as SCENARIO
+from benchmarks.fleet_logs import PUBLISHED_RE, pose_rate_hz, robot_run_s, tick_rate_hz
 from shared.maps.scenario import load_scenario
 
 LOG = """2026-12-21 00:34:15,417 INFO robot_agent.agent_cli: stopping 3 robot(s) after 127 ticks
@@ -28,7 +19,7 @@ LOG = """2026-12-21 00:34:15,417 INFO robot_agent.agent_cli: stopping 3 robot(s)
 
 
 def test_published_counts_come_from_each_robot_s_closing_line() -> None:
-    got = {rid: int(n) for rid, n in _PUBLISHED_RE.findall(LOG)}
+    got = {rid: int(n) for rid, n in PUBLISHED_RE.findall(LOG)}
     assert got == {"r1": 127, "r_2-b": 126, "r3": 0}
 
 
@@ -47,12 +38,12 @@ RUN_LOG = """2026-12-21 00:33:00,100 INFO robot_agent.agent_cli: r1: started at 
 
 
 def test_rates_count_from_the_loop_s_start_and_the_pose_rate_is_the_slowest_robot_s() -> None:
-    assert _robot_run_s(RUN_LOG) == pytest.approx(12.917, abs=2e-3)  # 02,500 to 15,417
-    assert _tick_rate_hz(RUN_LOG) == pytest.approx(127 / 12.917, rel=1e-3)
-    assert _pose_rate_hz(RUN_LOG) == pytest.approx(0 / 12.917)  # r3 published none
+    assert robot_run_s(RUN_LOG) == pytest.approx(12.917, abs=2e-3)  # 02,500 to 15,417
+    assert tick_rate_hz(RUN_LOG) == pytest.approx(127 / 12.917, rel=1e-3)
+    assert pose_rate_hz(RUN_LOG) == pytest.approx(0 / 12.917)  # r3 published none
     older = RUN_LOG.replace("control loop: 3 robot(s) at 10 Hz", "")  # before that line: the last agent
-    assert _robot_run_s(older) == pytest.approx(14.917, abs=2e-3)
-    assert _tick_rate_hz("no stop line") is None and _pose_rate_hz("no stop line") is None
+    assert robot_run_s(older) == pytest.approx(14.917, abs=2e-3)
+    assert tick_rate_hz("no stop line") is None and pose_rate_hz("no stop line") is None
 
 
 def test_the_benchmark_watches_every_tenth_robot_from_the_first() -> None:
