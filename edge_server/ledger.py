@@ -2,22 +2,22 @@
 of the robot process, `Sightings.run_ns`): the de-duplication behind "no lost sightings", the marks a
 restarted edge resumes from, and the gaps it asks the robots' caches to fill again.
 
-A robot's record: every seq in [floor, contiguous_seq] is held but the given-up ranges, and those in
-`above` (beyond a gap) and `below` (under the floor, brought by a backfill). A second copy of a held seq
-is refused (`admit` False, counted in `duplicate`); one older than `late_after_s` when it arrives (a
-replay after an outage or a link cut) is taken and counted in `recovered`. A gap more than `window` seqs
-behind is given up (`lost`, its range kept: a late copy is refused as `stale`, never counted as held). A
-`run_ns` other than the record's is a restarted robot, whose seqs start again: its record starts over,
-and the one it replaces is kept as an earlier run's (at most `EARLIER_RUNS` of them). A sighting of an
-earlier run, or of an unseen run that looks old (late, and stamped before the newest one seen), is
-checked against that run's own record (made when the edge first meets the run) and counted in `old_run`
-when taken. An earlier run becomes the current one again, record and all, when it sends a fresh sighting
-while the current run has sent none for `run_silence_s` (longer than a robot's 2 s keepalive, so a
-current run that lives is never silent that long): its first sightings here were late (a robot
-rebooted while the edge was down, whose clock stepped back, first heard of by its cache's replay). Runs
-are told apart, never ordered by value: a rebooted robot's clock may have stepped back. Where either
-side's run is unknown (0), a seq at or below those seen with a stamp newer than every one seen is taken
-for a restart.
+A robot's record (edge_server.ledger_record): every seq in [floor, contiguous_seq] is held but the
+given-up ranges, and those in `above` (beyond a gap) and `below` (under the floor, brought by a
+backfill). A second copy of a held seq is refused (`admit` False, counted in `duplicate`); one older than
+`late_after_s` when it arrives (a replay after an outage or a link cut) is taken and counted in
+`recovered`. A gap more than `window` seqs behind is given up (`lost`, its range kept: a late copy is
+refused as `stale`, never counted as held). A `run_ns` other than the record's is a restarted robot,
+whose seqs start again: its record starts over, and the one it replaces is kept as an earlier run's (at
+most `EARLIER_RUNS` of them). A sighting of an earlier run, or of an unseen run that looks old (late, and
+stamped before the newest one seen), is checked against that run's own record (made when the edge first
+meets the run) and counted in `old_run` when taken. An earlier run becomes the current one again, record
+and all, when it sends a fresh sighting while the current run has sent none for `run_silence_s` (longer
+than a robot's 2 s keepalive, so a current run that lives is never silent that long): its first sightings
+here were late (a robot rebooted while the edge was down, whose clock stepped back, first heard of by its
+cache's replay). Runs are told apart, never ordered by value: a rebooted robot's clock may have stepped
+back. Where either side's run is unknown (0), a seq at or below those seen with a stamp newer than every
+one seen is taken for a restart.
 
 Marks (`marks` / `restore`): the records as they were when the edge saved its map, persisted with it in
 the same snapshot (edge_server.persist), so an edge restarted from the file refuses the history replay of
@@ -41,135 +41,33 @@ may be the robot's live run, whose cache a restarted edge meets again.
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
-import msgspec
-
+from edge_server.ledger_record import (
+    EARLIER_RUNS,
+    MAX_GAPS_REPORTED,
+    MAX_GIVEN_UP,
+    Placed,
+    RunRecord,
+    SightingMark,
+    consistent,
+    from_mark,
+    held_after,
+    keep_listed,
+    ranges_text,
+    to_mark,
+)
 from shared.transport import SIGHTINGS_HISTORY
 
 log = logging.getLogger(__name__)
 
 _NS_PER_S = 1_000_000_000
-EARLIER_RUNS = 4
-"""Runs of a robot remembered, each with its record, before its current one: a late sighting of one is
-not a restart, and is checked against that run's record."""
-MAX_GIVEN_UP = 32
-"""Given-up seq ranges kept per robot (the newest); `given_up_count` counts them all."""
-MAX_GAPS_REPORTED = 16
-"""`snapshot` lists at most this many gaps per robot (the oldest); `missing` counts them all."""
 FETCH_MARGIN = 16
 """Samples asked for beyond the highest seq seen: those the robot sent since."""
-
-
-class SightingMark(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """One robot's record as saved: of its run `run_ns` (0: unknown), seqs [floor, contiguous_seq] but the
-    `given_up` ranges, `above` and `below` are held; `newest_stamp_ns` is the newest stamp among them
-    (a restarted robot's are newer), `given_up_count` counts the given-up seqs, listed or not,
-    `earlier_runs` are the robot's runs before this one, and `earlier` the records of those this edge
-    met (each a mark of its own, with no `earlier_runs` or `earlier`)."""
-
-    floor: int
-    contiguous_seq: int
-    newest_stamp_ns: int
-    above: list[int] = []
-    below: list[int] = []
-    run_ns: int = 0
-    given_up: list[tuple[int, int]] = []
-    given_up_count: int = 0
-    earlier_runs: list[int] = []
-    earlier: list[SightingMark] = []
-
-
-@dataclass
-class _RobotSightings:
-    floor: int  # the run of held seqs starts here: [floor, contiguous_seq], less the given-up ranges
-    contiguous_seq: int
-    highest_seq: int
-    newest_stamp_ns: int
-    first_seq: int  # the first seq this edge took itself (restored: the one after the saved run)
-    run_ns: int = 0  # the robot process's run (Sightings.run_ns; 0: unknown)
-    earlier_runs: list[int] = field(default_factory=list)  # the robot's last EARLIER_RUNS runs before it
-    above: set[int] = field(default_factory=set)  # held, beyond a gap
-    below: set[int] = field(default_factory=set)  # held, under the floor (a backfill), not adjacent to it
-    given_up: list[tuple[int, int]] = field(default_factory=list)  # newest MAX_GIVEN_UP ranges
-    given_up_count: int = 0  # seqs given up in this run, listed or not
-    integrated: int = 0
-    duplicate: int = 0
-    stale: int = 0  # refused: given up, or too far under the floor to track
-    old_run: int = 0  # taken: sightings of an earlier run of the robot (checked against its record)
-    recovered: int = 0
-    lost: int = 0  # given up, all runs
-    restarts: int = 0
-    restored: int = 0  # seqs held from the saved state
-    fetches: int = 0
-    # repairs: the newest gap's first seq when it was first seen, when, the fetches since; the backfill
-    gap_key: int = 0
-    gap_seen_ns: int = 0
-    gap_fetches: int = 0
-    last_fetch_ns: int = 0
-    backfill_seen_ns: int = 0
-    backfill_tried: bool = False
-    last_fresh_ns: int = 0  # the ledger's clock when this run last sent a fresh sighting (or began here)
-    lost_counted_to: int = (
-        0  # what was missing up to this seq is in `lost` already (it stopped being current)
-    )
-
-    @classmethod
-    def starting(cls, seq: int, stamp_ns: int, run_ns: int, now_ns: int) -> _RobotSightings:
-        """A record of run `run_ns` that begins at `seq`, met at `now_ns` on the ledger's clock."""
-        return cls(seq, seq - 1, seq - 1, stamp_ns, seq, run_ns, last_fresh_ns=now_ns)
-
-    def missing(self) -> int:
-        return self.highest_seq - self.contiguous_seq - len(self.above)
-
-    def gaps(self, limit: int | None = MAX_GAPS_REPORTED) -> list[list[int]]:
-        """The oldest `limit` (None: all) gaps above the run, as [first, last] seq ranges."""
-        out: list[list[int]] = []
-        expect = self.contiguous_seq + 1
-        for s in sorted(self.above):
-            if limit is not None and len(out) >= limit:
-                break
-            if s > expect:
-                out.append([expect, s - 1])
-            expect = s + 1
-        return out
-
-    def row(self) -> dict[str, Any]:
-        return {
-            "first_seq": self.first_seq,
-            "floor": self.floor,
-            "below": len(self.below),
-            "contiguous_seq": self.contiguous_seq,
-            "highest_seq": self.highest_seq,
-            "missing": self.missing(),
-            "gaps": self.gaps(),
-            "given_up": [list(g) for g in self.given_up],
-            "given_up_count": self.given_up_count,
-            "run_ns": self.run_ns,
-            "integrated": self.integrated,
-            "duplicate": self.duplicate,
-            "stale": self.stale,
-            "old_run": self.old_run,
-            "recovered": self.recovered,
-            "lost": self.lost,
-            "restarts": self.restarts,
-            "restored": self.restored,
-            "fetches": self.fetches,
-        }
-
-    def given_up_at(self, seq: int) -> bool:
-        return any(a <= seq <= b for a, b in self.given_up)
-
-    def holds(self, seq: int) -> bool:
-        if self.floor <= seq <= self.contiguous_seq:
-            return not self.given_up_at(seq)
-        return seq in self.above or seq in self.below
 
 
 class SightingLedger:
@@ -213,9 +111,9 @@ class SightingLedger:
         self.cache_depth = cache_depth
         self.run_silence_ns = int(run_silence_s * _NS_PER_S)
         self._clock = clock
-        self._robots: dict[str, _RobotSightings] = {}
+        self._robots: dict[str, RunRecord] = {}
         # robot id -> run -> the record of one of its earlier runs (of its current record's earlier_runs)
-        self._earlier: dict[str, dict[int, _RobotSightings]] = {}
+        self._earlier: dict[str, dict[int, RunRecord]] = {}
         self.duplicate = 0
         self.recovered = 0
         self.fetches = 0
@@ -253,41 +151,32 @@ class SightingLedger:
             r = self._start_run(robot_id, r, seq, stamp_ns, run_ns, now_ns)
         if fresh:
             r.last_fresh_ns = now_ns
-        if self._refused(r, self._place(r, seq, stamp_ns)):
+        if self._refused(r, r.place(seq, stamp_ns, self.window)):
             return False
         return self._took(r, age_ns)
 
     def _start_run(
-        self, robot_id: str, prev: _RobotSightings | None, seq: int, stamp_ns: int, run_ns: int, now_ns: int
-    ) -> _RobotSightings:
+        self, robot_id: str, prev: RunRecord | None, seq: int, stamp_ns: int, run_ns: int, now_ns: int
+    ) -> RunRecord:
         """Make run `run_ns` the robot's current one: its earlier record where it has one, else a record
         that begins at `seq`; `prev`, the record it replaces, becomes an earlier one."""
         earlier = self._earlier.setdefault(robot_id, {})
         again = earlier.pop(run_ns, None) if prev is not None and run_ns else None
-        r = again if again is not None else _RobotSightings.starting(seq, stamp_ns, run_ns, now_ns)
+        r = again if again is not None else RunRecord.starting(seq, stamp_ns, run_ns, now_ns)
         r.last_fresh_ns = now_ns
         self._robots[robot_id] = r
         self.taken += 1  # the marks change (a new current run) even if this sighting is refused
         if prev is None:
             return r
-        r.restarts = prev.restarts + 1
-        r.integrated, r.duplicate, r.stale, r.old_run = (
-            prev.integrated,
-            prev.duplicate,
-            prev.stale,
-            prev.old_run,
-        )
-        r.recovered, r.fetches = prev.recovered, prev.fetches
-        r.lost = prev.lost + prev.missing()
+        r.carry_counters(prev)
         runs = [*prev.earlier_runs, *([prev.run_ns] if prev.run_ns else [])]
         r.earlier_runs = [x for x in runs if x != run_ns][-EARLIER_RUNS:]
         if prev.run_ns:
             prev.lost_counted_to = max(prev.lost_counted_to, prev.highest_seq)  # its gaps: in r.lost now
             earlier[prev.run_ns] = prev
-        _keep_listed(earlier, r.earlier_runs)
+        keep_listed(earlier, r.earlier_runs)
         if again is not None:  # its repairs start afresh: it was never repaired as an earlier run
-            r.gap_key = r.gap_seen_ns = r.gap_fetches = r.last_fetch_ns = r.backfill_seen_ns = 0
-            r.backfill_tried = False
+            r.restart_repairs()
             log.info("%s: its run %d is its current one after all (a fresh sighting of it)", robot_id, run_ns)
         else:
             log.info("%s restarted (its sightings count from %d again)", robot_id, seq)
@@ -296,7 +185,7 @@ class SightingLedger:
     def _admit_earlier(
         self,
         robot_id: str,
-        r: _RobotSightings,
+        r: RunRecord,
         seq: int,
         stamp_ns: int,
         age_ns: int,
@@ -309,21 +198,22 @@ class SightingLedger:
         if run_ns not in r.earlier_runs:
             r.earlier_runs = [*r.earlier_runs, run_ns][-EARLIER_RUNS:]
         earlier = self._earlier.setdefault(robot_id, {})
-        _keep_listed(earlier, r.earlier_runs)
+        keep_listed(earlier, r.earlier_runs)
         if seq >= 1:
             e = earlier.get(run_ns)
             if e is None:
-                e = earlier[run_ns] = _RobotSightings.starting(seq, stamp_ns, run_ns, now_ns)
+                e = earlier[run_ns] = RunRecord.starting(seq, stamp_ns, run_ns, now_ns)
             lost = e.lost
-            verdict = self._place(e, seq, stamp_ns)
+            verdict = e.place(seq, stamp_ns, self.window)
             r.lost += e.lost - lost  # what that run's record gave up counts on the robot's row
             if self._refused(r, verdict):
                 return False
         r.old_run += 1
         return self._took(r, age_ns)
 
-    def _refused(self, r: _RobotSightings, verdict: str) -> bool:
-        """Count a `_place` verdict of 'duplicate' or 'stale' on the robot's record `r`: True if refused."""
+    def _refused(self, r: RunRecord, verdict: Placed) -> bool:
+        """Count a `RunRecord.place` verdict of 'duplicate' or 'stale' on the robot's record `r`: True if
+        refused."""
         if verdict == "duplicate":
             r.duplicate += 1
             self.duplicate += 1
@@ -331,64 +221,13 @@ class SightingLedger:
             r.stale += 1  # too deep to track, or given up: refused (counted, never fused twice)
         return verdict != "new"
 
-    def _place(self, r: _RobotSightings, seq: int, stamp_ns: int) -> str:
-        """Enter `seq` (>= 1) in run record `r`: 'duplicate' (held already), 'stale' (given up, or too far
-        under the floor to track) or 'new' (entered)."""
-        if r.holds(seq):
-            return "duplicate"
-        if seq < r.floor - self.window or r.given_up_at(seq):
-            return "stale"
-        if seq < r.floor:  # a backfill: under the run this record began with
-            r.below.add(seq)
-            while r.floor - 1 in r.below:
-                r.floor -= 1
-                r.below.discard(r.floor)
-        else:
-            r.above.add(seq)
-            r.highest_seq = max(r.highest_seq, seq)
-            if r.highest_seq - r.contiguous_seq > self.window:  # give the oldest gaps up
-                self._give_up(r, r.highest_seq - self.window)
-            while r.contiguous_seq + 1 in r.above:
-                r.contiguous_seq += 1
-                r.above.discard(r.contiguous_seq)
-        r.newest_stamp_ns = max(r.newest_stamp_ns, stamp_ns)
-        return "new"
-
-    def _took(self, r: _RobotSightings, age_ns: int) -> bool:
+    def _took(self, r: RunRecord, age_ns: int) -> bool:
         r.integrated += 1
         self.taken += 1
         if age_ns > self.late_after_ns:
             r.recovered += 1
             self.recovered += 1
         return True
-
-    @staticmethod
-    def _give_up(r: _RobotSightings, to_seq: int) -> None:
-        """Move the run's end to `to_seq`: the seqs up to it that are not held are given up."""
-
-        counted = 0  # given-up seqs not in `lost` yet
-
-        def add(a: int, b: int) -> None:
-            nonlocal counted
-            counted += max(0, b - max(a, r.lost_counted_to + 1) + 1)
-            if r.given_up and r.given_up[-1][1] == a - 1:
-                r.given_up[-1] = (r.given_up[-1][0], b)
-            else:
-                r.given_up.append((a, b))
-
-        start = r.contiguous_seq + 1
-        for s in sorted(x for x in r.above if x <= to_seq):
-            if s > start:
-                add(start, s - 1)
-            start = s + 1
-        if to_seq >= start:
-            add(start, to_seq)
-        count = to_seq - r.contiguous_seq - sum(1 for x in r.above if x <= to_seq)
-        r.given_up_count += count
-        r.lost += counted
-        del r.given_up[:-MAX_GIVEN_UP]
-        r.above = {x for x in r.above if x > to_seq}
-        r.contiguous_seq = to_seq
 
     # ---- repairs -----------------------------------------------------------------------------------
     def repairs_due(self, now_ns: int) -> list[tuple[str, int]]:
@@ -412,7 +251,9 @@ class SightingLedger:
                     r.gap_fetches += 1
                     if r.gap_fetches == self.max_fetches:
                         log.warning(
-                            "%s: sightings %s still missing: last try from its cache", rid, _ranges(r.gaps(4))
+                            "%s: sightings %s still missing: last try from its cache",
+                            rid,
+                            ranges_text(r.gaps(4)),
                         )
                     newest = min(r.highest_seq - r.contiguous_seq, self.cache_depth) + FETCH_MARGIN
                     due.append((rid, newest))
@@ -441,7 +282,7 @@ class SightingLedger:
         out = {}
         for rid, r in self._robots.items():
             earlier = self._earlier.get(rid, {})
-            out[rid] = _mark(r, [_mark(earlier[run]) for run in r.earlier_runs if run in earlier])
+            out[rid] = to_mark(r, [to_mark(earlier[run]) for run in r.earlier_runs if run in earlier])
         return out
 
     def restore(self, marks: dict[str, SightingMark]) -> None:
@@ -465,42 +306,28 @@ class SightingLedger:
 
     def _records(
         self, marks: dict[str, SightingMark]
-    ) -> tuple[dict[str, _RobotSightings], dict[str, dict[int, _RobotSightings]]]:
-        records: dict[str, _RobotSightings] = {}
-        earlier: dict[str, dict[int, _RobotSightings]] = {}
+    ) -> tuple[dict[str, RunRecord], dict[str, dict[int, RunRecord]]]:
+        records: dict[str, RunRecord] = {}
+        earlier: dict[str, dict[int, RunRecord]] = {}
         for rid, m in list(marks.items())[: self.max_robots]:
             runs = [e.run_ns for e in m.earlier]
             if not (
-                self._consistent(m)
+                consistent(m, self.window)
                 and len(m.earlier_runs) <= EARLIER_RUNS
                 and all(run > 0 for run in m.earlier_runs)
                 and len(set(m.earlier_runs)) == len(m.earlier_runs)
                 and m.run_ns not in m.earlier_runs
                 and len(set(runs)) == len(runs)
                 and all(run in m.earlier_runs for run in runs)
-                and all(self._consistent(e) and not e.earlier_runs and not e.earlier for e in m.earlier)
+                and all(
+                    consistent(e, self.window) and not e.earlier_runs and not e.earlier for e in m.earlier
+                )
             ):
                 raise ValueError(f"sightings mark of robot {rid!r} is inconsistent: {m}")
-            r = records[rid] = _record(m)
+            r = records[rid] = from_mark(m)
             r.earlier_runs = list(m.earlier_runs)
-            earlier[rid] = {e.run_ns: _record(e) for e in m.earlier}
+            earlier[rid] = {e.run_ns: from_mark(e) for e in m.earlier}
         return records, earlier
-
-    def _consistent(self, m: SightingMark) -> bool:
-        c = m.contiguous_seq
-        listed = sum(b - a + 1 for a, b in m.given_up)
-        return (
-            1 <= m.floor <= c + 1
-            and m.run_ns >= 0
-            and all(c + 1 < s <= c + self.window for s in m.above)
-            and all(max(1, m.floor - self.window) <= s < m.floor - 1 for s in m.below)
-            and len(set(m.above)) == len(m.above)
-            and len(set(m.below)) == len(m.below)
-            and len(m.given_up) <= MAX_GIVEN_UP
-            and all(m.floor <= a <= b <= c for a, b in m.given_up)
-            and all(b1 < a2 for (_, b1), (a2, _) in itertools.pairwise(m.given_up))
-            and listed <= m.given_up_count <= c - m.floor + 1
-        )
 
     def snapshot(self) -> dict[str, dict[str, Any]]:
         """robot id -> its row: `first_seq` the first seq this edge took itself; held are [floor,
@@ -511,64 +338,8 @@ class SightingLedger:
         return {rid: r.row() for rid, r in sorted(self._robots.items())}
 
 
-def _keep_listed(earlier: dict[int, _RobotSightings], runs: list[int]) -> None:
-    """Drop the records of runs no longer in `runs` (a robot's earlier_runs, its newest EARLIER_RUNS)."""
-    for run in [x for x in earlier if x not in runs]:
-        del earlier[run]
-
-
-def _mark(r: _RobotSightings, earlier: list[SightingMark] | None = None) -> SightingMark:
-    """Record `r` as saved; an earlier run's (`earlier` None) without runs of its own."""
-    return SightingMark(
-        r.floor,
-        r.contiguous_seq,
-        r.newest_stamp_ns,
-        sorted(r.above),
-        sorted(r.below),
-        r.run_ns,
-        list(r.given_up),
-        r.given_up_count,
-        list(r.earlier_runs) if earlier is not None else [],
-        earlier or [],
-    )
-
-
-def _record(m: SightingMark) -> _RobotSightings:
-    """The record a consistent mark `m` saved (its runs and counters aside)."""
-    c = m.contiguous_seq
-    r = _RobotSightings(m.floor, c, max(m.above, default=c), m.newest_stamp_ns, c + 1, m.run_ns)
-    r.above, r.below = set(m.above), set(m.below)
-    r.given_up, r.given_up_count = [(a, b) for a, b in m.given_up], m.given_up_count
-    r.restored = c - m.floor + 1 - m.given_up_count + len(m.above) + len(m.below)
-    r.backfill_tried = True  # the saved edge had its chance
-    return r
-
-
-def _ranges(gaps: list[list[int]]) -> str:
-    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in gaps)
-
-
-def held_after(row: dict[str, Any], after_seq: int, up_to_seq: int) -> int:
-    """How many of the seqs in (after_seq, up_to_seq] a ledger `snapshot` row says the edge holds:
-    everything from its floor to its highest seq but its gaps and given-up ranges. Where the row
-    counts more of either than it lists, the unlisted ones count as missing in the range too, and seqs
-    under the floor count as missing even where a backfill brought some (`below` is a count): this
-    errs towards loss, never away from it."""
-    lo, hi = after_seq + 1, up_to_seq
-    if hi < lo:
-        return 0
-    floor, highest = int(row["floor"]), int(row["highest_seq"])
-    held = max(0, min(hi, highest) - max(lo, floor) + 1)
-    for ranges, total in ((row.get("gaps", []), row["missing"]), (row["given_up"], row["given_up_count"])):
-        listed = 0
-        for a, b in ranges:
-            listed += int(b) - int(a) + 1
-            held -= max(0, min(hi, int(b)) - max(lo, int(a)) + 1)
-        held -= min(max(0, int(total) - listed), max(0, held))
-    return max(0, held)
-
-
 __all__ = [
+    "EARLIER_RUNS",
     "FETCH_MARGIN",
     "MAX_GAPS_REPORTED",
     "MAX_GIVEN_UP",
