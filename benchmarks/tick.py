@@ -38,7 +38,7 @@ class _Fleet:
     """`n` robots (r1..rN, the scenario's own first) and an edge server on one in-memory bus."""
 
     def __init__(self, scenario: Scenario, n: int) -> None:
-        from edge_server.server import EdgeConfig, EdgeServer
+        from edge_server.server import EdgeConfig, EdgeServer, PlanningConfig
 
         known = {r.robot_id: r.start for r in scenario.robots}
         ids = [f"r{k + 1}" for k in range(n)]
@@ -50,9 +50,10 @@ class _Fleet:
         self.edge: EdgeServer | None = EdgeServer(
             self.bus.transport(),
             scenario,
-            EdgeConfig(plan_iterations=60, plan_time_budget_s=1e6),
+            EdgeConfig(planning=PlanningConfig(iterations=60, time_budget_s=1e6)),
             clock_ns=lambda: self.now[0],
         )
+        self.edge.activate()
         cfg = AgentConfig(rate_hz=10, pose_rate_hz=10, others_from="edge")
         self.agents = [
             RobotAgent(i, scenario, self.bus.transport(), config=cfg, seed=k, start=starts[i])
@@ -67,8 +68,7 @@ class _Fleet:
             a.tick(self.now[0])
         assert self.edge is not None
         self.edge.step()
-        if self.edge._inflight is not None:
-            self.edge._inflight.result()  # the round's plans land before the next round, as in real time
+        self.edge.wait_planning()  # the round's plans land before the next round, as in real time
 
     def stop_edge(self) -> None:
         if self.edge is not None:

@@ -15,8 +15,8 @@ from shared.flags import add_fleet_flag, add_planner_nice_flag, add_scenario_fla
 from shared.transport.flags import add_connection_flags
 
 if TYPE_CHECKING:
+    from edge_server.config import EdgeConfig
     from edge_server.rerun_view import RerunView
-    from edge_server.server import EdgeConfig
 
 log = logging.getLogger(__name__)
 
@@ -90,24 +90,27 @@ def edge_config(args: argparse.Namespace) -> EdgeConfig:
     """The EdgeConfig the flags describe."""
     from dataclasses import replace
 
+    from edge_server.config import EdgeConfig, PlanningConfig
     from edge_server.routes import RouteConfig
-    from edge_server.server import EdgeConfig
 
+    planning = PlanningConfig(
+        planner=args.planner,
+        period_s=args.plan_period_s,
+        iterations=args.plan_iterations,
+        separation=not args.no_separation,
+        process=args.planner_worker == "process",
+        nice=args.planner_nice,
+        threads=args.planner_threads,
+    )
     return EdgeConfig(
         fleet=args.fleet,
         edge_id=args.edge_id,
-        planner=args.planner,
-        plan_period_s=args.plan_period_s,
-        plan_iterations=args.plan_iterations,
+        planning=planning,
         tasks=not args.no_tasks,
-        separation=not args.no_separation,
         seed=args.seed,
         routes=replace(RouteConfig(), lease_s=args.lease_s),
         state_path=args.state,
         standby=args.standby,
-        planner_process=args.planner_worker == "process",
-        planner_nice=args.planner_nice,
-        planner_threads=args.planner_threads,
     )
 
 

@@ -110,7 +110,8 @@ class SightingLedger:
         self.max_fetches_per_call = max_fetches_per_call
         self.cache_depth = cache_depth
         self.run_silence_ns = int(run_silence_s * _NS_PER_S)
-        self._clock = clock
+        self.clock = clock
+        """The ledger's clock (ns): when a run was last fresh, and when repairs are due."""
         self._robots: dict[str, RunRecord] = {}
         # robot id -> run -> the record of one of its earlier runs (of its current record's earlier_runs)
         self._earlier: dict[str, dict[int, RunRecord]] = {}
@@ -125,7 +126,7 @@ class SightingLedger:
         r = self._robots.get(robot_id)
         run_ns = max(0, run_ns)
         fresh = age_ns <= self.late_after_ns
-        now_ns = self._clock()
+        now_ns = self.clock()
         if r is not None and run_ns and r.run_ns and run_ns != r.run_ns:
             # never ordered by value: a rebooted robot's clock may have stepped back. A run not seen
             # before is a restart when its sighting looks current (fresh, or stamped after every one
@@ -289,7 +290,7 @@ class SightingLedger:
         """Start from saved `marks` (replacing every record): the seqs they hold count as taken. Raises
         ValueError, changing nothing, when a mark is inconsistent (`check` first to validate alone)."""
         self._robots, self._earlier = self._records(marks)
-        now_ns = self._clock()
+        now_ns = self.clock()
         for r in [*self._robots.values(), *(e for runs in self._earlier.values() for e in runs.values())]:
             r.last_fresh_ns = now_ns  # a run of the saved state is taken as current for a while yet
         if len(marks) > self.max_robots:

@@ -1,6 +1,6 @@
 """The edge's traffic and latency counters: what the robot/edge split costs, per robot and per key.
 
-Fed by the server: every received payload (`on_message`) and sent one (`on_sent`), every rejected one
+Fed by the edge's loop: every received payload (`on_message`) and sent one (`on_sent`), every rejected one
 (`on_reject`), pose ages (`on_pose`, `on_pose_age`), planning ticks (`on_plan`), and sighting-to-route
 latencies from both ends (`on_sighting_to_route` / `on_status`, from `Status.route_latency_ns`: the
 robot's view, cause stamp to route receipt; `on_cause_to_publish`: the edge's view, cause stamp to
@@ -8,7 +8,8 @@ publication). Rates are over a sliding window of `window_s` seconds kept in
 buckets of `bucket_s`; distributions keep the newest `max_samples` samples each. Per-robot tables hold
 at most `max_robots` robot ids and the reject table at most `max_reject_causes` (key kind, reason) pairs:
 what arrives beyond them is counted in aggregate rows (`OTHER`), so memory is bounded whatever ids robots
-or attackers send. Times in are integer nanoseconds; `snapshot` reports seconds.
+or attackers send. Times in are integer nanoseconds; `snapshot` reports seconds. Counters only: which
+sightings the edge holds is the sightings ledger's (edge_server.ledger).
 """
 
 from __future__ import annotations
@@ -16,15 +17,13 @@ from __future__ import annotations
 import collections
 import logging
 import math
-import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from edge_server.ledger import SightingLedger
 from shared.messages import Pose, Status
 
 log = logging.getLogger(__name__)
@@ -147,7 +146,6 @@ class EdgeMetrics:
         max_samples: int = 2048,
         max_robots: int = 4096,
         max_reject_causes: int = 256,
-        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if not (math.isfinite(window_s) and window_s > 0 and 0 < bucket_s <= window_s):
             raise ValueError(f"need 0 < bucket_s <= window_s, got {bucket_s}, {window_s}")
@@ -172,8 +170,6 @@ class EdgeMetrics:
         self._latency_edge = SampleWindow(max_samples)
         self._last_reported_route: dict[str, int] = {}
         self._rejected: dict[tuple[str, str], int] = {}
-        self.sightings = SightingLedger(max_robots=max_robots, clock=clock_ns)
-        """Which sightings were taken; its `duplicate` and `recovered` are the edge's sightings counters."""
         self.latest_ns = 0
         """The newest time any feed reported (`log_summary`'s default clock)."""
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import random
 import struct
 import time
 import zlib
@@ -30,9 +29,9 @@ from typing import BinaryIO
 
 import msgspec
 
-from edge_server.fusion.occupancy import FusionState
-from edge_server.ledger import SightingMark
-from edge_server.tasks import TaskGenerator
+from edge_server.fusion.state import FusionState
+from edge_server.ledger_record import SightingMark
+from edge_server.tasks import TaskState
 from shared.messages import Goal
 
 MAGIC = b"EFSTATE\n"
@@ -67,18 +66,6 @@ class PlanState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     goal_reached_ns: int = 0
     goals_reached: int = 0
     pending: str | None = None  # a ReplanReason value
-
-
-class TaskState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """Where the task generator is: per robot, goals issued, next kind, stations, generator state.
-    Stations are named ("" for none)."""
-
-    goal_count: dict[str, int] = {}
-    next_kind: dict[str, str] = {}
-    target: dict[str, str] = {}
-    last: dict[str, str] = {}
-    current_goal: dict[str, tuple[str, str]] = {}
-    rng: dict[str, list[int]] = {}  # random.Random.getstate()[1] per robot
 
 
 class EdgeState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -182,59 +169,6 @@ def set_aside(path: Path, *, now_ns: int | None = None) -> Path:
     return aside
 
 
-# ---- the task generator's position -----------------------------------------------------------------
-# TaskGenerator keeps these private; they are read and written here, the only place that needs them.
-
-
-def export_tasks(gen: TaskGenerator) -> TaskState:
-    """The generator's position (TaskState)."""
-    return TaskState(
-        goal_count=dict(gen._goal_count),
-        next_kind=dict(gen._next_kind),
-        target={r: s.name if s is not None else "" for r, s in gen._target.items()},
-        last=dict(gen._last),
-        current_goal={r: (g, s.name if s is not None else "") for r, (g, s) in gen._current_goal.items()},
-        rng={r: list(rng.getstate()[1]) for r, rng in gen._rngs.items()},
-    )
-
-
-def restore_tasks(gen: TaskGenerator, state: TaskState) -> None:
-    """Put `gen` where `state` says; stations unknown to `gen` count as none."""
-    stations = {s.name: s for s in gen.stations}
-    gen._goal_count = dict(state.goal_count)
-    gen._next_kind = {r: "dropoff" if k == "dropoff" else "pickup" for r, k in state.next_kind.items()}
-    gen._target = {r: stations.get(n) for r, n in state.target.items()}
-    gen._last = dict(state.last)
-    gen._current_goal = {r: (g, stations.get(n)) for r, (g, n) in state.current_goal.items()}
-    gen._rngs = {}
-    for rid, words in state.rng.items():
-        rng = random.Random()
-        rng.setstate((3, tuple(words), None))
-        gen._rngs[rid] = rng
-
-
-def adopt_goal(gen: TaskGenerator, goal: Goal) -> None:
-    """Make `gen` continue after `goal`, another edge's goal for its robot (a standby taking over):
-    later goal ids count on from its "<robot>-g<n>", and a goal at a station counts as that station's
-    task (the next is the other kind; others avoid it while the robot heads there)."""
-    rid = goal.robot_id
-    prefix = f"{rid}-g"
-    if goal.goal_id.startswith(prefix) and goal.goal_id[len(prefix) :].isdigit():
-        n = int(goal.goal_id[len(prefix) :])
-        gen._goal_count[rid] = max(gen._goal_count.get(rid, 0), n)
-    station = next(
-        (s for s in gen.stations if abs(s.position[0] - goal.x_m) + abs(s.position[1] - goal.y_m) < 1e-3),
-        None,
-    )
-    gen._target[rid] = station
-    gen._current_goal[rid] = (goal.goal_id, station)
-    if station is not None:
-        gen._last[rid] = station.name
-        dropoff, pickup = station in gen.pools["dropoff"], station in gen.pools["pickup"]
-        if dropoff != pickup:  # a station of one kind only: the next task is the other kind
-            gen._next_kind[rid] = "pickup" if dropoff else "dropoff"
-
-
 __all__ = [
     "HEADER_BYTES",
     "MAGIC",
@@ -244,12 +178,9 @@ __all__ = [
     "PlanState",
     "StateFileError",
     "TaskState",
-    "adopt_goal",
     "decode_state",
     "encode_state",
-    "export_tasks",
     "load_state",
-    "restore_tasks",
     "save_state",
     "set_aside",
 ]

@@ -2,7 +2,10 @@
 needs a new route (a new goal, a map change across its route, off route, blocked), which part of a route
 is released under the lease, and the route messages themselves.
 
-Pure logic: no transport, no planner. Positions are metres in the map frame; waypoints are (P, 2) arrays.
+A `RobotPlan` changes only through its own methods: a route the edge decided (`RouteDecision`, from a
+planning tick or a quick repair) is `adopt`ed, one another edge sent is `follow`ed (a standby), and each
+route sent is made by `route_message`. Pure logic: no transport, no planner. Positions are metres in the
+map frame; waypoints are (P, 2) arrays.
 """
 
 from __future__ import annotations
@@ -119,6 +122,21 @@ def split_at(waypoints: FloatArray, horizon_m: float) -> tuple[FloatArray, int]:
     return np.vstack([w[:i], point, w[i:]]), i + 1
 
 
+@dataclass(frozen=True)
+class RouteDecision:
+    """A route the edge decided to send robot `robot_id`: `waypoints` from where the robot is, planned on
+    map `map_version`, answering the request stamped `cause_ns` (0: none). `sighting`: a sighting caused
+    it (its latency is counted, and the robot's receipt awaited); `repair`: a quick repair, which the
+    planner refines next."""
+
+    robot_id: str
+    waypoints: FloatArray
+    map_version: int
+    cause_ns: int = 0
+    sighting: bool = False
+    repair: bool = False
+
+
 @dataclass
 class RobotPlan:
     """The edge's view of one robot's task and route."""
@@ -158,6 +176,52 @@ class RobotPlan:
         """`remaining_route` of the current route from (x_m, y_m), on its kept `Polyline`. Needs a route."""
         assert self.waypoints is not None
         return remaining_route(self.waypoints, (x_m, y_m), line=self.polyline())
+
+    def route_current(self) -> bool:
+        """Whether the robot has a route for its current goal, not reached yet (one to re-send)."""
+        if self.waypoints is None or self.goal_reached_ns:
+            return False
+        return self.route_goal_id == (self.goal.goal_id if self.goal else "")
+
+    def adopt(self, decision: RouteDecision) -> None:
+        """Make `decision`'s route the current one (sent next, by `route_message`). A planned route ends
+        the failures; a quick repair asks the planner to refine it."""
+        self.waypoints = decision.waypoints
+        self.route_goal_id = self.goal.goal_id if self.goal else ""
+        self.route_map_version = decision.map_version
+        self.progress_mark = None
+        if decision.repair:
+            self.pending, self.pending_cause_ns = ReplanReason.REFINE, 0
+        else:
+            self.failures = 0
+
+    def follow(self, route: Route, now_ns: int) -> None:
+        """Take `route`, another edge's route for this robot (a standby following the active edge), as its
+        own: its waypoints, seq and goal (which travels only as the route's end); nothing is pending."""
+        self.waypoints = np.asarray(route.waypoints, dtype=float).reshape(-1, 2)
+        self.seq = route.seq
+        self.sent_ns = now_ns
+        self.route_goal_id = route.goal_id
+        self.route_map_version = route.map_version
+        if self.goal is None or self.goal.goal_id != route.goal_id:
+            x_m, y_m = route.waypoints[-1]
+            self.goal = Goal(route.robot_id, route.goal_id, route.stamp_ns, x_m, y_m)
+            self.goal_reached_ns = 0
+        self.pending, self.pending_cause_ns = None, 0
+        self.failures, self.retry_after_ns = 0, 0
+
+    def take_request(self) -> tuple[ReplanReason | None, int]:
+        """The pending request (reason, cause stamp), handed to a planning tick: no longer pending."""
+        taken = (self.pending, self.pending_cause_ns)
+        self.pending = None
+        return taken
+
+    def route_receipt(self, route_seq: int) -> bool:
+        """The robot reports it received route `route_seq`: True (once) for a route a sighting caused."""
+        if route_seq not in self.sighting_seqs:
+            return False
+        self.sighting_seqs.discard(route_seq)
+        return True
 
     def request(self, reason: ReplanReason, cause_ns: int = 0) -> None:
         """Ask for a plan; a higher-priority reason (earlier in ReplanReason) wins over a pending one."""
@@ -239,10 +303,14 @@ class RobotPlan:
         map_version: int,
         cfg: RouteConfig,
         cause_ns: int,
+        sighting: bool = False,
     ) -> Route:
-        """The next Route for `waypoints` (which start at the robot): a new seq, the lease's released part."""
+        """The next Route for `waypoints` (which start at the robot): a new seq, the lease's released part.
+        `sighting`: a sighting caused it, and the robot's receipt of it is awaited (`route_receipt`)."""
         self.seq += 1
         self.sent_ns = now_ns
+        if sighting:
+            self.sighting_seqs.add(self.seq)
         goal_id = self.goal.goal_id if self.goal is not None else ""
         points, released = split_at(waypoints, cfg.release_horizon_m)
         return Route(
@@ -264,6 +332,7 @@ __all__ = [
     "ReplanReason",
     "RobotPlan",
     "RouteConfig",
+    "RouteDecision",
     "polyline_project",
     "remaining_route",
     "split_at",

@@ -10,7 +10,9 @@ drop-off, starting with a pick-up (after the scenario's own goal, if it has one)
   sequence does not depend on how the calls of different robots interleave (only through the
   avoidance of busy stations).
 
-Goal ids are "<robot>-g<n>", n counting from 1 per robot.
+Goal ids are "<robot>-g<n>", n counting from 1 per robot. The generator's position (`export_state` /
+`restore_state`, a `TaskState`) is saved with the edge's state (edge_server.persist), and a standby that
+takes over continues after the other edge's goals (`adopt`).
 """
 
 from __future__ import annotations
@@ -20,12 +22,26 @@ import random
 from collections.abc import Sequence
 from typing import Literal
 
+import msgspec
+
 from shared.maps.scenario import ScenarioRobot, Station
 from shared.messages import Goal
 
 log = logging.getLogger(__name__)
 
 TaskKind = Literal["pickup", "dropoff"]
+
+
+class TaskState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Where the task generator is: per robot, goals issued, next kind, stations, generator state.
+    Stations are named ("" for none)."""
+
+    goal_count: dict[str, int] = {}
+    next_kind: dict[str, str] = {}
+    target: dict[str, str] = {}
+    last: dict[str, str] = {}
+    current_goal: dict[str, tuple[str, str]] = {}
+    rng: dict[str, list[int]] = {}  # random.Random.getstate()[1] per robot
 
 
 class TaskGenerator:
@@ -126,3 +142,59 @@ class TaskGenerator:
             if gid == goal_id:
                 return station
         return None
+
+    # ---- its position --------------------------------------------------------------------------------
+    def export_state(self) -> TaskState:
+        """The generator's position (what `restore_state` puts it back to)."""
+        return TaskState(
+            goal_count=dict(self._goal_count),
+            next_kind=dict(self._next_kind),
+            target={r: s.name if s is not None else "" for r, s in self._target.items()},
+            last=dict(self._last),
+            current_goal={
+                r: (g, s.name if s is not None else "") for r, (g, s) in self._current_goal.items()
+            },
+            rng={r: list(rng.getstate()[1]) for r, rng in self._rngs.items()},
+        )
+
+    def restore_state(self, state: TaskState) -> None:
+        """Go where `state` says; stations this generator does not have count as none."""
+        stations = {s.name: s for s in self.stations}
+        self._goal_count = dict(state.goal_count)
+        self._next_kind = {r: "dropoff" if k == "dropoff" else "pickup" for r, k in state.next_kind.items()}
+        self._target = {r: stations.get(n) for r, n in state.target.items()}
+        self._last = dict(state.last)
+        self._current_goal = {r: (g, stations.get(n)) for r, (g, n) in state.current_goal.items()}
+        self._rngs = {}
+        for rid, words in state.rng.items():
+            rng = random.Random()
+            rng.setstate((3, tuple(words), None))
+            self._rngs[rid] = rng
+
+    def adopt(self, goal: Goal) -> None:
+        """Continue after `goal`, another edge's goal for its robot (a standby taking over): later goal ids
+        count on from its "<robot>-g<n>", and a goal at a station counts as that station's task (the next
+        is the other kind; others avoid it while the robot heads there)."""
+        rid = goal.robot_id
+        prefix = f"{rid}-g"
+        if goal.goal_id.startswith(prefix) and goal.goal_id[len(prefix) :].isdigit():
+            n = int(goal.goal_id[len(prefix) :])
+            self._goal_count[rid] = max(self._goal_count.get(rid, 0), n)
+        station = next(
+            (
+                s
+                for s in self.stations
+                if abs(s.position[0] - goal.x_m) + abs(s.position[1] - goal.y_m) < 1e-3
+            ),
+            None,
+        )
+        self._target[rid] = station
+        self._current_goal[rid] = (goal.goal_id, station)
+        if station is not None:
+            self._last[rid] = station.name
+            dropoff, pickup = station in self.pools["dropoff"], station in self.pools["pickup"]
+            if dropoff != pickup:  # a station of one kind only: the next task is the other kind
+                self._next_kind[rid] = "pickup" if dropoff else "dropoff"
+
+
+__all__ = ["TaskGenerator", "TaskKind", "TaskState"]

@@ -9,146 +9,56 @@ seen to saturation and then never again stops counting after
 (max_logodds - occupied_logodds) / decay_logodds_per_s seconds, and one that robots see again is kept
 because fresh hits outweigh the decay.
 
-Discovered obstacles. A cell is a discovered obstacle when L >= `occupied_logodds` and the base map
-says free there. Base-map obstacles are the prior: they stay obstacles whatever robots report, and
-unknown base cells stay unknown (the planner treats them as blocked); neither takes any evidence, so
-their L stays 0. The set of discovered cells is
-versioned: `version` starts at 1 and grows by one on every `update` that changes the set. The
-discovered cells are kept as rectangles per tile (`tiles.TiledRectangles`), recomputed only in the tiles
-a change touched, and handed to the planner as `PlanningWorld.extra_obstacles`.
+Discovered obstacles. A cell is a discovered obstacle when L >= `occupied_logodds` and the base map says
+free there. Base-map obstacles are the prior: they stay obstacles whatever robots report, and unknown
+base cells stay unknown (the planner treats them as blocked); neither takes any evidence, so their L
+stays 0. The set of discovered cells is versioned: `version` starts at 1 and grows by one on every
+`update` that changes the set, and that `update` returns the change (`MapChange`: its version, the area
+it newly blocked, the sighting that caused it), which is what the edge replans on. The discovered cells
+are kept as rectangles per tile (`tiles.TiledRectangles`), recomputed only in the tiles a change
+touched, and handed to the planner as `PlanningWorld.extra_obstacles`.
 
-Resolution. By default the fused grid is the base grid's. With another `resolution_m` it covers the
-same area (origin shared, size rounded up), and a fused cell's base value is 100 if any base cell it
-overlaps is blocked, else -1 if any is unknown, else 0.
+Resolution. By default the fused grid is the base grid's; with another `resolution_m` it covers the
+same area (edge_server.fusion.basemap). Which cells a scan hits and frees: edge_server.fusion.frame;
+the parameters: edge_server.fusion.config; the saved state: edge_server.fusion.state.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from edge_server.fusion.raycast import segment_cells
+from edge_server.fusion.basemap import resampled_base
+from edge_server.fusion.config import FusionConfig
+from edge_server.fusion.frame import GridFrame, origin_in_map, scan_cells
+from edge_server.fusion.state import FusionState, unpack_state
 from edge_server.fusion.tiles import Tile, TiledRectangles
 from edge_server.planning.world import PlanningWorld
 from shared.geometry import ConvexPolygon, rectangles_to_polygons
-from shared.maps.grid import OCCUPIED, UNKNOWN, OccupancyGrid
+from shared.maps.grid import OCCUPIED, OccupancyGrid
 from shared.messages import MapUpdate, Sightings
 
 log = logging.getLogger(__name__)
 
-_HIT_NUDGE_CELLS = 1e-3  # a hit point on a cell border belongs to the cell beyond it along the beam
 _NS_PER_S = 1e9
+
+Bounds = tuple[float, float, float, float]
+"""(x0, y0, x1, y1) metres in the map frame."""
 
 
 @dataclass(frozen=True)
-class FusionConfig:
-    """Parameters of the evidence model (module docstring). Log-odds are natural-log odds."""
+class MapChange:
+    """One `update` that changed the discovered cells: the new `version`; `blocked_m`, the bounds of the
+    cells it newly blocked (None when it only cleared cells: a change that can block no route); and
+    `cause_ns`, the stamp of the newest sighting whose evidence flipped a cell (0: decay alone)."""
 
-    resolution_m: float | None = None
-    """Cell size of the fused grid; None: the base map's."""
-    hit_logodds: float = 0.85
-    miss_logodds: float = -0.4
-    min_logodds: float = -2.0
-    max_logodds: float = 3.5
-    occupied_logodds: float = 1.5
-    """L at or above which a cell counts as occupied (two hits with the defaults)."""
-    decay_logodds_per_s: float = 0.2
-    """Linear decay of |L| towards 0; 0 turns decay off."""
-    max_ray_length_m: float = 10.0
-    """Beams are cut to this length; a hit beyond it gives free evidence up to the cut only."""
-    tile_cells: int = 16
-    """Side of the tiles the discovered rectangles are kept in."""
-
-    def __post_init__(self) -> None:
-        if self.resolution_m is not None and not (math.isfinite(self.resolution_m) and self.resolution_m > 0):
-            raise ValueError(f"resolution_m must be a positive number or None, got {self.resolution_m}")
-        if not self.hit_logodds > 0:
-            raise ValueError(f"hit_logodds must be > 0, got {self.hit_logodds}")
-        if not self.miss_logodds < 0:
-            raise ValueError(f"miss_logodds must be < 0, got {self.miss_logodds}")
-        if not self.min_logodds < 0 < self.occupied_logodds <= self.max_logodds:
-            raise ValueError(
-                "need min_logodds < 0 < occupied_logodds <= max_logodds, got "
-                f"{self.min_logodds}, {self.occupied_logodds}, {self.max_logodds}"
-            )
-        if not (math.isfinite(self.decay_logodds_per_s) and self.decay_logodds_per_s >= 0):
-            raise ValueError(f"decay_logodds_per_s must be >= 0, got {self.decay_logodds_per_s}")
-        if not (math.isfinite(self.max_ray_length_m) and self.max_ray_length_m > 0):
-            raise ValueError(f"max_ray_length_m must be > 0, got {self.max_ray_length_m}")
-        if self.tile_cells < 1:
-            raise ValueError(f"tile_cells must be >= 1, got {self.tile_cells}")
-
-    def seconds_to_clear(self) -> float:
-        """Seconds of decay that take a saturated, unconfirmed cell below the occupied threshold."""
-        if self.decay_logodds_per_s == 0:
-            return math.inf
-        return (self.max_logodds - self.occupied_logodds) / self.decay_logodds_per_s
-
-
-def _resampled_base(base: OccupancyGrid, resolution_m: float) -> npt.NDArray[np.int8]:
-    """(H', W') int8 base values on a grid of `resolution_m` over the same area (module docstring)."""
-    if resolution_m == base.resolution_m:
-        return base.occupancy.copy()
-    width_m, height_m = base.size_m
-    w = max(1, math.ceil(width_m / resolution_m - 1e-9))
-    h = max(1, math.ceil(height_m / resolution_m - 1e-9))
-    ratio = resolution_m / base.resolution_m
-
-    # Base cell ranges [lo, hi) overlapped by each fused cell, per axis.
-    def ranges(n: int, n_base: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        k = np.arange(n)
-        lo = np.clip(np.floor(k * ratio + 1e-9).astype(np.int64), 0, n_base)
-        hi = np.clip(np.ceil((k + 1) * ratio - 1e-9).astype(np.int64), 0, n_base)
-        return lo, np.maximum(hi, np.minimum(lo + 1, n_base))
-
-    c_lo, c_hi = ranges(w, base.width)
-    r_lo, r_hi = ranges(h, base.height)
-
-    def any_in(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-        sat = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.int64)  # summed-area table
-        sat[1:, 1:] = mask.cumsum(0).cumsum(1)
-        total = (
-            sat[r_hi[:, None], c_hi[None, :]]
-            - sat[r_lo[:, None], c_hi[None, :]]
-            - sat[r_hi[:, None], c_lo[None, :]]
-            + sat[r_lo[:, None], c_lo[None, :]]
-        )
-        return np.asarray(total > 0)
-
-    out = np.zeros((h, w), dtype=np.int8)
-    out[any_in(base.occupancy < 0)] = UNKNOWN
-    out[any_in(base.blocked(unknown_is_blocked=False))] = OCCUPIED
-    return out
-
-
-class FusionState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """What a `FusedMap` needs to resume where it was (`FusedMap.export_state` / `restore_state`).
-
-    Grids are row-major over (height, width): `logodds` float32 little-endian bytes, `discovered` the
-    bit-packed (np.packbits) discovered mask; `changed_cells` / `changed_versions` the cells whose value
-    last changed after version 1 and that version (the rest are 1), so deltas keep working.
-    """
-
-    width: int
-    height: int
-    resolution_m: float
-    origin_x_m: float
-    origin_y_m: float
     version: int
-    logodds: bytes
-    discovered: bytes
-    changed_cells: list[int] = []
-    changed_versions: list[int] = []
-    clock_ns: int | None = None
-    last_update_ns: int = 0
-    last_change_cause_ns: int = 0
-    last_received_ns: int = 0
+    blocked_m: Bounds | None
+    cause_ns: int
 
 
 class FusedMap:
@@ -163,8 +73,9 @@ class FusedMap:
         self.resolution_m = self.config.resolution_m or base.resolution_m
         self.origin_x_m = base.origin_x_m
         self.origin_y_m = base.origin_y_m
-        self._base_values = _resampled_base(base, self.resolution_m)
+        self._base_values = resampled_base(base, self.resolution_m)
         self.height, self.width = self._base_values.shape
+        self._frame = GridFrame(self.width, self.height, self.resolution_m, self.origin_x_m, self.origin_y_m)
         self._base_free = (self._base_values >= 0) & (self._base_values < OCCUPIED // 2)
         self._logodds = np.zeros((self.height, self.width), dtype=np.float32)
         self._discovered = np.zeros((self.height, self.width), dtype=bool)
@@ -178,14 +89,9 @@ class FusedMap:
         self._worlds: dict[tuple[int, float], PlanningWorld] = {}
         self._base_worlds: dict[float, PlanningWorld] = {}  # per radius: the base map without discoveries
         self._clock_ns: int | None = None  # time up to which decay has been applied
+        self._last_cause_ns = 0  # the latest change's cause (kept in the saved state)
         self.version = 1
         """Grows by one on every `update` that changes the discovered cells."""
-        self.last_change_cause_ns = 0
-        """stamp_ns of the newest sighting whose evidence flipped a cell in the latest change; 0 when
-        that change came from decay alone (or there was none yet)."""
-        self.last_blocked_bounds_m: tuple[float, float, float, float] | None = None
-        """(x0, y0, x1, y1) metres around the cells the latest change newly blocked; None when it only
-        cleared cells (a change that can block no route)."""
         self.last_update_ns = 0
         """now_ns of the latest `update` (the stamp of map updates)."""
         self.last_received_ns = 0
@@ -194,14 +100,6 @@ class FusedMap:
         self.scans_ignored = 0
 
     # ---- evidence --------------------------------------------------------------------------------
-    def _in_map(self, cols: npt.NDArray[np.int64], rows: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
-        return np.asarray((cols >= 0) & (cols < self.width) & (rows >= 0) & (rows < self.height), dtype=bool)
-
-    def _cells_of(self, pts: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        cols = np.floor((pts[:, 0] - self.origin_x_m) / self.resolution_m).astype(np.int64)
-        rows = np.floor((pts[:, 1] - self.origin_y_m) / self.resolution_m).astype(np.int64)
-        return cols, rows
-
     def integrate(
         self,
         s: Sightings,
@@ -218,55 +116,17 @@ class FusedMap:
         if self._clock_ns is None:
             self._clock_ns = received_ns
         self.last_received_ns = received_ns
-        origin = np.array([s.origin_x_m, s.origin_y_m], dtype=np.float64)
-        oc, orow = self._cells_of(origin[None])
-        if not self._in_map(oc, orow)[0]:
+        if not origin_in_map(self._frame, s):
             self.scans_ignored += 1
             log.debug("sightings %s/%d: origin outside the map, ignored", s.robot_id, s.seq)
             return
-        hits = np.asarray(s.hits, dtype=np.float64).reshape(-1, 2)
-        free_ends = np.asarray(s.free_ends, dtype=np.float64).reshape(-1, 2)
-        ends = np.concatenate([hits, free_ends])
-        is_hit = np.concatenate([np.ones(len(hits), dtype=bool), np.zeros(len(free_ends), dtype=bool)])
-        ec, er = self._cells_of(ends)
-        keep = self._in_map(ec, er)
-        ends, is_hit = ends[keep], is_hit[keep]
-        if len(ends) == 0:
-            self.scans_integrated += 1
-            return
-        # Cut beams to the maximum length: a hit beyond it only frees the beam up to the cut.
-        delta = ends - origin
-        length = np.hypot(delta[:, 0], delta[:, 1])
-        too_long = length > self.config.max_ray_length_m
-        if too_long.any():
-            scale = self.config.max_ray_length_m / length[too_long]
-            ends[too_long] = origin + delta[too_long] * scale[:, None]
-            is_hit &= ~too_long
-        if len(ignore_hits_near) and is_hit.any():
-            discs = np.asarray(ignore_hits_near, dtype=np.float64).reshape(-1, 3)
-            d2 = ((ends[:, None, :] - discs[None, :, :2]) ** 2).sum(axis=2)  # (beams, discs)
-            is_hit &= ~(d2 <= discs[None, :, 2] ** 2).any(axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            unit = np.where(length[:, None] > 0, delta / length[:, None], 0.0)
-        hit_pts = ends[is_hit] + unit[is_hit] * (_HIT_NUDGE_CELLS * self.resolution_m)
-        hc, hr = self._cells_of(hit_pts)
-        hit_ok = self._in_map(hc, hr)
-        hit_flat = np.unique(hr[hit_ok] * self.width + hc[hit_ok])
-
-        _seg, cols, rows = segment_cells(
-            np.broadcast_to(origin, ends.shape),
-            ends,
-            resolution_m=self.resolution_m,
-            origin_m=(self.origin_x_m, self.origin_y_m),
+        cells = scan_cells(
+            self._frame, s, max_ray_length_m=self.config.max_ray_length_m, ignore_hits_near=ignore_hits_near
         )
-        inside = self._in_map(cols, rows)
-        free_flat = np.unique(rows[inside] * self.width + cols[inside])
-        free_flat = np.setdiff1d(free_flat, hit_flat, assume_unique=True)  # a hit beats a miss
         # the base map is the prior robots cannot argue with: its obstacles and unknown cells take no
         # evidence (a scan can neither clear a wall nor mark what the map does not know)
         base_free = self._base_free.reshape(-1)
-        hit_flat, free_flat = hit_flat[base_free[hit_flat]], free_flat[base_free[free_flat]]
-
+        hit_flat, free_flat = cells.hits[base_free[cells.hits]], cells.frees[base_free[cells.frees]]
         cfg = self.config
         lo_flat = self._logodds.reshape(-1)
         lo_flat[free_flat] += cfg.miss_logodds
@@ -278,10 +138,10 @@ class FusedMap:
         self.scans_integrated += 1
 
     # ---- versions --------------------------------------------------------------------------------
-    def update(self, now_ns: int) -> bool:
-        """Apply decay up to `now_ns`, recompute the discovered cells and, if they changed, bump
-        `version`, refresh the dirty tiles' rectangles and `last_change_cause_ns`. Returns whether
-        the discovered set changed. A `now_ns` earlier than the previous one applies no decay."""
+    def update(self, now_ns: int) -> MapChange | None:
+        """Apply decay up to `now_ns` and recompute the discovered cells; if they changed, bump `version`
+        and refresh the dirty tiles' rectangles, and return the change (None when nothing changed). A
+        `now_ns` earlier than the previous one applies no decay."""
         if self._clock_ns is None:
             self._clock_ns = now_ns
         dt_s = max(0, now_ns - self._clock_ns) / _NS_PER_S
@@ -294,33 +154,36 @@ class FusedMap:
             np.copyto(lo, np.sign(lo) * np.maximum(np.abs(lo) - step, 0.0).astype(np.float32))
         discovered = (self._logodds >= self.config.occupied_logodds) & self._base_free
         flipped = discovered != self._discovered
-        changed = bool(flipped.any())
-        if changed:
-            causes = self._pending_stamp[flipped]
-            self.last_change_cause_ns = int(causes.max()) if (causes >= 0).any() else 0
-            self._discovered = discovered
-            self.version += 1
-            self._cell_version[flipped] = self.version
-            rows, cols = np.nonzero(flipped & discovered)
-            self.last_blocked_bounds_m = None
-            if len(rows):
-                res = self.resolution_m
-                self.last_blocked_bounds_m = (
-                    self.origin_x_m + float(cols.min()) * res,
-                    self.origin_y_m + float(rows.min()) * res,
-                    self.origin_x_m + float(cols.max() + 1) * res,
-                    self.origin_y_m + float(rows.max() + 1) * res,
-                )
-            self._refresh_tiles(flipped)
-            self._worlds = {k: w for k, w in self._worlds.items() if k[0] == self.version}
-            log.debug(
-                "map version %d: %d cells flipped, %d discovered",
-                self.version,
-                int(flipped.sum()),
-                int(discovered.sum()),
-            )
+        change = self._apply(discovered, flipped) if flipped.any() else None
         self._pending_stamp.fill(-1)
-        return changed
+        return change
+
+    def _apply(self, discovered: npt.NDArray[np.bool_], flipped: npt.NDArray[np.bool_]) -> MapChange:
+        """Make `discovered` (which differs from the current cells where `flipped`) the next version."""
+        causes = self._pending_stamp[flipped]
+        self._last_cause_ns = int(causes.max()) if (causes >= 0).any() else 0
+        self._discovered = discovered
+        self.version += 1
+        self._cell_version[flipped] = self.version
+        rows, cols = np.nonzero(flipped & discovered)
+        blocked: Bounds | None = None
+        if len(rows):
+            res = self.resolution_m
+            blocked = (
+                self.origin_x_m + float(cols.min()) * res,
+                self.origin_y_m + float(rows.min()) * res,
+                self.origin_x_m + float(cols.max() + 1) * res,
+                self.origin_y_m + float(rows.max() + 1) * res,
+            )
+        self._refresh_tiles(flipped)
+        self._worlds = {k: w for k, w in self._worlds.items() if k[0] == self.version}
+        log.debug(
+            "map version %d: %d cells flipped, %d discovered",
+            self.version,
+            int(flipped.sum()),
+            int(discovered.sum()),
+        )
+        return MapChange(self.version, blocked, self._last_cause_ns)
 
     def _refresh_tiles(self, flipped: npt.NDArray[np.bool_]) -> None:
         """Recompute the rectangles of the tiles holding a `flipped` (H, W) cell, and the obstacle list."""
@@ -440,46 +303,19 @@ class FusedMap:
             changed_versions=self._cell_version.reshape(-1)[changed].tolist(),
             clock_ns=self._clock_ns,
             last_update_ns=self.last_update_ns,
-            last_change_cause_ns=self.last_change_cause_ns,
+            last_change_cause_ns=self._last_cause_ns,
             last_received_ns=self.last_received_ns,
         )
 
     def restore_state(self, state: FusionState) -> None:
         """Resume from `state` (same version, evidence and discovered obstacles). Raises ValueError,
         leaving this map unchanged, when `state` is for another grid or is inconsistent."""
-        n = self.width * self.height
-        if (state.width, state.height) != (self.width, self.height) or not (
-            math.isclose(state.resolution_m, self.resolution_m)
-            and math.isclose(state.origin_x_m, self.origin_x_m, abs_tol=1e-9)
-            and math.isclose(state.origin_y_m, self.origin_y_m, abs_tol=1e-9)
-        ):
-            raise ValueError(
-                f"fusion state is for a {state.width}x{state.height} grid of {state.resolution_m} m at "
-                f"({state.origin_x_m}, {state.origin_y_m}); this map is {self.width}x{self.height} of "
-                f"{self.resolution_m} m at ({self.origin_x_m}, {self.origin_y_m})"
-            )
-        if len(state.logodds) != 4 * n or len(state.discovered) != (n + 7) // 8:
-            raise ValueError(
-                f"fusion state grids hold {len(state.logodds)} and {len(state.discovered)} bytes, "
-                f"expected {4 * n} and {(n + 7) // 8}"
-            )
-        if state.version < 1:
-            raise ValueError(f"fusion state version must be >= 1, got {state.version}")
-        logodds = np.frombuffer(state.logodds, dtype="<f4").astype(np.float32).reshape(self.height, -1)
-        if not np.isfinite(logodds).all():
-            raise ValueError("fusion state log-odds are not all finite")
-        cells = np.asarray(state.changed_cells, dtype=np.int64)
-        versions = np.asarray(state.changed_versions, dtype=np.int64)
-        if len(cells) != len(versions) or ((cells < 0) | (cells >= n)).any():
-            raise ValueError("fusion state cell versions are inconsistent")
-        if ((versions < 1) | (versions > state.version)).any():
-            raise ValueError(f"fusion state cell versions lie outside [1, {state.version}]")
-        bits = np.unpackbits(np.frombuffer(state.discovered, dtype=np.uint8), count=n)
+        grids = unpack_state(state, self._frame)
         cfg = self.config
-        self._logodds = np.clip(logodds, cfg.min_logodds, cfg.max_logodds).astype(np.float32)
-        self._discovered = bits.astype(bool).reshape(self.height, self.width) & self._base_free
+        self._logodds = np.clip(grids.logodds, cfg.min_logodds, cfg.max_logodds).astype(np.float32)
+        self._discovered = grids.discovered & self._base_free
         self._cell_version = np.ones((self.height, self.width), dtype=np.int64)
-        self._cell_version.reshape(-1)[cells] = versions
+        self._cell_version.reshape(-1)[grids.cells] = grids.versions
         self._pending_stamp.fill(-1)
         self._tiles = TiledRectangles((self.height, self.width), tile_cells=cfg.tile_cells)
         self._tile_polys = {}
@@ -488,7 +324,7 @@ class FusedMap:
         self.version = state.version
         self._clock_ns = state.clock_ns
         self.last_update_ns = state.last_update_ns
-        self.last_change_cause_ns = state.last_change_cause_ns
+        self._last_cause_ns = state.last_change_cause_ns
         self.last_received_ns = state.last_received_ns
 
     def follow(self, update: MapUpdate) -> bool:
@@ -528,3 +364,6 @@ class FusedMap:
         self._worlds = {}  # a version number may come back with other cells: drop every cached world
         self.last_update_ns = max(self.last_update_ns, update.stamp_ns)
         return True
+
+
+__all__ = ["FusedMap", "MapChange"]

@@ -211,6 +211,7 @@ BUILTIN_PLANNERS: dict[str, str] = {
     "apf": "edge_server.planning.apf",
     "rrtstar": "edge_server.planning.rrtstar",
     "visibility": "edge_server.planning.visibility",
+    "repair": "edge_server.planning.repair",
 }
 
 

@@ -29,7 +29,7 @@ def _flood(fleet: Fleet, start: int, stop: int, rng: random.Random) -> None:
     """Messages `start`..`stop` of the flood, handed straight to the edge's inboxes (what its transport
     does with every sample; the bus's key matching would cost most of the time and is not under test)."""
     edge = fleet.edge
-    inbox, presence = edge._inbox, edge._presence
+    inbox, presence = edge.parts.inboxes.messages, edge.parts.inboxes.presence
     for i in range(start, stop):
         rid = f"f{i}"
         now = time.time_ns()

@@ -50,7 +50,8 @@ def test_robot_pinger_against_the_edge_on_one_host_estimates_zero(
     zenoh_net: tuple[ZenohTransport, ZenohTransport], crossing: Scenario
 ) -> None:
     edge_transport, robot_transport = zenoh_net
-    edge = EdgeServer(edge_transport, crossing, EdgeConfig())  # its clock queryable is served from here
+    edge = EdgeServer(edge_transport, crossing, EdgeConfig())
+    edge.activate()  # its clock queryable is served from here
     got: list[tuple[int, int]] = []
     pinger = ClockPinger(robot_transport, Keys("demo").clock(), lambda o, r: got.append((o, r)), period_s=0.1)
     try:

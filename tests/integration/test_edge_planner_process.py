@@ -7,6 +7,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from edge_server.config import PlanningConfig
 from shared.codec import decode
 from shared.maps.scenario import load_scenario
 from shared.messages import Route
@@ -31,12 +32,14 @@ def _routes_of(fleet: MemFleet, robot_id: str) -> list[Route]:
 
 
 def test_the_planner_worker_process_plans_the_fleets_routes() -> None:
-    """With `planner_process` the planning ticks run in a child process (edge_server.planner_worker):
+    """With `PlanningConfig.process` the planning ticks run in a child process (edge_server.planner_worker):
     robot b still gets its route from a planning tick, valid on the map, and drives it."""
-    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False, planner_process=True)
+    planning = PlanningConfig(iterations=60, process=True)
+    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False, planning=planning)
     try:
-        assert fleet.edge.replanner.worker is not None
-        fleet.edge.replanner.worker.pid.result(timeout=60)  # started with the edge
+        worker = fleet.edge.parts.planner_runner.worker
+        assert worker is not None
+        worker.pid.result(timeout=60)  # started with the edge
         fleet.step(1.0)
         routes = _routes_of(fleet, "b")
         assert routes, "b got no route"

@@ -4,14 +4,15 @@ clock, with no network and no thread.
 Each `tick` advances the clock one robot tick, ticks the agents, runs one pass of every edge and waits for
 a planning tick it started (it finishes within one tick here), so a test reads the state of a whole fleet
 at a known instant. `probe` is the test's own transport on the bus; `routes` collects every route sent.
+Edge options are `EdgeConfig`'s fields; planning defaults to 60 iterations (`PlanningConfig`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from edge_server.server import EdgeConfig, EdgeServer
+from edge_server.server import EdgeConfig, EdgeServer, PlanningConfig
 from robot_agent.agent import RobotAgent
 from shared.codec import decode
 from shared.keys import Keys, RobotTopic
@@ -19,6 +20,9 @@ from shared.maps import Scenario
 from shared.membus import MemoryBus, MemoryTransport
 from shared.messages import Route
 from shared.transport import Inbox, Received
+
+if TYPE_CHECKING:
+    from edge_server.rerun_view import RerunView
 
 TICK_NS = 50_000_000  # the robots' 20 Hz
 S_NS = 1_000_000_000
@@ -35,6 +39,7 @@ class MemFleet:
         robots: Sequence[str] | None = None,
         start_ns: int = 10**12,
         seed: int | None = None,
+        view: RerunView | None = None,
         **edge_options: Any,
     ) -> None:
         self.scenario = scenario
@@ -42,7 +47,7 @@ class MemFleet:
         self.now = start_ns
         self.edges: list[EdgeServer] = []
         self.edge_transport = self.bus.transport()
-        self.edge = self.add_edge(self.edge_transport, **edge_options)
+        self.edge = self.add_edge(self.edge_transport, view=view, **edge_options)
         chosen = [r for r in scenario.robots if robots is None or r.robot_id in robots]
         self.agents = {
             r.robot_id: RobotAgent(
@@ -55,21 +60,30 @@ class MemFleet:
         self.probe.subscribe(KEYS.all_robots(RobotTopic.ROUTE), self.routes)
 
     def add_edge(
-        self, transport: MemoryTransport | None = None, *, offset_ns: int = 0, **options: Any
+        self,
+        transport: MemoryTransport | None = None,
+        *,
+        offset_ns: int = 0,
+        view: RerunView | None = None,
+        **options: Any,
     ) -> EdgeServer:
-        """One more edge on the bus, its clock `offset_ns` off the fleet's."""
-        options.setdefault("plan_iterations", 60)
+        """One more edge on the bus, activated, its clock `offset_ns` off the fleet's."""
+        options.setdefault("planning", PlanningConfig(iterations=60))
         edge = EdgeServer(
             transport or self.bus.transport(),
             self.scenario,
             EdgeConfig(**options),
+            view=view,
             clock_ns=lambda: self.now + offset_ns,
         )
+        edge.activate()
         self.edges.append(edge)
         return edge
 
     def replace_edge(self, new: EdgeServer) -> None:
-        """`new` takes the first edge's place (a restart on the same bus); the old one is not stepped."""
+        """`new` takes the first edge's place (a restart on the same bus), activated; the old one is not
+        stepped."""
+        new.activate()
         self.edges[self.edges.index(self.edge)] = new
         self.edge = new
 
@@ -80,8 +94,7 @@ class MemFleet:
                 a.tick(self.now)
         for e in self.edges:
             e.step()
-            if e._inflight is not None:
-                e._inflight.result()  # a planning tick finishes within one tick here
+            e.wait_planning()  # a planning tick finishes within one tick here
 
     def step(self, seconds: float) -> None:
         for _ in range(int(seconds * S_NS / TICK_NS)):

@@ -12,17 +12,19 @@ import msgspec
 import numpy as np
 import pytest
 
+from edge_server.fusion import MapChange
 from edge_server.planning import PlanningWorld
 from edge_server.routes import (
     Polyline,
     ReplanReason,
     RobotPlan,
     RouteConfig,
+    RouteDecision,
     polyline_project,
     remaining_route,
     split_at,
 )
-from edge_server.server import EdgeConfig, EdgeServer
+from edge_server.server import EdgeConfig, EdgeServer, LoopPeriods, PlanningConfig
 from shared.codec import decode, encode
 from shared.keys import Keys
 from shared.maps.scenario import load_scenario
@@ -111,13 +113,13 @@ def test_the_live_view_records_map_robots_routes_and_metrics(tmp_path: Path) -> 
     from tests.support.recordings import read_rrd
 
     path = tmp_path / "edge.rrd"
-    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False)
-    fleet.edge.view = RerunView("save", path=path)
+    view = RerunView("save", path=path)
+    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False, view=view)
     try:
         fleet.step(6.0)
     finally:
         fleet.close()
-        fleet.edge.view.close()
+        view.close()
     rec = read_rrd(path)
     assert {"/world/map", "/world/robots/a", "/world/robots/b", "/world/routes/b"} <= set(rec)
     assert "/world/obstacles" in rec  # the crate a discovered
@@ -147,10 +149,10 @@ def test_a_route_is_projected_on_from_its_cached_polyline() -> None:
     assert Polyline(w[:1]).project((3.0, 4.0)) == (5.0, 0.0, 0)
     plan = RobotPlan("r1", 0.25)
     assert plan.polyline() is None
-    plan.waypoints = w
+    plan.adopt(RouteDecision("r1", w, map_version=1))
     first = plan.polyline()
     assert first is not None and plan.polyline() is first  # made once per route
-    plan.waypoints = w[1:]
+    plan.adopt(RouteDecision("r1", w[1:], map_version=1))
     again = plan.polyline()
     assert (
         again is not first and again is not None and again.project((4.0, 1.0)) == pytest.approx((0.0, 1.0, 0))
@@ -167,7 +169,8 @@ def test_off_route_checks_agree_with_projecting_every_pose() -> None:
     xy, skipped, requests = np.array([0.0, 0.0]), 0, 0
     for k in range(3000):
         if k % 1000 == 0:
-            plan.waypoints = routes[(k // 1000) % 2]
+            plan.adopt(RouteDecision("r1", routes[(k // 1000) % 2], map_version=1))
+        assert plan.waypoints is not None
         xy = xy + rng.normal(0.0, 0.08, 2)
         if k % 250 == 0:
             xy = plan.waypoints[0] + rng.normal(0.0, 0.2, 2)  # back near the route
@@ -187,7 +190,7 @@ def test_off_route_checks_agree_with_projecting_every_pose() -> None:
             return _project(p)
 
         line.project = counting  # type: ignore[method-assign]
-        plan.pending = None
+        plan.take_request()
         plan.check_off_route(pose, cfg)
         del line.project
         assert (plan.pending is ReplanReason.OFF_ROUTE) == expected, k
@@ -208,7 +211,8 @@ def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: MemFle
     plan = crossing.edge.plans["b"]
     plan.request(ReplanReason.GOAL, 1)  # an old request, still pending
     sighting_ns = crossing.now - 20_000_000
-    crossing.edge.replanner.repair(["b"], world, crossing.now, sighting_ns)
+    parts = crossing.edge.parts
+    parts.sender.apply(parts.replanner.repair(["b"], world, crossing.now, sighting_ns), crossing.now)
     [route] = _routes_of(crossing, "b")
     assert route.cause_stamp_ns == sighting_ns
     assert route.seq in plan.sighting_seqs
@@ -221,11 +225,11 @@ def test_the_planner_waits_while_the_loop_reroutes(crossing: MemFleet) -> None:
     import threading
     import time
 
-    replanner = crossing.edge.replanner
-    assert replanner._give_way() == 0.0  # nothing urgent: no wait
+    runner = crossing.edge.parts.planner_runner
+    assert runner.give_way() == 0.0  # nothing urgent: no wait
     waited: list[float] = []
-    with replanner._urgent():
-        worker = threading.Thread(target=lambda: waited.append(replanner._give_way()))
+    with runner.urgent():
+        worker = threading.Thread(target=lambda: waited.append(runner.give_way()))
         worker.start()
         time.sleep(0.15)
         assert worker.is_alive()  # still held
@@ -248,15 +252,16 @@ def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
         assert plans[rid].waypoints is not None and not world.path_valid(plans[rid].waypoints), rid
     _routes_of(crossing, "a")  # drain
     monkeypatch.setattr(crossing.edge.fusion, "planning_world", lambda radius_m: world)
-    crossing.edge.fusion.last_change_cause_ns = sighting_ns = crossing.now - 30_000_000
+    sighting_ns = crossing.now - 30_000_000
+    version = crossing.edge.fusion.version
     calls: list[list[str]] = []
-    repair = crossing.edge.replanner.repair
-    monkeypatch.setattr(
-        crossing.edge.replanner, "repair", lambda ids, *a: (calls.append(list(ids)), repair(ids, *a))
-    )
-    crossing.edge.replanner._reroute(crossing.now, (35.0, 9.0, 36.0, 10.0))  # far from both routes
+    replanner = crossing.edge.parts.replanner
+    repair = replanner.repair
+    monkeypatch.setattr(replanner, "repair", lambda ids, *a: (calls.append(list(ids)), repair(ids, *a))[1])
+    far = MapChange(version, (35.0, 9.0, 36.0, 10.0), sighting_ns)  # far from both routes
+    crossing.edge.reroute(far, crossing.now)
     assert calls == [] and plans["a"].pending is None and plans["b"].pending is None
-    crossing.edge.replanner._reroute(crossing.now, (19.0, 0.5, 21.0, 6.5))
+    crossing.edge.reroute(MapChange(version, (19.0, 0.5, 21.0, 6.5), sighting_ns), crossing.now)
     assert calls == [["a", "b"]]
     routes = [decode(r.payload, expected=Route) for r in crossing.routes.drain()]
     assert sorted(r.robot_id for r in routes) == ["a", "b"]
@@ -274,7 +279,7 @@ def test_a_sighting_wakes_the_loop_before_its_period_ends() -> None:
     edge = EdgeServer(
         bus.transport(),
         load_scenario(DATA / "crossing.toml"),
-        EdgeConfig(plan_iterations=60, tasks=False, loop_period_s=30.0),
+        EdgeConfig(planning=PlanningConfig(iterations=60), tasks=False, periods=LoopPeriods(loop_s=30.0)),
     )
     probe = bus.transport()
     edge.start()

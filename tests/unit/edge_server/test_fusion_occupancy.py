@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from edge_server.fusion import FusedMap, FusionConfig, TiledRectangles
+from edge_server.fusion import FusedMap, FusionConfig, MapChange, TiledRectangles
 from shared import codec
 from shared.geometry import ConvexPolygon
 from shared.maps.grid import OccupancyGrid
@@ -44,29 +44,31 @@ def _paint(fm: FusedMap) -> np.ndarray:
     return np.asarray((count == 1).reshape(fm.height, fm.width))
 
 
-def _discover(fm: FusedMap, origin: tuple[float, float] = (3.0, 5.5), t0_ns: int = 0) -> int:
-    """Scan until the box is discovered; returns the number of scans it took."""
+def _discover(
+    fm: FusedMap, origin: tuple[float, float] = (3.0, 5.5), t0_ns: int = 0
+) -> tuple[int, MapChange]:
+    """Scan until the box is discovered; returns the number of scans it took and the change."""
     for k in range(1, 10):
         fm.integrate(simulated_scan(origin, stamp_ns=t0_ns + k, seq=k), received_ns=t0_ns + k)
-        if fm.update(t0_ns + k):
-            return k
+        if change := fm.update(t0_ns + k):
+            return k, change
     raise AssertionError("never discovered")
 
 
 def test_hidden_box_is_discovered_in_two_or_three_scans() -> None:
     fm = FusedMap(_grid())
     assert fm.version == 1 and fm.discovered_obstacles() == ()
-    scans = _discover(fm)
+    scans, change = _discover(fm)
     assert 2 <= scans <= 3
-    assert fm.version == 2
+    assert fm.version == change.version == 2
     found = fm.discovered_mask()
     assert found.any()
     assert not (found & ~_box_cells(fm)).any(), "only cells of the box are discovered"
     assert found[20:24, 20].all(), "the face the robot sees (x = 5.0) is discovered"
     np.testing.assert_array_equal(_paint(fm), found)
-    assert fm.last_change_cause_ns == scans  # the stamp of the scan that flipped the cells
+    assert change.cause_ns == scans  # the stamp of the scan that flipped the cells
     # the bounds of what the change blocked: the discovered cells, and within the box
-    x0, y0, x1, y1 = fm.last_blocked_bounds_m or (math.nan,) * 4
+    x0, y0, x1, y1 = change.blocked_m or (math.nan,) * 4
     rows, cols = np.nonzero(found)
     assert (x0, y0) == (cols.min() * RES_M, rows.min() * RES_M)
     assert (x1, y1) == ((cols.max() + 1) * RES_M, (rows.max() + 1) * RES_M)
@@ -82,14 +84,14 @@ def test_removed_obstacle_is_cleared_by_free_rays() -> None:
     version = fm.version
     for k in range(1, 12):  # the box is gone: beams pass through where it was
         fm.integrate(simulated_scan((3.0, 5.5), obstacles=(), stamp_ns=100 + k), received_ns=100 + k)
-        if fm.update(100 + k):
+        if change := fm.update(100 + k):
             break
-    assert k <= 7
+    assert k <= 7 and change is not None
     assert not fm.discovered_mask().any()
     assert fm.discovered_obstacles() == ()
     assert fm.version == version + 1
-    assert fm.last_change_cause_ns == 100 + k
-    assert fm.last_blocked_bounds_m is None  # a change that only cleared cells blocks nothing
+    assert change.cause_ns == 100 + k
+    assert change.blocked_m is None  # a change that only cleared cells blocks nothing
 
 
 def test_unconfirmed_evidence_decays_and_clears_after_the_configured_time() -> None:
@@ -102,9 +104,9 @@ def test_unconfirmed_evidence_decays_and_clears_after_the_configured_time() -> N
     assert clear_s == pytest.approx(4.0)
     assert not fm.update(int((clear_s - 0.1) * S_NS))
     assert fm.discovered_mask().any()
-    assert fm.update(int((clear_s + 0.1) * S_NS))
-    assert not fm.discovered_mask().any()
-    assert fm.last_change_cause_ns == 0  # decay, not a sighting, made this change
+    change = fm.update(int((clear_s + 0.1) * S_NS))
+    assert change is not None and not fm.discovered_mask().any()
+    assert change.cause_ns == 0  # decay, not a sighting, made this change
     fm.update(100 * S_NS)
     assert np.all(fm.logodds() == 0)  # all evidence, free space too, decays to "unknown"
 
@@ -240,8 +242,8 @@ def test_cause_is_the_newest_sighting_that_flipped_a_cell() -> None:
     fm.integrate(simulated_scan((3.0, 5.5), stamp_ns=100), received_ns=500)
     fm.integrate(simulated_scan((3.0, 5.5), stamp_ns=300), received_ns=501)
     fm.integrate(simulated_scan((1.0, 1.0), obstacles=(), stamp_ns=900), received_ns=502)  # flips nothing
-    assert fm.update(510)
-    assert fm.last_change_cause_ns == 300
+    change = fm.update(510)
+    assert change is not None and change.cause_ns == 300
     assert fm.last_received_ns == 502
 
 

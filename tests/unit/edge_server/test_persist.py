@@ -27,9 +27,7 @@ from edge_server.persist import (
     StateFileError,
     TaskState,
     encode_state,
-    export_tasks,
     load_state,
-    restore_tasks,
     save_state,
 )
 from edge_server.server import EdgeConfig, EdgeServer
@@ -231,7 +229,7 @@ def test_task_generator_position_round_trips() -> None:
         gen.next_goal("r1", 0)
     gen.next_goal("r2", 0)
     copy = TaskGenerator(stations, seed=3)
-    restore_tasks(copy, export_tasks(gen))
+    copy.restore_state(gen.export_state())
     assert [copy.next_goal("r1", 0) for _ in range(4)] == [gen.next_goal("r1", 0) for _ in range(4)]
     assert copy.target("r2") == gen.target("r2")
 
@@ -255,7 +253,7 @@ def test_an_edge_resumes_its_map_goals_and_routes_with_a_higher_term(tmp_path: P
         goals = {rid: p.goal for rid, p in old.plans.items()}
         old_term = old.term
         old.stop()
-        marks = old.metrics.sightings.marks()
+        marks = old.sightings.marks()
         assert marks["a"].contiguous_seq == fleet.agents["a"].evidence.seq >= 1
         assert path.exists()
 
@@ -266,7 +264,7 @@ def test_an_edge_resumes_its_map_goals_and_routes_with_a_higher_term(tmp_path: P
         assert new.fusion.discovered_obstacles() == obstacles
         assert {rid: p.goal for rid, p in new.plans.items()} == goals
         assert new.term > old_term  # the fake clock stands still: saved term + 1
-        assert new.metrics.sightings.marks() == marks  # the sightings the resumed map holds
+        assert new.sightings.marks() == marks  # the sightings the resumed map holds
         _routes(fleet)
         fleet.step(0.5)
         sent = [r for r in _routes(fleet) if r.robot_id == "b"]
@@ -288,8 +286,9 @@ def test_a_corrupt_state_file_is_set_aside_and_the_edge_starts_fresh(
     scenario = load_scenario(DATA / "crossing.toml")
     fleet = Fleet(scenario, tasks=False)
     try:
-        with caplog.at_level(logging.ERROR, logger="edge_server.server"):
+        with caplog.at_level(logging.ERROR, logger="edge_server.durable"):
             edge = EdgeServer(fleet.bus.transport(), scenario, EdgeConfig(state_path=path))
+            edge.configure()
         assert any(
             "checksum" in r.getMessage() and "starting fresh" in r.getMessage() for r in caplog.records
         )
@@ -309,8 +308,9 @@ def test_a_state_for_another_map_is_set_aside(tmp_path: Path, caplog: pytest.Log
     scenario = load_scenario(DATA / "crossing.toml")
     fleet = Fleet(scenario, tasks=False)
     try:
-        with caplog.at_level(logging.ERROR, logger="edge_server.server"):
+        with caplog.at_level(logging.ERROR, logger="edge_server.durable"):
             edge = EdgeServer(fleet.bus.transport(), scenario, EdgeConfig(state_path=path))
+            edge.configure()
         assert any("40x40" in r.getMessage() for r in caplog.records)
         assert edge.fusion.version == 1 and not edge.plans
         edge.stop()
@@ -332,8 +332,9 @@ def test_a_state_with_inconsistent_sightings_marks_is_set_aside(
         save_state(path, bad)
         with caplog.at_level(logging.ERROR, logger="edge_server.durable"):
             edge = EdgeServer(fleet.bus.transport(), scenario, EdgeConfig(state_path=path))
+            edge.configure()
         assert any("sightings mark of robot 'a'" in r.getMessage() for r in caplog.records)
-        assert edge.metrics.sightings.marks() == {} and not path.exists()
+        assert edge.sightings.marks() == {} and not path.exists()
         edge.stop()
     finally:
         fleet.close()

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from edge_server.ledger import SightingLedger, SightingMark, held_after
-from edge_server.server import EdgeConfig, EdgeServer
+from edge_server.server import EdgeConfig, EdgeServer, PlanningConfig
 from robot_agent.agent import RobotAgent
 from shared.codec import decode_for_key, encode
 from shared.maps.scenario import load_scenario
@@ -309,8 +309,9 @@ def test_ledger_keeps_a_record_per_run_so_a_run_first_met_late_is_still_de_dupli
     for run in range(1, 2 * EARLIER_RUNS):
         clock[0] += 4 * S_NS
         edge.admit("r1", 1, 90_000 + run, age_ns=fresh, run_ns=run)
-    assert len(edge._earlier["r1"]) == EARLIER_RUNS
-    assert sorted(edge._earlier["r1"]) == sorted(edge.marks()["r1"].earlier_runs)
+    mark = edge.marks()["r1"]
+    assert len(mark.earlier) == len(mark.earlier_runs) == EARLIER_RUNS
+    assert sorted(e.run_ns for e in mark.earlier) == sorted(mark.earlier_runs)
 
 
 def test_ledger_counts_what_an_earlier_run_s_record_gives_up_as_lost() -> None:
@@ -362,9 +363,9 @@ def test_the_edge_s_sightings_ledger_runs_on_the_edge_s_clock() -> None:
     now = [5 * S_NS]
     edge = EdgeServer(MemoryBus().transport(), load_scenario(DATA / "crossing.toml"), clock_ns=lambda: now[0])
     try:
-        assert edge.metrics.sightings._clock() == 5 * S_NS
+        assert edge.sightings.clock() == 5 * S_NS
         now[0] += S_NS
-        assert edge.metrics.sightings._clock() == 6 * S_NS
+        assert edge.sightings.clock() == 6 * S_NS
     finally:
         edge.stop()
 
@@ -422,8 +423,9 @@ class _Rig:
         self.bus = MemoryBus()
         self.now = time.time_ns()
         self.edge_transport = self.bus.transport()
-        cfg = EdgeConfig(plan_iterations=30, tasks=False, state_path=state_path)
+        cfg = EdgeConfig(planning=PlanningConfig(iterations=30), tasks=False, state_path=state_path)
         self.edge = EdgeServer(self.edge_transport, scenario, cfg, clock_ns=lambda: self.now)
+        self.edge.activate()
         self.robot_transport = self.bus.transport()
         self.agent = RobotAgent("a", scenario, self.robot_transport, seed=1)
         self.probe = self.bus.transport()
@@ -433,8 +435,7 @@ class _Rig:
             self.now += TICK_NS
             self.agent.tick(self.now)
             self.edge.step()
-            if self.edge._inflight is not None:
-                self.edge._inflight.result()
+            self.edge.wait_planning()
 
     def row(self) -> dict[str, int]:
         return dict(self.edge.snapshot(self.now)["sightings"]["a"])
@@ -487,6 +488,7 @@ def test_memory_sightings_made_while_the_link_is_down_reach_the_edge(rig: _Rig) 
     # a restarted edge (a new subscriber) gets the history: all of it, each sighting once
     rig.edge.stop()
     rig.edge = EdgeServer(rig.bus.transport(), rig.edge.scenario, rig.edge.cfg, clock_ns=lambda: rig.now)
+    rig.edge.activate()
     rig.step(0.1)
     row = rig.row()
     assert row["first_seq"] == 1 and row["contiguous_seq"] == rig.agent.evidence.seq
@@ -537,10 +539,12 @@ def test_memory_restarted_edge_resumes_its_marks_and_repairs_what_its_subscriber
         made = rig.agent.evidence.seq
         assert made >= saved + 3
         dropped = {saved + 1, saved + 2}
-        cfg = replace(rig.edge.cfg, repair_period_s=0.25 if repairs else 1e6)
+        cfg = rig.edge.cfg
+        cfg = replace(cfg, periods=replace(cfg.periods, repair_s=0.25 if repairs else 1e6))
         rig.edge = EdgeServer(
             _DroppingTransport(rig.bus, set(dropped)), rig.edge.scenario, cfg, clock_ns=lambda: rig.now
         )
+        rig.edge.activate()
         rig.step(0.1)
         row = rig.row()
         assert (row["restored"], row["first_seq"], row["duplicate"]) == (saved, saved + 1, saved)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from edge_server.fusion import FusedMap
-from edge_server.server import EdgeConfig, EdgeServer
+from edge_server.server import EdgeConfig, EdgeServer, PlanningConfig
 from robot_agent.agent import RobotAgent
 from shared.codec import decode, encode
 from shared.keys import Keys, RobotTopic
@@ -50,8 +50,12 @@ class Pair:
     def edge(
         self, edge_id: str, transport: MemoryTransport, *, standby: bool = False, offset_ns: int = 0
     ) -> EdgeServer:
-        cfg = EdgeConfig(edge_id=edge_id, tasks=False, plan_iterations=60, standby=standby)
-        return EdgeServer(transport, self.scenario, cfg, clock_ns=lambda: self.now + offset_ns)
+        cfg = EdgeConfig(
+            edge_id=edge_id, tasks=False, planning=PlanningConfig(iterations=60), standby=standby
+        )
+        edge = EdgeServer(transport, self.scenario, cfg, clock_ns=lambda: self.now + offset_ns)
+        edge.activate()
+        return edge
 
     def edges(self) -> list[EdgeServer]:
         return [e for e in (self.primary, self.standby, *self.others) if e is not None]
@@ -63,8 +67,7 @@ class Pair:
                 a.tick(self.now)
         for e in self.edges():
             e.step()
-            if e._inflight is not None:
-                e._inflight.result()  # a planning tick finishes within one tick here
+            e.wait_planning()  # a planning tick finishes within one tick here
 
     def step(self, seconds: float) -> None:
         for _ in range(int(seconds * 1e9 / TICK_NS)):
@@ -113,7 +116,7 @@ def test_the_standby_follows_then_takes_over_within_one_pass(pair: Pair) -> None
     pair.step(2.1)  # one more full map update after the latest change
     assert standby.fusion.version == primary.fusion.version
     np.testing.assert_array_equal(standby.fusion.discovered_mask(), primary.fusion.discovered_mask())
-    assert not standby._role_handles  # no metrics, clock or token while standing by
+    assert not standby.role_handles  # no metrics, clock or token while standing by
 
     old_term = primary.term
     pair.drain_routes()

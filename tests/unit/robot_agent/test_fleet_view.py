@@ -104,6 +104,7 @@ def test_the_edge_publishes_the_alive_robots_positions_at_10_hz() -> None:
     bus = MemoryBus()
     now = [time.time_ns()]
     edge = EdgeServer(bus.transport(), scenario, EdgeConfig(tasks=False), clock_ns=lambda: now[0])
+    edge.activate()
     robots = {r.robot_id: bus.transport() for r in scenario.robots}
     probe = bus.transport()
     views: Inbox[Received] = Inbox()

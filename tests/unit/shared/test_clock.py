@@ -140,6 +140,7 @@ def test_status_clock_fields_are_validated() -> None:
 def test_edge_corrects_pose_age_by_the_reported_offset(crossing: Scenario) -> None:
     bus = MemoryBus()
     edge = EdgeServer(bus.transport(), crossing, EdgeConfig(tasks=False))
+    edge.activate()
     robot = bus.transport()
     keys = Keys("demo")
     offset = 40 * MS  # the robot's clock is 40 ms behind the edge's

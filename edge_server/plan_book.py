@@ -1,0 +1,96 @@
+"""Which robots have a plan, and their goals from the task generator: a plan is made (with its first goal)
+for a robot whose token is present or that the scenario lists, never for data under made-up ids; a
+robot the registry evicted loses its plan and its station; a robot that has dwelt at its goal gets the
+next task's goal."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+
+from edge_server.fleet_state import FleetState, Radii
+from edge_server.routes import RobotPlan
+from edge_server.tasks import TaskGenerator
+from shared.maps.scenario import ScenarioRobot
+from shared.messages import Goal
+
+log = logging.getLogger(__name__)
+
+
+class PlanBook:
+    """Makes, hands goals to and forgets the plans in `state.plans` (the module docstring). `tasks_on`:
+    hand out the task generator's goals (else only the scenario's own goals and clients' goals)."""
+
+    def __init__(
+        self,
+        state: FleetState,
+        *,
+        robots: Sequence[ScenarioRobot],
+        tasks: TaskGenerator,
+        tasks_on: bool,
+        radii: Radii,
+        clock_ns: Callable[[], int],
+    ) -> None:
+        self._state = state
+        self._robots: dict[str, ScenarioRobot] = {}
+        for r in robots:
+            self._robots.setdefault(r.robot_id, r)  # the first of an id, as the scenario lists them
+        self._tasks = tasks
+        self._tasks_on = tasks_on
+        self._radii = radii
+        self._clock_ns = clock_ns
+
+    def plan_for(self, robot_id: str) -> RobotPlan:
+        """The robot's plan, created (with its first goal) if it has none."""
+        plans = self._state.plans
+        plan = plans.get(robot_id)
+        if plan is None:
+            plan = plans[robot_id] = RobotPlan(robot_id, self._radii(robot_id))
+            robot = self._robots.get(robot_id)
+            if self._tasks_on and (self._tasks.stations or (robot is not None and robot.goal is not None)):
+                plan.set_goal(self._tasks.first_goal(robot or robot_id, self._clock_ns()))
+            elif robot is not None and robot.goal is not None:
+                plan.set_goal(Goal(robot_id, f"{robot_id}-g0", self._clock_ns(), *robot.goal))
+        return plan
+
+    def plan_if_known(self, robot_id: str, *, any_record: bool = False) -> RobotPlan | None:
+        """The robot's plan, created for a robot whose token is present or that the scenario lists
+        (with `any_record`, also for one the registry holds a pose or status of); None for others, so
+        data under made-up ids neither grows `plans` nor claims stations."""
+        if robot_id in self._state.plans or robot_id in self._robots:
+            return self.plan_for(robot_id)
+        rec = self._state.registry.peek(robot_id)
+        if rec is not None and (rec.alive or any_record):
+            return self.plan_for(robot_id)
+        return None
+
+    def forget_evicted(self) -> set[str]:
+        """Drop the plans (and stations) of robots the registry evicted (gone, and beyond its bound) and
+        their clock offsets; returns the ids kept (the registry's and the scenario's robots)."""
+        keep = set(self._state.registry.known_ids()) | set(self._robots)
+        for rid in [r for r in self._state.plans if r not in keep]:
+            del self._state.plans[rid]
+            self._tasks.release(rid)
+        offsets = self._state.clock_offsets
+        for rid in [r for r in offsets if r not in keep]:
+            del offsets[rid]
+        return keep
+
+    def hand_out_tasks(self, now: int, dwell_s: float) -> None:
+        """Hand the next task's goal to every alive robot that has dwelt at its goal `dwell_s`."""
+        if not (self._tasks_on and self._tasks.stations):
+            return
+        alive = set(self._state.registry.alive_ids())
+        for rid, plan in self._state.plans.items():
+            if rid in alive and plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9:
+                plan.set_goal(self._tasks.next_goal(rid, now))
+
+    def adopt_goals(self) -> None:
+        """Make the task generator continue after every plan's goal (a standby taking over: the goals
+        it followed were another edge's)."""
+        for _rid, plan in sorted(self._state.plans.items()):
+            if plan.goal is not None:
+                self._tasks.adopt(plan.goal)
+
+
+__all__ = ["PlanBook"]
