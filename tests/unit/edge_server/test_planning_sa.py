@@ -287,13 +287,14 @@ def test_sa_gives_way_between_iterations_and_the_wait_is_not_its_time() -> None:
 
     def give_way() -> float:
         if len(calls) == 5:  # one long wait, longer than the whole time budget
-            time.sleep(0.3)
-            calls.append(0.3)
-            return 0.3
+            time.sleep(1.2)
+            calls.append(1.2)
+            return 1.2
         calls.append(0.0)
         return 0.0
 
-    budget = PlanBudget(max_iterations=40, time_budget_s=0.25, give_way=give_way)
+    # 40 iterations of one small problem take about 0.1 s: the budget leaves room for a slow, shared host
+    budget = PlanBudget(max_iterations=40, time_budget_s=1.0, give_way=give_way)
     [res] = make_planner("sa").plan(world, [PlanProblem((0.5, 0.5), (9.5, 6.5))], budget=budget)
     assert res.ok and res.iterations == 40  # not cut short by the wait
     assert len(calls) == 40 + 3  # each iteration, and before the initial paths, the annealing and the finish
