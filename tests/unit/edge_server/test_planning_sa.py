@@ -277,24 +277,32 @@ def test_a_batch_is_deterministic_for_its_seed() -> None:
         assert np.array_equal(a.waypoints, b.waypoints)
 
 
-def test_sa_gives_way_between_iterations_and_the_wait_is_not_its_time() -> None:
+def test_sa_gives_way_between_iterations_and_the_wait_is_not_its_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     # the edge's loop holds the planner while it repairs a blocked route: `give_way` is called once per
-    # iteration, and the seconds it blocks do not count against the time budget
+    # iteration, and the seconds it blocks do not count against the time budget. The annealer's clock
+    # jumps by the wait (a fake clock: the test does not depend on how fast the host is)
     import time
+    import types
 
+    from edge_server.planning import sa_anneal
+
+    jumped = [0.0]
+    clock = types.SimpleNamespace(perf_counter=lambda: time.perf_counter() + jumped[0])
+    monkeypatch.setattr(sa_anneal, "time", clock)
     world = PlanningWorld(BOX)
     calls: list[float] = []
 
     def give_way() -> float:
-        if len(calls) == 5:  # one long wait, longer than the whole time budget
-            time.sleep(1.2)
-            calls.append(1.2)
-            return 1.2
+        if len(calls) == 5:  # one long wait, far longer than the whole time budget
+            jumped[0] += 1000.0
+            calls.append(1000.0)
+            return 1000.0
         calls.append(0.0)
         return 0.0
 
-    # 40 iterations of one small problem take about 0.1 s: the budget leaves room for a slow, shared host
-    budget = PlanBudget(max_iterations=40, time_budget_s=1.0, give_way=give_way)
+    budget = PlanBudget(max_iterations=40, time_budget_s=60.0, give_way=give_way)
     [res] = make_planner("sa").plan(world, [PlanProblem((0.5, 0.5), (9.5, 6.5))], budget=budget)
     assert res.ok and res.iterations == 40  # not cut short by the wait
     assert len(calls) == 40 + 3  # each iteration, and before the initial paths, the annealing and the finish
