@@ -4,7 +4,9 @@ clock, with no network and no thread.
 Each `tick` advances the clock one robot tick, ticks the agents, runs one pass of every edge and waits for
 a planning tick it started (it finishes within one tick here), so a test reads the state of a whole fleet
 at a known instant. `probe` is the test's own transport on the bus; `routes` collects every route sent.
-Edge options are `EdgeConfig`'s fields; planning defaults to 60 iterations (`PlanningConfig`).
+Edge options are `EdgeConfig`'s fields; planning defaults to 60 iterations (`PlanningConfig`). An edge can
+be killed (`kill_edge`: its transport closes, as when its process dies) and another added or put in the
+first one's place (`add_edge`, `replace_edge`).
 """
 
 from __future__ import annotations
@@ -46,15 +48,16 @@ class MemFleet:
         self.bus = MemoryBus()
         self.now = start_ns
         self.edges: list[EdgeServer] = []
+        self.dead: list[EdgeServer] = []  # killed edges: no longer stepped, stopped at `close`
+        self._transports: dict[int, MemoryTransport] = {}  # id(edge) -> its transport
         self.edge_transport = self.bus.transport()
         self.edge = self.add_edge(self.edge_transport, view=view, **edge_options)
         chosen = [r for r in scenario.robots if robots is None or r.robot_id in robots]
-        self.agents = {
-            r.robot_id: RobotAgent(
-                r.robot_id, scenario, self.bus.transport(), seed=i if seed is None else seed
-            )
-            for i, r in enumerate(chosen)
-        }
+        self.agent_transports: dict[str, MemoryTransport] = {}
+        self.agents: dict[str, RobotAgent] = {}
+        for i, r in enumerate(chosen):
+            t = self.agent_transports[r.robot_id] = self.bus.transport()
+            self.agents[r.robot_id] = RobotAgent(r.robot_id, scenario, t, seed=i if seed is None else seed)
         self.routes: Inbox[Received] = Inbox()
         self.probe = self.bus.transport()
         self.probe.subscribe(KEYS.all_robots(RobotTopic.ROUTE), self.routes)
@@ -69,16 +72,20 @@ class MemFleet:
     ) -> EdgeServer:
         """One more edge on the bus, activated, its clock `offset_ns` off the fleet's."""
         options.setdefault("planning", PlanningConfig(iterations=60))
+        transport = transport or self.bus.transport()
         edge = EdgeServer(
-            transport or self.bus.transport(),
-            self.scenario,
-            EdgeConfig(**options),
-            view=view,
-            clock_ns=lambda: self.now + offset_ns,
+            transport, self.scenario, EdgeConfig(**options), view=view, clock_ns=lambda: self.now + offset_ns
         )
         edge.activate()
         self.edges.append(edge)
+        self._transports[id(edge)] = transport
         return edge
+
+    def kill_edge(self, edge: EdgeServer) -> None:
+        """`edge`'s process is gone: its transport closes (its token disappears), it is no longer stepped."""
+        self._transports[id(edge)].close()
+        self.edges.remove(edge)
+        self.dead.append(edge)
 
     def replace_edge(self, new: EdgeServer) -> None:
         """`new` takes the first edge's place (a restart on the same bus), activated; the old one is not
@@ -108,7 +115,7 @@ class MemFleet:
         return [decode(r.payload, expected=Route) for r in self.routes.drain()]
 
     def close(self) -> None:
-        for e in self.edges:
+        for e in [*self.edges, *self.dead]:
             e.stop()
         for a in self.agents.values():
             a.close()

@@ -16,14 +16,14 @@ from pathlib import Path
 import pytest
 
 from edge_server.ledger import SightingLedger, SightingMark, held_after
-from edge_server.server import EdgeConfig, EdgeServer, PlanningConfig
-from robot_agent.agent import RobotAgent
+from edge_server.server import EdgeServer, PlanningConfig
 from shared.codec import decode_for_key, encode
 from shared.maps.scenario import load_scenario
 from shared.membus import MemoryBus, MemoryTransport
 from shared.messages import Sightings
 from shared.transport import Handle, Inbox, Received
 from tests.support.fleet import KEYS
+from tests.support.memfleet import MemFleet
 from tests.support.paths import DATA
 
 pytestmark = pytest.mark.timeout(90)
@@ -415,35 +415,25 @@ def test_held_after_counts_what_the_row_holds_in_a_range() -> None:
     assert held_after(ledger.snapshot()["r2"], 0, 5) == 1
 
 
-class _Rig:
-    """The crossing scenario's edge and robots on one MemoryBus, on a fake clock near the wall clock."""
+class _Rig(MemFleet):
+    """Robot a and the crossing scenario's edge on the in-memory bus, on a fake clock near the wall
+    clock."""
 
     def __init__(self, *, state_path: Path | None = None) -> None:
-        scenario = load_scenario(DATA / "crossing.toml")
-        self.bus = MemoryBus()
-        self.now = time.time_ns()
-        self.edge_transport = self.bus.transport()
-        cfg = EdgeConfig(planning=PlanningConfig(iterations=30), tasks=False, state_path=state_path)
-        self.edge = EdgeServer(self.edge_transport, scenario, cfg, clock_ns=lambda: self.now)
-        self.edge.activate()
-        self.robot_transport = self.bus.transport()
-        self.agent = RobotAgent("a", scenario, self.robot_transport, seed=1)
-        self.probe = self.bus.transport()
-
-    def step(self, seconds: float) -> None:
-        for _ in range(int(seconds * S_NS / TICK_NS)):
-            self.now += TICK_NS
-            self.agent.tick(self.now)
-            self.edge.step()
-            self.edge.wait_planning()
+        super().__init__(
+            load_scenario(DATA / "crossing.toml"),
+            robots=["a"],
+            start_ns=time.time_ns(),
+            seed=1,
+            planning=PlanningConfig(iterations=30),
+            tasks=False,
+            state_path=state_path,
+        )
+        self.agent = self.agents["a"]
+        self.robot_transport = self.agent_transports["a"]
 
     def row(self) -> dict[str, int]:
         return dict(self.edge.snapshot(self.now)["sightings"]["a"])
-
-    def close(self) -> None:
-        self.edge.stop()
-        self.agent.close()
-        self.probe.close()
 
 
 @pytest.fixture
@@ -487,8 +477,7 @@ def test_memory_sightings_made_while_the_link_is_down_reach_the_edge(rig: _Rig) 
 
     # a restarted edge (a new subscriber) gets the history: all of it, each sighting once
     rig.edge.stop()
-    rig.edge = EdgeServer(rig.bus.transport(), rig.edge.scenario, rig.edge.cfg, clock_ns=lambda: rig.now)
-    rig.edge.activate()
+    rig.replace_edge(EdgeServer(rig.bus.transport(), rig.scenario, rig.edge.cfg, clock_ns=lambda: rig.now))
     rig.step(0.1)
     row = rig.row()
     assert row["first_seq"] == 1 and row["contiguous_seq"] == rig.agent.evidence.seq
@@ -541,10 +530,9 @@ def test_memory_restarted_edge_resumes_its_marks_and_repairs_what_its_subscriber
         dropped = {saved + 1, saved + 2}
         cfg = rig.edge.cfg
         cfg = replace(cfg, periods=replace(cfg.periods, repair_s=0.25 if repairs else 1e6))
-        rig.edge = EdgeServer(
-            _DroppingTransport(rig.bus, set(dropped)), rig.edge.scenario, cfg, clock_ns=lambda: rig.now
+        rig.replace_edge(
+            EdgeServer(_DroppingTransport(rig.bus, set(dropped)), rig.scenario, cfg, clock_ns=lambda: rig.now)
         )
-        rig.edge.activate()
         rig.step(0.1)
         row = rig.row()
         assert (row["restored"], row["first_seq"], row["duplicate"]) == (saved, saved + 1, saved)
