@@ -1,4 +1,5 @@
-"""The transport: every use of Zenoh in edgefleet is in this package.
+"""The transport: every use of Zenoh by edgefleet's programs is in this package (only `bench callbacks`,
+which times raw Zenoh callbacks, opens sessions of its own).
 
 - `seam`: the `Transport` protocol and its value types (`Received`, `PresenceEvent`, `Inbox`, ...),
   which `shared.membus` implements in memory; nothing there imports Zenoh.
@@ -10,7 +11,7 @@
 The names below are the package's public ones (`from shared.transport import X`). The host tuning a
 program applies beside its session (network thread priorities, GIL switch interval, garbage collector,
 signals) is in `shared.host`; the flags several commands share (`--fleet`, `--scenario`, ...) are in
-`shared.flags`. Both are named here too, where programs have always imported them from.
+`shared.flags`. The few of their names that programs imported from here before the split still are.
 """
 
 from shared.flags import add_loop_priority_flag, loop_priority_problem
