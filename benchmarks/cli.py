@@ -7,6 +7,7 @@ torch, ...) is imported only when that benchmark runs, and exposes `run(args) ->
 from __future__ import annotations
 
 import argparse
+import os
 import importlib
 from collections.abc import Callable
 from pathlib import Path
@@ -67,10 +68,17 @@ def _int_list(text: str) -> list[int]:
     return values
 
 
+def default_maps_dir() -> Path:
+    """The reference maps (docs/design.md, "Reference maps"): $EDGEFLEET_MAPS, else `shared/maps` beside the
+    checkout."""
+    env = os.environ.get("EDGEFLEET_MAPS")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "maps"
+
+
 def _plan_arguments(p: argparse.ArgumentParser) -> None:
     root = Path(__file__).resolve().parents[1]
     p.add_argument(
-        "--maps-dir", type=Path, default=root.parent / "shared" / "maps", help="reference maps folder"
+        "--maps-dir", type=Path, default=default_maps_dir(), help="reference maps folder ($EDGEFLEET_MAPS)"
     )
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--planners", default="sa,astar,thetastar,apf,rrtstar", help="planners to compare")
@@ -142,7 +150,7 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
 def _batching_arguments(p: argparse.ArgumentParser) -> None:
     root = Path(__file__).resolve().parents[1]
     p.add_argument(
-        "--maps-dir", type=Path, default=root.parent / "shared" / "maps", help="reference maps folder"
+        "--maps-dir", type=Path, default=default_maps_dir(), help="reference maps folder ($EDGEFLEET_MAPS)"
     )
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--problems", type=_positive_int, default=64, help="problems (default 64, as bench plan)")
