@@ -7,8 +7,8 @@ torch, ...) is imported only when that benchmark runs, and exposes `run(args) ->
 from __future__ import annotations
 
 import argparse
-import os
 import importlib
+import os
 from collections.abc import Callable
 from pathlib import Path
 
