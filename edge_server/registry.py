@@ -2,7 +2,7 @@
 appeared / disappeared events the server reacts to (planning for a new robot, releasing a lost one's
 stations and routes).
 
-Presence comes from liveliness tokens only (design.md: keep presence from the liveliness subscriber's
+Presence comes from liveliness tokens only (docs/design.md: keep presence from the liveliness subscriber's
 samples). A robot is alive from its token's appearance to its disappearance.
 
 Poses and statuses before the token ("alive-pending"): a pose or status from a robot whose token the

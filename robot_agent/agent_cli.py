@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path("scenarios/warehouse-small.toml")
 SENSOR_BEAMS = 180  # AgentConfig.sensor_beams
-LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after this long (design.md)
+LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after this long (docs/design.md)
 COMMAND_TIMEOUT_S = 0.5  # AgentConfig.command_timeout_s
 
 

@@ -3,7 +3,7 @@
 A robot of a big fleet hears of every other robot every tick (from their poses or from the edge's
 FleetView), but only the few within sensor reach matter to it. Keeping them as (M, 3) rows lets one
 numpy step forget the stale ones and pick the near ones, where a Python loop over M entries per tick
-took a large share of a robot's tick in a 100-robot fleet (docs/reliability.md, load).
+took a large share of a robot's tick in a 100-robot fleet (the load test, docs/benchmarks/fleet.md).
 """
 
 from __future__ import annotations

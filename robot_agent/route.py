@@ -2,7 +2,7 @@
 and which goals it has already counted as reached.
 
 A route from the edge is a lease on its first `released` waypoints for `lease_s` seconds from receipt
-(design.md). Routes are ordered by (term, seq): the edge raises `term` when it restarts, so a restarted
+(docs/design.md). Routes are ordered by (term, seq): the edge raises `term` when it restarts, so a restarted
 edge's routes win over the old edge's late ones. A term is the edge's start on its clock in ms, so one
 more than `MAX_TERM_AHEAD_S` ahead of the edge's clock now is a forgery ("implausible_term"). A route
 not newer than the last accepted one is stale, unless no newer one has come for `FALLBACK_SILENCE_S`:

@@ -1,6 +1,6 @@
 """Strict MessagePack codec for every edgefleet message: decode against the schema, then check the values.
 
-The edge never trusts a payload (design.md): any bytes given to `decode` yield a valid message or a
+The edge never trusts a payload (docs/design.md): any bytes given to `decode` yield a valid message or a
 `DecodeError` whose `reason` is a short stable category for counting and logging once per cause; no other
 exception escapes. Messages are MessagePack maps keyed by field name with a ``type`` tag, so a peer using
 only the plain `msgpack` package can read and write them.

@@ -45,11 +45,10 @@ def prioritize_network_threads(priority: int) -> int:
 
     On a host whose cores are busy (a robot's control loop, the edge's planner) a thread that wakes for a
     message can wait tens of milliseconds for a core, and a message crosses several (the sender's tx,
-    the router's rx and tx, the receiver's rx); docs/reliability.md has the runs with and without. They
-    only move bytes and hand
-    samples to callbacks that queue them, so they need little CPU; the kernel's real-time throttling
-    (sched_rt_runtime_us) still keeps a share for everything else. Without the privilege
-    (CAP_SYS_NICE) it logs a warning and leaves them as they are."""
+    the router's rx and tx, the receiver's rx); docs/benchmarks/fleet-notes.md has the load test run with
+    them raised. They only move bytes and hand samples to callbacks that queue them, so they need little
+    CPU; the kernel's real-time throttling (sched_rt_runtime_us) still keeps a share for everything else.
+    Without the privilege (CAP_SYS_NICE) it logs a warning and leaves them as they are."""
     if not 1 <= priority <= 99:
         raise ValueError(f"network thread priority must be in [1, 99], got {priority}")
     raised = found = 0

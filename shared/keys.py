@@ -1,4 +1,4 @@
-"""Zenoh key expressions of one fleet, built and parsed in this one place (design.md, "Key expressions").
+"""Zenoh key expressions of one fleet, built and parsed in this one place (docs/design.md, "Key expressions").
 
 Every key lives under ``edgefleet/<fleet>/``; robot keys carry the robot id as their own path segment so
 a router's access control can confine each robot to its own prefix. Names (fleet, robot and edge ids) are

@@ -3,7 +3,7 @@ grid optimum, and `thetastar`, any-angle Theta* (Nash, Daniel, Koenig, Felner, A
 Theta* planner). `grid_path` / `grid_paths` give the A* cell-centre path for other planners (the SA
 planner starts from it).
 
-8-connected moves follow the MovingAI rule (../shared/maps/README.md): a cardinal step costs 1 cell, a
+8-connected moves follow the MovingAI rule (docs/design.md, "Grid geometry"): a cardinal step costs 1 cell, a
 diagonal step sqrt(2) cells and is allowed only when both orthogonal neighbours are free, so on the
 benchmark maps (radius 0) A* lengths equal a scenario's `optimal_length` (tested). Paths run between
 the cells holding the start and the goal; waypoints are the start, the cell centres where the path

@@ -1,6 +1,6 @@
 """The exact collision validators every returned path must pass (`PlanningWorld` calls them).
 
-Radius 0 on a grid follows the GEOMETRY CONVENTION of ../shared/maps/README.md: cell (col, row) is the
+Radius 0 on a grid follows the grid geometry of docs/design.md: cell (col, row) is the
 closed square [col, col+1] × [row, row+1] in cell units (metres = origin + cells · resolution), outside
 the grid is blocked, and a path may touch obstacle boundaries and slide along an edge between a free and a
 blocked cell, but may not enter a blocked cell's interior, run along an edge shared by two blocked cells,

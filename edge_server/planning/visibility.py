@@ -1,6 +1,6 @@
 """The exact Euclidean shortest path (planner `visibility`): A* over a visibility graph whose rows are
 computed lazily and cached per world, the any-angle reference that continuous planners are compared
-with (../shared/maps/README.md, "any-angle optimum").
+with (docs/design.md, "Grid geometry").
 
 Radius 0 on a grid (the README's GEOMETRY CONVENTION, checked by `validate.GridValidator`): shortest
 paths in the free cells bend only at convex corners of the blocked region, i.e. lattice points where

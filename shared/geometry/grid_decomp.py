@@ -1,7 +1,7 @@
 """Decomposition of a grid's blocked cells into few disjoint rectangles, turned into polygon obstacles.
 
 Cell (col, row) is the square [origin_x + col·res, origin_x + (col+1)·res] × [origin_y + row·res, ...]:
-y grows with the row index (../shared/maps/README.md).
+y grows with the row index (docs/design.md, "Grid geometry").
 """
 
 from __future__ import annotations

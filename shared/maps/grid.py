@@ -1,6 +1,6 @@
 """The occupancy grid every loader returns and the planner, the fusion and the simulator share.
 
-Convention (../shared/maps/README.md): cell (col, row) is the closed square
+Convention (docs/design.md, "Grid geometry"): cell (col, row) is the closed square
 [origin_x + col·res, origin_x + (col+1)·res] × [origin_y + row·res, origin_y + (row+1)·res];
 y grows with the row index. Values follow ROS: 0 free, 100 occupied, -1 unknown.
 """

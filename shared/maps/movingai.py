@@ -1,7 +1,7 @@
 """Loaders for Moving AI Lab grid maps (`.map`) and their scenario files (`.scen`).
 
 Format: Sturtevant, "Benchmarks for Grid-Based Pathfinding", IEEE TCIAIG 4(2), 2012. Row 0 of the file
-becomes grid row 0 and y grows with the row index (../shared/maps/README.md); a cell is 1 map unit.
+becomes grid row 0 and y grows with the row index (docs/design.md, "Grid geometry"); a cell is 1 map unit.
 """
 
 from __future__ import annotations

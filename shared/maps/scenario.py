@@ -1,7 +1,7 @@
 """The project's scenario files: a map, the robots' starts and goals, stations and hidden obstacles (TOML).
 
 Layout (lengths in metres, angles in radians, map frame of the grid convention in
-../shared/maps/README.md):
+docs/design.md, "Grid geometry"):
 
     name = "warehouse-small"
     description = "optional text"

@@ -2,7 +2,7 @@
 loopback port: mutual TLS with `edgefleet certs` credentials and the access rules of edgefleet/certs.py
 (default deny), and the user/password variant.
 
-Denied puts fail silently for the sender (design.md), so every "sees nothing" check waits, then sends an
+Denied puts fail silently for the sender (docs/design.md), so every "sees nothing" check waits, then sends an
 allowed sample the same way and checks that it does arrive: the silence is the rule, not a slow link.
 """
 

@@ -1,4 +1,4 @@
-"""The exact validators: the radius-0 grid rule of ../shared/maps/README.md (GEOMETRY CONVENTION) against
+"""The exact validators: the radius-0 grid rule of docs/design.md ("Grid geometry") against
 hand cases and an exact rational reference, and the clearance tests against brute force."""
 
 from __future__ import annotations

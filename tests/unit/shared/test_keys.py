@@ -1,4 +1,4 @@
-"""Key expressions: exact layout of design.md, build/parse round trips, and rejection of invalid names."""
+"""Key expressions: the layout of docs/design.md, build/parse round trips, invalid names refused."""
 
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ from tests.support.paths import MAPS, needs_maps
 REPO = Path(__file__).resolve().parents[3]
 SCENARIOS = REPO / "scenarios"
 
-# ../shared/maps/README.md: size (width x height) and blocked fraction
+# the maps' own documentation: size (width x height) and blocked fraction
 MOVINGAI = {
     "warehouse-10-20-10-2-1": (161, 63, 0.438),
     "warehouse-10-20-10-2-2": (170, 84, 0.315),
