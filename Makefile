@@ -32,9 +32,10 @@ demo: $(VENV)/.base
 test: $(VENV)/.dev
 	$(PY) -m pytest $(ARGS)
 
-# The unit layer only: no network, no subprocess (its guard enforces it), under 90 s.
+# The unit layer only: no network, no subprocess (its guard enforces it), under 90 s: on both cores, one
+# torch thread per worker (two workers with two threads each would fight over two cores).
 test-fast: $(VENV)/.dev
-	$(PY) -m pytest tests/unit -q $(ARGS)
+	OMP_NUM_THREADS=1 $(PY) -m pytest tests/unit -q -n 2 --dist worksteal $(ARGS)
 
 lint: $(VENV)/.dev
 	$(VENV)/bin/ruff check .

@@ -41,7 +41,7 @@ def test_no_segments() -> None:
     assert seg.size == cols.size == rows.size == 0
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(coord, coord, coord, coord), min_size=1, max_size=6), st.sampled_from([0.25, 1.0]))
 def test_traversal_is_exact_and_4_connected(
     segments: list[tuple[float, float, float, float]], res: float

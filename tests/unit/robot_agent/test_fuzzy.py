@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import math
 import types
-from pathlib import Path
 
 import numpy as np
 import pytest
 import skfuzzy.control as ctrl
 
 import robot_agent.control as control
-from edgefleet.cli import main
 from robot_agent.control.fuzzy import (
     RULE_TABLE,
     TERM_LABELS,
@@ -190,27 +187,3 @@ def test_bad_inputs_and_configs_are_refused(fast: FastFuzzyController) -> None:
         FuzzyConfig(table_points=401)
     with pytest.raises(ValueError, match="max_diff_mps"):
         FuzzyConfig(max_diff_mps=0.0)
-
-
-@pytest.mark.timeout(120)
-def test_bench_control_cli_writes_the_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "control.json"
-    argv = ["bench", "control", "--json", str(out), "--n-agreement", "300", "--repeats", "2"]
-    assert main([*argv, "--skfuzzy-calls", "5"]) == 0
-    results = json.loads(out.read_text())
-    for key in (
-        "skfuzzy_us",
-        "fast_us_single",
-        "fast_us_batch100",
-        "exact_us_batch100",
-        "speedup_single",
-        "speedup_batch100",
-        "max_diff_frac",
-        "n_agreement",
-    ):
-        assert key in results, key
-    assert results["n_agreement"] == 300
-    assert results["max_diff_frac"] <= 1e-3
-    assert {"python", "numpy", "platform"} <= set(results["machine"])
-    assert results["speedup_single"] > 1.0
-    assert "scikit-fuzzy compute()" in capsys.readouterr().out

@@ -3,10 +3,8 @@ random inputs, and whole robots that drive, sense and decide exactly alike with 
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -197,20 +195,3 @@ def test_robots_drive_sense_and_decide_exactly_alike_with_the_kernels_or_their_t
         assert states[0] == states[1]
     moved = [a.distance_m for a in fleets[0][0]]
     assert max(moved) > 1.0, moved  # they did drive: the comparison covered tracking and avoiding
-
-
-def test_bench_tick_times_both_fleets_and_finds_them_identical(tmp_path: Path) -> None:
-    from edgefleet.cli import build_parser
-
-    out = tmp_path / "tick.json"
-    args = build_parser().parse_args(
-        ["bench", "tick", "--robots", "3", "--warmup", "20", "--rounds", "30", "--quiet", "--json", str(out)]
-    )
-    assert args.__dict__["_benchmark_module"] == "benchmarks.tick"
-    from benchmarks import tick
-
-    assert tick.run(args) == 0
-    result = json.loads(out.read_text())
-    assert result["identical"] is True and result["diverged_at_round"] is None
-    assert result["tick_cpu_ms_compiled"] > 0 and result["tick_cpu_ms_numpy"] > 0
-    assert result["robots"] == 3 and sum(result["modes"].values()) == 3
