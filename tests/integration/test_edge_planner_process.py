@@ -3,23 +3,12 @@ edge tests with the planner out of process)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
-import pytest
-
 from edge_server.config import PlanningConfig
 from shared.codec import decode
 from shared.maps.scenario import load_scenario
 from shared.messages import Route
 from tests.support.memfleet import MemFleet
 from tests.support.paths import DATA
-
-
-@pytest.fixture
-def crossing() -> Iterator[MemFleet]:
-    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), tasks=False)
-    yield fleet
-    fleet.close()
 
 
 def _routes_of(fleet: MemFleet, robot_id: str) -> list[Route]:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import time
-from collections.abc import Iterator
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -22,15 +21,6 @@ TIMEOUT_S = 60.0
 @pytest.fixture(scope="module")
 def crossing() -> Scenario:
     return load_scenario(DATA / "crossing.toml")
-
-
-@pytest.fixture(scope="module")
-def worker(crossing: Scenario) -> Iterator[PlannerWorker]:
-    w = PlannerWorker("astar", crossing.grid, nice=5, threads=1)
-    try:
-        yield w
-    finally:
-        w.shutdown()
 
 
 def _world(scenario: Scenario) -> PlanningWorld:
