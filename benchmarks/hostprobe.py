@@ -121,6 +121,11 @@ class WakeProbe:
             with self._lock:
                 self._lines.append(line)
 
+    @property
+    def running(self) -> bool:
+        """Whether the probe process is still alive (it is until `close()`, unless it died)."""
+        return self._proc.poll() is None
+
     def snapshot(self) -> float:
         """A mark to measure a window from (CLOCK_MONOTONIC, the probe's clock too)."""
         return time.monotonic()

@@ -129,6 +129,11 @@ class CentralController:
         `now_ns` is the decision's clock (leases, behaviour timers). Returns the commands sent."""
         return self._process(now_ns, [])
 
+    @property
+    def routes_queued(self) -> int:
+        """Route samples received and not yet taken in (the next `poll` or scan takes them)."""
+        return len(self._route_inbox)
+
     def _process(self, now_ns: int, first: list[Received]) -> int:
         if self._declared.closed:
             return 0

@@ -57,6 +57,11 @@ class ClockPinger:
         if self._thread.is_alive():
             self._thread.join(timeout=self.timeout_s + 2.0)
 
+    @property
+    def running(self) -> bool:
+        """Whether the background thread is pinging: from `start` until `stop` has joined it."""
+        return self._thread.is_alive()
+
     def ping(self) -> bool:
         """One exchange; whether it gave a valid sample."""
         t0_ns = time.time_ns()

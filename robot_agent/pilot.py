@@ -162,7 +162,7 @@ class Pilot:
         proj = cmd.projection
         self._segment = proj.segment
         hits = _hit_points(pose, angles_rel_rad, ranges_m, max_range_m)
-        blocked_s = self._blocked_until(proj.s_m, hits)
+        blocked_s = self.blocked_until(proj.s_m, hits)
         if blocked_s is not None or _front_blocked(pose, hits, self.config):
             self._avoiding = True
             self._avoid_until_s = time_s + self.config.min_avoid_s
@@ -210,9 +210,10 @@ class Pilot:
             return PilotCommand(0.0, 0.0, "approaching", False, s_m, segment)
         return PilotCommand(cmd.v_mps, cmd.w_radps, _behaviour_mode(cmd), False, s_m, segment)
 
-    def _blocked_until(self, s_m: float, hits: FloatArray) -> float | None:
+    def blocked_until(self, s_m: float, hits: FloatArray) -> float | None:
         """Arc length of the farthest path sample within `lookahead_m` ahead of s_m that lies within
-        `path_clearance_m` of a hit (None when the path ahead is clear). hits: (P, 2) metres."""
+        `path_clearance_m` of a hit (None when the path ahead is clear). hits: (P, 2) metres. Needs a
+        path (`set_path`)."""
         assert self.path is not None
         if not len(hits):
             return None

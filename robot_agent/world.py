@@ -129,6 +129,17 @@ class SimWorld:
         self._static_lb: FloatArray | None = None
         if self.bounds_m is not None and len(self._static):
             self._static_lb = _cell_lower_bounds(self._static_bounds, self.bounds_m, _LB_CELL_M)
+        self._use_cell_bounds = True
+
+    @property
+    def cell_bounds(self) -> bool:
+        """Whether collision checks ask the per-cell lower bounds first (a world without a map has none).
+        A shortcut only: set it False to check or time the exact search alone; the answers are the same."""
+        return self._use_cell_bounds and self._static_lb is not None
+
+    @cell_bounds.setter
+    def cell_bounds(self, on: bool) -> None:
+        self._use_cell_bounds = on
 
     @property
     def static_obstacles(self) -> tuple[Obstacle, ...]:
@@ -189,11 +200,12 @@ class SimWorld:
     def _static_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
         """Whether the static obstacles are known to lie `radius_m` or more from the point (inside the
         map) by the cell bounds alone; False means: look."""
-        if self._static_lb is None or self.bounds_m is None:
+        lb = self._static_lb
+        if lb is None or self.bounds_m is None or not self._use_cell_bounds:
             return False
-        i = min(int((x_m - self.bounds_m[0]) / _LB_CELL_M), self._static_lb.shape[0] - 1)
-        j = min(int((y_m - self.bounds_m[1]) / _LB_CELL_M), self._static_lb.shape[1] - 1)
-        return bool(self._static_lb[i, j] >= radius_m)
+        i = min(int((x_m - self.bounds_m[0]) / _LB_CELL_M), lb.shape[0] - 1)
+        j = min(int((y_m - self.bounds_m[1]) / _LB_CELL_M), lb.shape[1] - 1)
+        return bool(lb[i, j] >= radius_m)
 
     def clearance(self, x_m: float, y_m: float) -> float:
         """Signed distance in metres from the point to the nearest obstacle surface or map edge (negative

@@ -99,6 +99,29 @@ class ObstacleField:
             # (3E·Kp, buckets): the rows of every bucket's obstacles, gathered once
             gathered = self._rows[:, self.table.t()]  # (3E, Kp, buckets)
             self._bucket_rows = gathered.reshape(3 * e_max * self.per_point, -1).contiguous()
+        self._use_bucket_rows = self._use_box_pairs = True
+
+    @property
+    def bucket_table(self) -> bool:
+        """Whether the dense path reads each bucket's rows from the table gathered at construction (a
+        field whose table would be too large has none). Set False to gather them per point through the
+        obstacle ids instead: the same values, up to summation order."""
+        return self._use_bucket_rows and self._bucket_rows is not None
+
+    @bucket_table.setter
+    def bucket_table(self, on: bool) -> None:
+        self._use_bucket_rows = on
+
+    @property
+    def box_pairs(self) -> bool:
+        """Whether the pairs' path evaluates each pair from its rectangle's four bounds (only where every
+        obstacle is an axis-aligned rectangle). Set False for the general half-plane rows: the same values,
+        gradient and hard test, up to rounding."""
+        return self._use_box_pairs and self._csr_boxes is not None
+
+    @box_pairs.setter
+    def box_pairs(self, on: bool) -> None:
+        self._use_box_pairs = on
 
     def _init_buckets(
         self, boxes: np.ndarray, bounds: tuple[float, float, float, float], reach_m: float, bucket_m: float
@@ -172,7 +195,7 @@ class ObstacleField:
         """(3, E, Kp, N) half-plane coefficients a, b, c of the obstacles near each point of `flat` (N, 2)."""
         n = flat.shape[0]
         bucket = self.bucket(flat)
-        if self._bucket_rows is not None:
+        if self._bucket_rows is not None and self._use_bucket_rows:
             return self._bucket_rows.index_select(1, bucket).view(3, self.edges, self.per_point, n)
         ids = self.table.index_select(0, bucket)  # (N, Kp)
         rows = self._rows.index_select(1, ids.flatten()).view(3, self.edges, n, self.per_point)
@@ -248,11 +271,8 @@ class ObstacleField:
         and the hard test. Only the points with at least one pair take part in the pair arithmetic: at a
         sharp temperature most points have none."""
         n = px.shape[0]
-        # the bucket in floating point (exact: far fewer buckets than 2^24), then one conversion
-        c = px.sub(self._px0).mul_(1.0 / self._pb).floor_().clamp_(0, self._pnx - 1)
-        r = py.sub(self._py0).mul_(1.0 / self._pb).floor_().clamp_(0, self._pny - 1)
-        bucket = r.mul_(self._pnx).add_(c).long()
-        count = self._counts_for(temperature_m).index_select(0, bucket)  # (N,)
+        bucket = self.pair_bucket(px, py)
+        count = self.pair_counts(temperature_m).index_select(0, bucket)  # (N,)
         active = count.nonzero().squeeze(1)  # (A,) the points with pairs
         count = count.index_select(0, active)
         local = torch.repeat_interleave(count.long())  # (P,) each pair's point among the active ones
@@ -262,8 +282,9 @@ class ObstacleField:
         shift = self._start.index_select(0, bucket.index_select(0, active)) - (count.cumsum(0) - count)
         pos = torch.arange(pairs).add_(shift.index_select(0, local))
         x, y = px.index_select(0, owner), py.index_select(0, owner)  # (P,) each
-        if self._csr_boxes is not None:
-            c4 = self._csr_boxes.index_select(1, pos)  # (4, P)
+        boxes = self._csr_boxes if self._use_box_pairs else None
+        if boxes is not None:
+            c4 = boxes.index_select(1, pos)  # (4, P)
             u = torch.empty_like(c4)
             torch.sub(c4[0], x, out=u[0])
             torch.add(c4[1], x, out=u[1])
@@ -277,7 +298,7 @@ class ObstacleField:
             return total, None, None, inside
         w = (h - h * h).mul_(z - z * z)  # (E, P)
         k = -1.0 / (OUTPUT_TEMPERATURE * temperature_m)
-        if self._csr_boxes is not None:
+        if boxes is not None:
             # rows [−1, 0, c0], [1, 0, c1], [0, −1, c2], [0, 1, c3]: the normals are ±x, ±y
             gx, gy = (w[1] - w[0]).mul_(k), (w[3] - w[2]).mul_(k)
         else:
@@ -289,9 +310,18 @@ class ObstacleField:
             inside,
         )
 
-    def _counts_for(self, temperature_m: float) -> torch.Tensor:
-        """Per pairs' bucket, how many of its (distance-sorted) obstacles the temperature needs: those
-        within the smallest reach level that covers r(T) (all within `reach_m` without a cutoff)."""
+    def pair_bucket(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """(N,) int64 bucket of the pairs' grid (`pair_bucket_m`) of each point (x, y), two coordinate
+        vectors (N,), clamped to the grid: the index into `pair_counts`."""
+        # the bucket in floating point (exact: far fewer buckets than 2^24), then one conversion
+        c = x.sub(self._px0).mul_(1.0 / self._pb).floor_().clamp_(0, self._pnx - 1)
+        r = y.sub(self._py0).mul_(1.0 / self._pb).floor_().clamp_(0, self._pny - 1)
+        return r.mul_(self._pnx).add_(c).long()
+
+    def pair_counts(self, temperature_m: float) -> torch.Tensor:
+        """(buckets,) int32: per bucket of the pairs' grid (`pair_bucket`), how many of its (distance-sorted)
+        obstacles the temperature needs, the pairs a point there costs: those within the smallest reach
+        level that covers r(T) (all within `reach_m` without a cutoff)."""
         if self.cutoff_z is None:
             return self._count
         need = self._cutoff_x * temperature_m

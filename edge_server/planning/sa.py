@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -63,7 +63,7 @@ from edge_server.planning.sa_batch import batch_points, sample_layout
 from edge_server.planning.sa_batch import brownian_bridge as _bridge
 from edge_server.planning.sa_batch import solve_second_difference as _solve_second_difference
 from edge_server.planning.sa_config import SAConfig
-from edge_server.planning.sa_energy import BatchEnergy
+from edge_server.planning.sa_energy import BatchEnergy, EnergyParts
 from edge_server.planning.separation import conflicts
 from edge_server.planning.world import PlanningWorld
 
@@ -81,8 +81,19 @@ class SimulatedAnnealingPlanner:
     def __init__(self, config: SAConfig | None = None, **overrides: Any) -> None:
         self.config = replace(config or SAConfig(), **overrides)
         self._fields: dict[tuple[int, float], ObstacleField] = {}
+        self._last_energy: Callable[[torch.Tensor, float], EnergyParts] | None = None
 
-    def _field(self, world: PlanningWorld) -> ObstacleField:
+    @property
+    def last_energy(self) -> Callable[[torch.Tensor, float], EnergyParts]:
+        """The energy of the last `anneal` (or `plan`) batch: `(xs, t_sig)` → F and its gradient's parts
+        (`BatchEnergy.energy`), to check the analytic gradient or inspect a run's energy landscape."""
+        if self._last_energy is None:
+            raise RuntimeError("no batch annealed yet")
+        return self._last_energy
+
+    def obstacle_field(self, world: PlanningWorld) -> ObstacleField:
+        """The penalty network of `world`'s inflated obstacles (`penalty.ObstacleField`), built once per
+        world and robot radius (only the latest is kept)."""
         cfg = self.config
         res = world.resolution_m
         key = (id(world), world.robot_radius_m)
@@ -125,7 +136,7 @@ class SimulatedAnnealingPlanner:
             else:
                 todo.append(i)
         budget.waited_s()  # the caller's urgent work first (also between the phases below)
-        initial = self._initial_paths(world, [problems[i] for i in todo])
+        initial = self.initial_paths(world, [problems[i] for i in todo])
         budget.waited_s()
         solvable = [(i, paths) for i, paths in zip(todo, initial, strict=True) if paths]
         for i, paths in zip(todo, initial, strict=True):
@@ -136,7 +147,7 @@ class SimulatedAnnealingPlanner:
         # problem does not pay the penalty evaluations of a 150 m one, and the per-iteration overhead is
         # paid once per batch rather than once per size class
         if solvable:
-            best, iterations, stop = self._anneal(
+            best, iterations, stop = self.anneal(
                 world,
                 [paths for _, paths in solvable],
                 budget,
@@ -167,7 +178,7 @@ class SimulatedAnnealingPlanner:
             out.append(r)
         return out
 
-    def _initial_paths(self, world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[list[FloatArray]]:
+    def initial_paths(self, world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[list[FloatArray]]:
         """Per problem, the initial paths of the configured graph searches on the inflated grid (valid
         paths only, duplicates dropped); an empty list means no search connected start and goal."""
         per_search: list[list[FloatArray | None]] = []
@@ -190,7 +201,7 @@ class SimulatedAnnealingPlanner:
         return out
 
     # ---- the annealer --------------------------------------------------------------------------
-    def _points_for(self, world: PlanningWorld, paths: list[FloatArray]) -> int:
+    def points_for(self, world: PlanningWorld, paths: list[FloatArray]) -> int:
         """M for a problem: its longest initial path over `spacing_cells`, rounded up to a size class."""
         cfg = self.config
         if cfg.points:
@@ -202,7 +213,7 @@ class SimulatedAnnealingPlanner:
         return min(size, cfg.max_points)
 
     @torch.inference_mode()  # no autograd bookkeeping: the gradients are analytic
-    def _anneal(
+    def anneal(
         self,
         world: PlanningWorld,
         initial: list[list[FloatArray]],
@@ -221,8 +232,8 @@ class SimulatedAnnealingPlanner:
         another robot, then the shortest."""
         cfg = self.config
         res = world.resolution_m
-        field = self._field(world)
-        ms = [points or self._points_for(world, paths) for paths in initial]
+        field = self.obstacle_field(world)
+        ms = [points or self.points_for(world, paths) for paths in initial]
         batch = batch_points(
             initial, ms, cfg.chains, delta=cfg.delta, resolution_m=res, dtype=getattr(torch, cfg.dtype)
         )
@@ -236,7 +247,7 @@ class SimulatedAnnealingPlanner:
             slack_m=0.5 * cfg.margin_cells * res,
             problems=problems,
         )
-        self._last_energy = energy.energy  # for tests: the energy and gradient of the last run
+        self._last_energy = energy.energy
         return Annealer(energy, cfg, resolution_m=res, budget=budget, seed=seed).run()
 
     def _finish_batch(

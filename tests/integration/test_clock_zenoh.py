@@ -70,4 +70,4 @@ def test_robot_pinger_against_the_edge_on_one_host_estimates_zero(
     finally:
         pinger.stop()
         edge.stop()
-    assert not pinger._thread.is_alive()
+    assert not pinger.running

@@ -21,4 +21,4 @@ def test_probe_process_reports_its_window_only() -> None:
     # one line is about a second of wake-ups (at most 500 at 2 ms); a loaded host wakes it later
     assert 10 <= r["wake_ups"] <= 1.2 * (time.monotonic() - mark) / 0.002
     assert 0.0 <= r["wake_delay_p50_ms"] <= r["wake_delay_p99_ms"]
-    assert probe._proc.poll() is not None, "closed with its process"
+    assert not probe.running, "closed with its process"

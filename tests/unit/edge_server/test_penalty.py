@@ -136,7 +136,8 @@ def test_per_point_gather_matches_the_bucket_table() -> None:
     f = field(polys)
     pts = torch.tensor(np.random.default_rng(2).uniform(-5, 5, size=(300, 2)), dtype=torch.float64)
     z, g, inside = f.evaluate(pts, 0.1, slack_m=0.01)
-    f._bucket_rows = None
+    assert f.bucket_table
+    f.bucket_table = False
     z2, g2, inside2 = f.evaluate(pts, 0.1, slack_m=0.01)
     assert g is not None and g2 is not None
     assert torch.allclose(z, z2, atol=1e-12) and torch.allclose(g, g2, atol=1e-9)
@@ -149,18 +150,18 @@ def test_axis_aligned_rectangles_take_the_box_path_with_the_same_values() -> Non
     rng = np.random.default_rng(5)
     polys = random_rectangles(rng, 30)
     f = field(polys)
-    assert f.sparse and f._csr_boxes is not None
+    assert f.sparse and f.box_pairs
     pts = torch.tensor(rng.uniform(-5, 5, size=(2000, 2)), dtype=torch.float64)
     for t in (0.5, 0.05, 0.005):
         z, g, inside = f.evaluate(pts, t, slack_m=0.01)
-        boxes, f._csr_boxes = f._csr_boxes, None
+        f.box_pairs = False
         z2, g2, inside2 = f.evaluate(pts, t, slack_m=0.01)
-        f._csr_boxes = boxes
+        f.box_pairs = True
         assert g is not None and g2 is not None
         assert torch.allclose(z, z2, atol=1e-12) and torch.equal(inside, inside2)
         assert torch.allclose(g, g2, rtol=1e-9, atol=1e-9 * float(g2.abs().max()))
     # one polygon that is not an axis-aligned rectangle: the general rows
-    assert field([*polys, ConvexPolygon([[0, 0], [1, 0], [0, 1]])])._csr_boxes is None
+    assert not field([*polys, ConvexPolygon([[0, 0], [1, 0], [0, 1]])]).box_pairs
 
 
 def test_the_temperature_cutoff_skips_only_pairs_it_proves_negligible() -> None:
@@ -174,10 +175,10 @@ def test_the_temperature_cutoff_skips_only_pairs_it_proves_negligible() -> None:
     exact = ObstacleField(polys, bounds, **kw)
     cut = ObstacleField(polys, bounds, cutoff_z=cutoff, **kw)
     pts = torch.tensor(rng.uniform(-5, 5, size=(4000, 2)), dtype=torch.float64)
-    buckets = _pair_buckets(exact, pts)
+    buckets = exact.pair_bucket(pts[:, 0], pts[:, 1])
     for t in (0.5, 0.1, 0.02, 0.004):
         # the pairs the cutoff skips at this temperature (the lists are the same, sorted by distance)
-        near = (exact._count.index_select(0, buckets) - cut._counts_for(t).index_select(0, buckets)).double()
+        near = (exact.pair_counts(t) - cut.pair_counts(t)).index_select(0, buckets).double()
         z0, g0, in0 = exact.evaluate(pts, t, slack_m=0.01)
         z1, g1, in1 = cut.evaluate(pts, t, slack_m=0.01)
         assert g0 is not None and g1 is not None
@@ -197,16 +198,10 @@ def test_the_temperature_cutoff_skips_only_pairs_it_proves_negligible() -> None:
         assert float((z0 - z1).max()) <= cutoff
         assert bool((z1 == 0).any())  # some of them are skipped
     # a sharp temperature evaluates far fewer pairs than the softest
-    soft = int(cut._counts_for(0.5).index_select(0, _pair_buckets(cut, pts)).sum())
-    sharp = int(cut._counts_for(0.004).index_select(0, _pair_buckets(cut, pts)).sum())
+    soft = int(cut.pair_counts(0.5).index_select(0, buckets).sum())
+    sharp = int(cut.pair_counts(0.004).index_select(0, buckets).sum())
     assert sharp < soft / 4
     with pytest.raises(ValueError, match="cutoff_z"):
         ObstacleField(polys, bounds, cutoff_z=0.6, **kw)
     with pytest.raises(ValueError, match="floor"):
         ObstacleField(polys, bounds, cutoff_z=1e-6, **kw)
-
-
-def _pair_buckets(f: ObstacleField, pts: torch.Tensor) -> torch.Tensor:
-    c = ((pts[:, 0] - f._px0) / f._pb).floor().long().clamp(0, f._pnx - 1)
-    r = ((pts[:, 1] - f._py0) / f._pb).floor().long().clamp(0, f._pny - 1)
-    return r * f._pnx + c

@@ -143,7 +143,7 @@ def test_energy_gradient_matches_finite_differences() -> None:
     world = PlanningWorld(BOX)
     sa = make_planner("sa", points=12, chains=1, dtype="float64")
     sa.plan(world, [PlanProblem((1.5, 3.5), (8.5, 3.5))], budget=PlanBudget(max_iterations=1))
-    energy = sa._last_energy  # type: ignore[attr-defined]
+    energy = sa.last_energy  # type: ignore[attr-defined]
     x = torch.stack([torch.linspace(1.5, 8.5, 12), 3.5 + 1.2 * torch.sin(torch.linspace(0, 3.14, 12))], -1)
     x = x.to(torch.float64)[None, None]
     for t_sig in (0.3, 0.05):
@@ -196,7 +196,7 @@ def test_pairwise_penalty_matches_the_padded_one() -> None:
     from edge_server.planning.sa import SimulatedAnnealingPlanner
 
     # without the temperature cutoff, which only the pairs apply
-    field = SimulatedAnnealingPlanner(cutoff_z=None)._field(world)
+    field = SimulatedAnnealingPlanner(cutoff_z=None).obstacle_field(world)
     points = torch.rand(4000, 2, generator=torch.Generator().manual_seed(2)) * torch.tensor([10.0, 7.0])
     for t in (0.5, 0.05, 0.005):
         field.sparse = False
@@ -214,10 +214,10 @@ def test_a_batch_of_mixed_path_sizes_anneals_each_with_its_own_points() -> None:
     from edge_server.planning.sa import SimulatedAnnealingPlanner
 
     sa2 = SimulatedAnnealingPlanner(initial=("astar",), min_points=4)
-    initial = sa2._initial_paths(world, [short, long])
-    sizes = [sa2._points_for(world, paths) for paths in initial]
+    initial = sa2.initial_paths(world, [short, long])
+    sizes = [sa2.points_for(world, paths) for paths in initial]
     assert sizes[0] < sizes[1]
-    best, _, _ = sa2._anneal(world, initial, PlanBudget(max_iterations=40), 0)
+    best, _, _ = sa2.anneal(world, initial, PlanBudget(max_iterations=40), 0)
     assert [None if p is None else len(p) for p in best] == sizes
     together = sa2.plan(world, [short, long], seed=4)
     alone = [sa2.plan(world, [p], seed=4)[0] for p in (short, long)]
@@ -234,11 +234,11 @@ def test_energy_gradient_of_a_mixed_size_batch_matches_finite_differences() -> N
     world = PlanningWorld(BOX)
     sa = make_planner("sa", initial=("astar",), min_points=4, chains=2, dtype="float64")
     problems = [PlanProblem((1.5, 3.5), (3.5, 3.5)), PlanProblem((0.5, 0.5), (9.5, 6.5))]
-    initial = sa._initial_paths(world, problems)  # type: ignore[attr-defined]
-    sizes = [sa._points_for(world, p) for p in initial]  # type: ignore[attr-defined]
+    initial = sa.initial_paths(world, problems)  # type: ignore[attr-defined]
+    sizes = [sa.points_for(world, p) for p in initial]  # type: ignore[attr-defined]
     assert sizes[0] < sizes[1]
-    sa._anneal(world, initial, PlanBudget(max_iterations=1), 0)  # type: ignore[attr-defined]
-    energy = sa._last_energy  # type: ignore[attr-defined]
+    sa.anneal(world, initial, PlanBudget(max_iterations=1), 0)  # type: ignore[attr-defined]
+    energy = sa.last_energy  # type: ignore[attr-defined]
     m = max(sizes)
     gen = torch.Generator().manual_seed(3)
     x = torch.zeros(2, 2, m, 2, dtype=torch.float64)

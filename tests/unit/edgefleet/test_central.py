@@ -220,7 +220,7 @@ def test_a_command_for_an_older_route_does_not_report_the_new_goal_reached(rig: 
     rig.hosting = False  # the host misses route 2 for a while, and still says "arrived" for route 1
     rig.route(2, [(3.0, 5.0), (8.0, 5.0)], goal_id="g2")
     assert rig.host is not None
-    rig.host._route_inbox.drain()
+    assert rig.host.routes_queued == 1  # not taken in: the host does not poll
     last_scan = rig.agent.core.scans_sent
     stale = WheelCommand("r1", 10_000, 1, 0.0, 0.0, for_seq=last_scan, mode="arrived", route_seq=1)
     rig.edge.put(KEYS.cmd("r1"), encode(stale))

@@ -109,7 +109,7 @@ def test_sim_cli_rejects_bad_arguments(tmp_path: Path, caplog: pytest.LogCapture
 
 
 def test_the_pilots_blocked_test_agrees_with_checking_every_hit() -> None:
-    """Pilot._blocked_until looks only at the hits near the path ahead: the arc length it returns is the
+    """Pilot.blocked_until looks only at the hits near the path ahead: the arc length it returns is the
     one of measuring every sample against every hit."""
     from robot_agent.pilot import Pilot
 
@@ -127,6 +127,6 @@ def test_the_pilots_blocked_test_agrees_with_checking_every_hit() -> None:
         d2 = ((pts[:, None, :] - hits[None, :, :]) ** 2).sum(axis=2) if len(hits) else np.zeros((len(pts), 0))
         near = np.flatnonzero((d2 < cfg.path_clearance_m**2).any(axis=1)) if len(hits) else []
         expected = float(samples[near[-1]]) if len(near) else None
-        assert pilot._blocked_until(s_m, hits) == expected
+        assert pilot.blocked_until(s_m, hits) == expected
         found += expected is not None
     assert 50 < found < 350  # both answers were exercised

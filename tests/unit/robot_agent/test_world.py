@@ -202,10 +202,10 @@ def test_the_cell_bounds_never_change_a_collision_answer() -> None:
     rng = np.random.default_rng(7)
     occ = np.where(rng.random((40, 60)) < 0.08, OCCUPIED, 0).astype(np.int8)
     world = SimWorld(OccupancyGrid(occ, resolution_m=0.25), [ConvexPolygon.rectangle(3.0, 3.0, 3.4, 3.3)])
-    assert world._static_lb is not None
+    assert world.cell_bounds
     pts = np.column_stack([rng.uniform(-0.5, 15.5, 4000), rng.uniform(-0.5, 10.5, 4000)])
     radii = rng.uniform(0.05, 0.6, 4000)
     fast = [world.collides(float(x), float(y), float(r)) for (x, y), r in zip(pts, radii, strict=True)]
-    world._static_lb = None  # the exact search alone
+    world.cell_bounds = False  # the exact search alone
     exact = [world.collides(float(x), float(y), float(r)) for (x, y), r in zip(pts, radii, strict=True)]
     assert fast == exact and 0 < sum(exact) < len(exact)
