@@ -7,7 +7,7 @@
 # tls/router:7447 endpoint. Robots need only the router: without an edge they wait, holding still.
 # `docker compose --profile viewer up --scale edge=0` runs the edge with its Rerun web viewer instead.
 #
-# Checked by tests/test_compose.py (mounts, commands, endpoints, certificate names); not run on the
+# Checked by tests/e2e/test_compose.py (mounts, commands, endpoints, certificate names); not run on the
 # development machines, which have no Docker engine.
 
 name: edgefleet
