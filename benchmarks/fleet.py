@@ -106,18 +106,16 @@ def watched_robots(scenario: Any, n: int) -> list[str]:
 
 def robot_groups(scenario: Any, n: int, processes: int) -> list[list[str]]:
     """The `edgefleet robot` arguments of each of `processes` (at most n) robot processes: r1..rN as
-    `--count N` names them, split into contiguous near-equal shares, each with the seed and start cells
-    its robots would have in one `--count N` process (`--seed`: its first robot's index; `--spawn-offset`:
-    the robots the scenario does not list in the earlier shares)."""
+    `--count N` names them, split into contiguous near-equal shares, each with the seed its robots would
+    have in one `--count N` process (`--seed`: its first robot's index; their start cells follow from
+    their ids, robot_agent.fleet.starts_by_id)."""
     ids = fleet_ids(scenario, n)
-    listed = {r.robot_id for r in scenario.robots}
     k = max(1, min(processes, n))
     bounds = [round(i * n / k) for i in range(k + 1)]
     groups = []
     for a, b in itertools.pairwise(bounds):
-        offset = sum(1 for i in ids[:a] if i not in listed)
         argv = [x for i in ids[a:b] for x in ("--id", i)]
-        groups.append([*argv, "--seed", str(a), "--spawn-offset", str(offset)])
+        groups.append([*argv, "--seed", str(a)])
     return groups
 
 

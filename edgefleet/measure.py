@@ -220,7 +220,6 @@ def _run_settings(
         seed=args.seed,
         startup_timeout_s=args.startup_timeout_s,
         log_dir=args.out / "logs" / run_name(mode, delay),
-        listed_ids=frozenset(r.robot_id for r in scenario.robots),
         others_from=args.others_from,
         robot_nice=args.robot_nice,
     )

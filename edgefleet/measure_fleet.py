@@ -50,7 +50,6 @@ class RunSettings:
     seed: int
     startup_timeout_s: float
     log_dir: Path
-    listed_ids: frozenset[str] = frozenset()  # the scenario's own robots (the others get spawned starts)
     others_from: str = "edge"  # `edgefleet robot --others-from`
     robot_nice: int = 0  # the robot processes' `nice` (the simulated robots yield the cores to the rest)
 
@@ -174,9 +173,8 @@ def _robot_argv(s: RunSettings, ids: list[str], k: int, group: list[str], link: 
     whole = len(group) == len(ids)
     if whole:
         argv += ["--count", str(len(ids))]
-    else:  # the start cells `--count` would give them: skip those of the earlier groups' extras
+    else:  # their start cells follow from their ids (robot_agent.fleet.starts_by_id), as with `--count`
         argv += [a for r in group for a in ("--id", r)]
-        argv += ["--spawn-offset", str(sum(1 for r in ids[:k] if r not in s.listed_ids))]
     if s.mode == "central":
         argv += ["--control", "central"]
     return "robot-" + ("all" if whole else "-".join(group)), argv

@@ -71,14 +71,6 @@ def _add_fleet_arguments(p: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=0, help="seed of the first robot's noise (the next get +1, ...)"
     )
     p.add_argument(
-        "--spawn-offset",
-        type=int,
-        default=0,
-        metavar="K",
-        help="robots the scenario does not list skip the first K free start cells, which another "
-        "process's robots take (default 0)",
-    )
-    p.add_argument(
         "--link-lease-s",
         type=float,
         default=LINK_LEASE_S,
@@ -151,8 +143,6 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--sensor-beams must be in [1, 4096], got {args.sensor_beams}"
     if args.count is not None and args.count < 1:
         return f"--count must be at least 1, got {args.count}"
-    if args.spawn_offset < 0:
-        return f"--spawn-offset must be >= 0, got {args.spawn_offset}"
     if args.ids is not None and len(set(args.ids)) != len(args.ids):
         return f"--id values must differ, got {args.ids}"
     if args.loop_phase is not None and not (math.isfinite(args.loop_phase) and 0 <= args.loop_phase < 1):
@@ -184,7 +174,7 @@ class _Setup(NamedTuple):
 
 def _setup(args: argparse.Namespace) -> _Setup | None:
     """The scenario, robots and connection the flags name; None once what is wrong is logged."""
-    from robot_agent.fleet import spawn_starts
+    from robot_agent.fleet import starts_by_id
     from shared.keys import validate_fleet, validate_robot_id
     from shared.transport import connection_from_args
 
@@ -198,16 +188,12 @@ def _setup(args: argparse.Namespace) -> _Setup | None:
         return None
     try:
         ids = [validate_robot_id(i) for i in robot_ids(scenario, ids=args.ids, count=args.count)]
-        known = {r.robot_id: r.start for r in scenario.robots}
-        extra = [i for i in ids if i not in known]
-        taken = [start[:2] for start in known.values()]
-        spawned = spawn_starts(scenario, args.spawn_offset + len(extra), taken=taken)[args.spawn_offset :]
-        starts = dict(known) | dict(zip(extra, spawned, strict=True))
+        starts = starts_by_id(scenario, ids)
         conn = connection_from_args(args, lease_s=args.link_lease_s)
     except ValueError as err:
         log.error("%s", err)
         return None
-    return _Setup(scenario, {i: starts[i] for i in ids}, conn)
+    return _Setup(scenario, starts, conn)
 
 
 def agent_config(args: argparse.Namespace, rate_hz: float) -> AgentConfig:

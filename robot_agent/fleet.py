@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 import threading
 import time
 from collections.abc import Sequence
@@ -60,6 +61,33 @@ def spawn_starts(
         chosen.append(centres[i])
         centres = np.delete(centres, i, axis=0)
     return starts
+
+
+EXTRA_ID = re.compile(r"r([1-9][0-9]*)")
+
+
+def extra_slot(robot_id: str, listed: int) -> int:
+    """The start slot of a robot the scenario does not list, from its id alone: `r<k>` takes slot
+    k - listed - 1 of `spawn_starts`' sequence, the cell `--count k` gives it. So every process and host
+    places a robot on the same cell however the fleet is split into processes."""
+    m = EXTRA_ID.fullmatch(robot_id)
+    if m is None or int(m.group(1)) <= listed:
+        raise ValueError(
+            f"robot {robot_id!r} is not in the scenario: a robot the scenario does not list is named r<k> "
+            f"with k > {listed} (the robots it lists), and k fixes its start cell"
+        )
+    return int(m.group(1)) - listed - 1
+
+
+def starts_by_id(scenario: Scenario, ids: Sequence[str]) -> dict[str, tuple[float, float, float]]:
+    """Each robot's start pose: the scenario's own for the robots it lists, else the cell of its slot
+    (`extra_slot`) among `spawn_starts` of the scenario. Deterministic in the ids alone; raises ValueError
+    for an id that has no slot, or when the map has no room for the slots."""
+    known = {r.robot_id: r.start for r in scenario.robots}
+    slots = {i: extra_slot(i, len(known)) for i in ids if i not in known}
+    taken = [start[:2] for start in known.values()]
+    spawned = spawn_starts(scenario, max(slots.values()) + 1, taken=taken) if slots else []
+    return {i: known[i] if i in known else spawned[slots[i]] for i in ids}
 
 
 REALTIME_IDLE_SHARE = 0.1  # of each period, the least a loop under SCHED_FIFO sleeps
@@ -240,4 +268,13 @@ def _log_agents(agents: Sequence[RobotAgent]) -> None:
         )
 
 
-__all__ = ["REALTIME_IDLE_SHARE", "raise_thread_priority", "run_loop", "spawn_starts", "tick_safely"]
+__all__ = [
+    "EXTRA_ID",
+    "REALTIME_IDLE_SHARE",
+    "extra_slot",
+    "raise_thread_priority",
+    "run_loop",
+    "spawn_starts",
+    "starts_by_id",
+    "tick_safely",
+]

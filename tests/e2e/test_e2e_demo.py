@@ -98,3 +98,22 @@ def test_demo_interrupted_stops_everything(tmp_path: Path) -> None:
         wait_for(lambda: demo.leftovers() == [], 5.0, "no process of the demo left")
     finally:
         demo.cleanup()
+
+
+def test_robots_split_over_processes_start_apart(tmp_path: Path) -> None:
+    # 8 robots in 3 processes (3, 3, 2): the scenario lists 4, the other 4 take their start cells from
+    # their ids (issue 21; before, each process placed its own unlisted robots on the same cells)
+    summary_path = tmp_path / "summary.json"
+    demo = Demo(
+        *("--robots", "8", "--robots-per-process", "3", "--duration", "15"),
+        *("--json-summary", str(summary_path)),
+        log_path=tmp_path / "demo.log",
+    )
+    try:
+        assert demo.popen.wait(timeout=150) == 0, demo.log()
+        summary = json.loads(summary_path.read_text())
+        assert summary["robots_seen"] == 8, summary
+        assert summary["collisions_robot"] == 0, summary
+        assert summary["min_robot_separation_m"] >= 0.3, summary
+    finally:
+        demo.cleanup()
