@@ -76,3 +76,33 @@ def test_no_module_of_the_edge_imports_the_server() -> None:
         if "edge_server.server" in targets and mod not in ("edge_server.server", "edge_server.edge_cli")
     ]
     assert not users, f"these edge modules import the server class: {users}"
+
+
+MAX_FILE_LINES = 400
+MAX_FUNCTION_LINES = 80  # the hard limit; the aim is about 60
+LONG_FILES: dict[str, str] = {}  # path -> why it may be longer than MAX_FILE_LINES
+
+
+def _sources() -> list[Path]:
+    return [p for pkg in sorted(PROJECT) for p in sorted((ROOT / pkg).rglob("*.py"))]
+
+
+def test_no_source_file_is_longer_than_400_lines_without_a_reason() -> None:
+    long = {
+        str(p.relative_to(ROOT)): n
+        for p in _sources()
+        if (n := len(p.read_text().splitlines())) > MAX_FILE_LINES
+    }
+    assert set(long) <= set(LONG_FILES), f"over {MAX_FILE_LINES} lines, with no reason in LONG_FILES: {long}"
+
+
+def test_no_function_is_longer_than_80_lines() -> None:
+    long = [
+        f"{p.relative_to(ROOT)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for p in _sources()
+        for node in ast.walk(ast.parse(p.read_text(), filename=str(p)))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno is not None
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+    ]
+    assert not long, "\n".join(long)
