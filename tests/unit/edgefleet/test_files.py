@@ -10,24 +10,7 @@ import pytest
 from edgefleet.cli import main
 from shared.maps import MapFormatError
 from shared.maps.scenario import load_scenario
-
-GOOD_MAP = "type octile\nheight 3\nwidth 4\nmap\n@@@@\n@..@\n@@@@\n"
-SCENARIO = """name = "bad"
-[map]
-file = "{map_file}"{resolution}
-[[robots]]
-id = "r1"
-start = [0.75, 0.75, 0.0]
-"""
-
-
-def _scenario(tmp_path: Path, map_name: str, map_bytes: bytes, text: str | None = None) -> Path:
-    (tmp_path / map_name).write_bytes(map_bytes)
-    path = tmp_path / "scenario.toml"
-    resolution = "\nresolution_m = 0.5" if map_name.endswith(".map") else ""  # a ROS map sets its own
-    path.write_text(text if text is not None else SCENARIO.format(map_file=map_name, resolution=resolution))
-    return path
-
+from tests.support.scenario_files import GOOD_MAP, write_scenario
 
 CASES = [
     # (map file name, its bytes, file the error must name, line or None, text in the message)
@@ -50,7 +33,7 @@ CASES = [
 def test_a_scenario_over_a_malformed_map_names_the_map_file(
     tmp_path: Path, name: str, data: bytes, culprit: str, line: int | None, text: str
 ) -> None:
-    path = _scenario(tmp_path, name, data)
+    path = write_scenario(tmp_path, name, data)
     with pytest.raises(MapFormatError) as err:
         load_scenario(path)
     assert err.value.path.name == culprit, str(err.value)
@@ -61,7 +44,7 @@ def test_a_scenario_over_a_malformed_map_names_the_map_file(
 
 def test_a_truncated_pgm_names_the_image(tmp_path: Path) -> None:
     (tmp_path / "m.pgm").write_bytes(b"P5\n4 3\n255\n\x00\x00")  # 2 of 12 pixels
-    path = _scenario(
+    path = write_scenario(
         tmp_path,
         "m.yaml",
         b"image: m.pgm\nresolution: 0.5\norigin: [0, 0, 0]\nnegate: 0\n"
@@ -82,7 +65,7 @@ def test_a_truncated_pgm_names_the_image(tmp_path: Path) -> None:
     ],
 )
 def test_toml_typos_name_the_file_and_line(tmp_path: Path, old: str, new: str, line: int, text: str) -> None:
-    path = _scenario(tmp_path, "m.map", GOOD_MAP.encode())
+    path = write_scenario(tmp_path, "m.map", GOOD_MAP.encode())
     path.write_text(path.read_text().replace(old, new))
     with pytest.raises(MapFormatError) as err:
         load_scenario(path)
@@ -91,7 +74,7 @@ def test_toml_typos_name_the_file_and_line(tmp_path: Path, old: str, new: str, l
 
 
 def test_edge_cli_exits_non_zero_on_a_bad_scenario(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    path = _scenario(tmp_path, "m.map", GOOD_MAP.encode())
+    path = write_scenario(tmp_path, "m.map", GOOD_MAP.encode())
     path.write_text(path.read_text().replace('id = "r1"', 'idd = "r1"'))
     assert main(["edge", "--scenario", str(path)]) == 2
     assert f"{path}:6" in caplog.text
