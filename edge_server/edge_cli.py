@@ -145,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     with stop_on_signals(stop):
         server = EdgeServer(transport, scenario, cfg, view=view)
+        server.configure()  # the resumed state is part of the start-up heap that is frozen next
         log.debug("%d start-up objects exempt from garbage collection", freeze_startup_heap())
         watch = watch_pauses()  # the pauses while serving
         try:

@@ -187,7 +187,7 @@ def _sweep(
         try:
             for i, (mode, delay) in enumerate(combos):
                 bar.set_description(f"run {i + 1}/{len(combos)} {run_name(mode, delay)}")
-                settings = _run_settings(args, scenario, ids, per, mode, delay)
+                settings = _run_settings(args, ids, per, mode, delay)
                 raws.append(measure_run(settings, scenario, progress=bar))
                 write_report(args.out, raws, command=command, settings=settings_doc, plots=False)
         except KeyboardInterrupt:
@@ -201,9 +201,7 @@ def _sweep(
     return raws, interrupted, broken
 
 
-def _run_settings(
-    args: argparse.Namespace, scenario: Any, ids: list[str], per: int, mode: str, delay: float
-) -> RunSettings:
+def _run_settings(args: argparse.Namespace, ids: list[str], per: int, mode: str, delay: float) -> RunSettings:
     from edgefleet.measure_fleet import RunSettings
     from edgefleet.measure_report import run_name
 
