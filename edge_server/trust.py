@@ -16,7 +16,8 @@ checks here need what the edge knows of each robot:
   time between the sighting and the robot's nearest known pose, plus `origin_margin_m`; every hit and
   free end within `sensor_range_m` + `range_margin_m` of the origin; and the robot within its rate
   (a token bucket of `sightings_rate_hz`, `sightings_burst` deep: a history replay of a robot's cache
-  fits). A sighting that arrives before its robot's token or first pose (a replay racing them when the
+  fits; a sighting costs a token when it counts or when a check after the rate refuses it, so a flood
+  of bad evidence meets the rate limit too; a copy the ledger holds already costs none). A sighting that arrives before its robot's token or first pose (a replay racing them when the
   edge starts) waits up to `hold_s`, then is refused. Every refusal has a reason (`REFUSALS`), which the
   server counts.
 
@@ -223,6 +224,14 @@ class EvidenceGate:
         r.bucket.refill(now_ns, cfg.sightings_rate_hz, cfg.sightings_burst)
         if r.bucket.tokens < 1.0:  # first: the cheapest check, and what a flood meets
             return "rate_limited"
+        why = self._judge(r, s, now_ns)
+        if why is not None:  # refused evidence costs a token too: a flood of it meets the rate limit
+            r.bucket.tokens -= 1.0
+        return why
+
+    def _judge(self, r: _Robot, s: Sightings, now_ns: int) -> str | None:
+        """The checks after the rate limit: where the scan was taken, how far it reaches, its seq."""
+        cfg = self.cfg
         if (why := self._origin(r, s)) is not None:
             return why
         reach2 = (cfg.sensor_range_m + cfg.range_margin_m) ** 2

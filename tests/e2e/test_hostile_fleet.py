@@ -213,13 +213,15 @@ class HostilePeer(RuleBasedStateMachine):
         # fresh seqs (a copy is refused by the ledger, and costs no token), within what the run can count
         first = max(intel.sightings_seq + 100, self.rig.forged_seq.get(robot, 0))
         now = time.time_ns()
-        self._expect("sightings", "rate_limited", n - 310)  # the burst (300) and a few refilled tokens
+        # refused: all but the burst (300) and what the refill (10 a second) admits while the edge works
+        # through them, however slowly (6 s of it); what passes is taken, or refused for another reason
+        self._expect("sightings", "rate_limited", n - 360)
         for k in range(n):
             key, payload = sightings(
                 KEYS, robot, seq=first + k, stamp_ns=now + k, run_ns=intel.run_ns, origin=(x, y), hits=ring
             )
             self.rig.put(key, payload)
-        self.rig.forged_seq[robot] = first + 310  # the ones taken lie below (the robot's own will be copies)
+        self.rig.forged_seq[robot] = first + n  # the ones taken lie below (the robot's own will be copies)
 
     @invariant()
     def the_fleet_holds(self) -> None:
@@ -239,7 +241,10 @@ class HostilePeer(RuleBasedStateMachine):
             got = rig.rejected()
             return all(got.get(k, 0) >= n for k, n in rig.expected.items())
 
-        wait_for(counted, COUNTED_S, f"the edge to count {rig.expected} (it has {rig.rejected()})")
+        try:
+            wait_for(counted, COUNTED_S, f"the edge to count {rig.expected}")
+        except AssertionError as err:  # what it counts by then, not before the wait
+            raise AssertionError(f"{err} (it has {rig.rejected()})") from None
         snap = rig.snapshot()
         for rid in GENUINE:
             assert rid in snap["fleet"]["alive"], f"{rid} is no longer tracked"

@@ -197,6 +197,24 @@ def test_a_refused_duplicate_costs_no_token() -> None:
     assert gate.check(_sight(2, T0), present=True, now_ns=T0) == "rate_limited"
 
 
+def test_refused_evidence_costs_a_token_so_a_flood_of_it_meets_the_rate_limit() -> None:
+    """A flood whose seqs run far ahead: once a refilled token lets one through to the seq check, the
+    refusal spends it; without that, every later message would reach the seq check (and none would be
+    counted as rate-limited)."""
+    gate = EvidenceGate(TrustConfig(sightings_rate_hz=10.0, sightings_burst=2))
+    gate.on_pose(_pose(1, T0))
+    for seq in (1, 2):
+        assert gate.check(_sight(seq, T0), present=True, now_ns=T0) is None
+        gate.took("r1")
+    later = T0 + S // 10  # one token refilled
+    assert gate.check(_sight(10**12, T0), present=True, now_ns=later) == "seq_jump"
+    assert gate.check(_sight(10**12 + 1, T0), present=True, now_ns=later) == "rate_limited"
+    assert gate.check(_sight(3, T0, origin=(40.0, 5.0)), present=True, now_ns=later) == "rate_limited"
+    far = T0 + 3 * S // 10
+    assert gate.check(_sight(3, T0, origin=(40.0, 5.0)), present=True, now_ns=far) == "origin_far"
+    assert gate.check(_sight(3, T0), present=True, now_ns=far) is None  # the second refilled token
+
+
 def test_a_sightings_seq_far_ahead_is_refused(gate: EvidenceGate) -> None:
     assert gate.check(_sight(1, T0), present=True, now_ns=T0) is None
     assert gate.check(_sight(10**12, T0), present=True, now_ns=T0) == "seq_jump"
