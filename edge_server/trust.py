@@ -18,8 +18,9 @@ checks here need what the edge knows of each robot:
   (a token bucket of `sightings_rate_hz`, `sightings_burst` deep: a history replay of a robot's cache
   fits; a sighting costs a token when it counts or when a check after the rate refuses it, so a flood
   of bad evidence meets the rate limit too; a copy the ledger holds already costs none). A sighting
-  that arrives before its robot's token or first pose (a replay racing them when the edge starts) waits up to `hold_s`, then is refused. Every refusal has a reason (`REFUSALS`), which the
-  server counts.
+  that arrives before its robot's token or first pose (a replay racing them when the edge starts)
+  waits up to `hold_s`, then is refused. Every refusal has a reason (`REFUSALS`), which the server
+  counts.
 
 What these checks cannot stop is a robot, or a peer speaking as one, that lies within them: docs/
 reliability.md ("The trust model") says what the router's mutual TLS and access rules add.
