@@ -75,6 +75,8 @@ class IngestMetrics(Rejects, Protocol):
         self, robot_id: str, latency_ns: int, *, route_seq: int | None = None
     ) -> None: ...
 
+    def on_goal_to_route(self, robot_id: str, latency_ns: int) -> None: ...
+
 
 class Ingest:
     """Drains `inboxes` once per loop pass and dispatches what it decodes (the module docstring)."""
@@ -193,8 +195,14 @@ class Ingest:
             self._reached(plan, msg, now)
 
     def _reached(self, plan: RobotPlan, status: Status, now: int) -> None:
-        if status.route_latency_ns >= 0 and plan.route_receipt(status.route_seq):
-            self._metrics.on_sighting_to_route(plan.robot_id, status.route_latency_ns)
+        if status.route_latency_ns >= 0:
+            match plan.route_receipt(status.route_seq):  # the route's measured cause, once per route
+                case "sighting":
+                    self._metrics.on_sighting_to_route(plan.robot_id, status.route_latency_ns)
+                case "goal":
+                    self._metrics.on_goal_to_route(plan.robot_id, status.route_latency_ns)
+                case _:
+                    pass
         if plan.on_status(status, now):
             log.info(
                 "robot %s reached goal %s (%d so far)", plan.robot_id, status.goal_id, plan.goals_reached

@@ -4,8 +4,9 @@ Fed by the edge's loop: every received payload (`on_message`) and sent one (`on_
 (`on_reject`), pose ages (`on_pose`, `on_pose_age`), planning ticks (`on_plan`), and sighting-to-route
 latencies from both ends (`on_sighting_to_route` / `on_status`, from `Status.route_latency_ns`: the
 robot's view, cause stamp to route receipt; `on_cause_to_publish`: the edge's view, cause stamp to
-publication). Rates are over a sliding window of `window_s` seconds kept in
-buckets of `bucket_s`; distributions keep the newest `max_samples` samples each. Per-robot tables hold
+publication), and goal-to-route latencies the same way (`on_goal_to_route`, `on_goal_to_publish`: a
+route a new goal caused, from the goal's stamp). Rates are over a sliding window of `window_s` seconds
+kept in buckets of `bucket_s`; distributions keep the newest `max_samples` samples each. Per-robot tables hold
 at most `max_robots` robot ids and the reject table at most `max_reject_causes` (key kind, reason) pairs:
 what arrives beyond them is counted in aggregate rows (`OTHER`), so memory is bounded whatever ids robots
 or attackers send. Times in are integer nanoseconds; `snapshot` reports seconds. Counters only: which
@@ -168,6 +169,8 @@ class EdgeMetrics:
         self._plan_batch = SampleWindow(max_samples)
         self._latency_robot = SampleWindow(max_samples)
         self._latency_edge = SampleWindow(max_samples)
+        self._goal_latency_robot = SampleWindow(max_samples)
+        self._goal_latency_edge = SampleWindow(max_samples)
         self._last_reported_route: dict[str, int] = {}
         self._rejected: dict[tuple[str, str], int] = {}
         self.latest_ns = 0
@@ -249,6 +252,18 @@ class EdgeMetrics:
         """The edge's side of the latency: a route published `latency_ns` after its cause's stamp."""
         self._latency_edge.add(latency_ns / _NS_PER_S)
 
+    def on_goal_to_route(self, robot_id: str, latency_ns: int) -> None:
+        """A goal-to-route latency a robot reported (`Status.route_latency_ns` of a route a new goal
+        caused: the goal's stamp to route receipt), once per route (the caller's `route_receipt`).
+        Negative values (-1: no route yet) are ignored."""
+        if latency_ns >= 0:
+            self._goal_latency_robot.add(latency_ns / _NS_PER_S)
+
+    def on_goal_to_publish(self, robot_id: str, latency_ns: int) -> None:
+        """The edge's side of the goal-to-route latency: a route published `latency_ns` after the stamp
+        of the goal that caused it."""
+        self._goal_latency_edge.add(latency_ns / _NS_PER_S)
+
     def on_reject(self, key_kind: str, reason: str, *, detail: str = "") -> None:
         """A payload dropped for `reason` on a key of `key_kind`; logs once per new (kind, reason). Causes
         beyond `max_reject_causes` are counted under (OTHER, OTHER)."""
@@ -308,6 +323,8 @@ class EdgeMetrics:
               "plan_time_s": STATS, "plan_batch": STATS,   # per planning tick
               "sighting_to_route_s": {"robot": STATS,  # cause stamp -> route received (robot clock)
                                       "edge": STATS},  # cause stamp -> route published (edge clock)
+              "goal_to_route_s": {"robot": STATS,  # goal stamp -> route received (robot clock)
+                                  "edge": STATS},  # goal stamp -> route published (edge clock)
               "rejected": {key_kind: {reason: int}}, "rejected_total": int,
             }
 
@@ -339,12 +356,17 @@ class EdgeMetrics:
             "plan_time_s": self._plan_time.stats(),
             "plan_batch": self._plan_batch.stats(),
             "sighting_to_route_s": {"robot": self._latency_robot.stats(), "edge": self._latency_edge.stats()},
+            "goal_to_route_s": {
+                "robot": self._goal_latency_robot.stats(),
+                "edge": self._goal_latency_edge.stats(),
+            },
             "rejected": rejected,
             "rejected_total": self.rejected_total(),
         }
 
     def log_summary(self, now_ns: int | None = None) -> str:
-        """Log (INFO) and return one line: robots, traffic rates, pose age, plan time, latency, rejects.
+        """Log (INFO) and return one line: robots, traffic rates, pose age, plan time, sighting- and
+        goal-to-route latency, rejects.
         Rates are at `now_ns`, by default the newest time fed in (`latest_ns`)."""
         snap = self.snapshot(self.latest_ns if now_ns is None else now_ns)
 
@@ -354,13 +376,16 @@ class EdgeMetrics:
 
         total = snap["total"]
         latency = snap["sighting_to_route_s"]
+        goal = snap["goal_to_route_s"]
         line = (
             f"robots={len(snap['robots'])} in={total['messages_per_s']:.1f} msg/s "
             f"{total['bytes_per_s'] / 1024:.1f} KiB/s "
             f"pose_age_ms p50={ms(snap['pose_age_s'], 'p50')} p99={ms(snap['pose_age_s'], 'p99')} "
             f"plan_ms p50={ms(snap['plan_time_s'], 'p50')} p99={ms(snap['plan_time_s'], 'p99')} "
             f"sighting_to_route_ms p50={ms(latency['robot'], 'p50')} p99={ms(latency['robot'], 'p99')} "
-            f"edge_p99={ms(latency['edge'], 'p99')} rejected={snap['rejected_total']}"
+            f"edge_p99={ms(latency['edge'], 'p99')} "
+            f"goal_to_route_ms p99={ms(goal['robot'], 'p99')} "
+            f"rejected={snap['rejected_total']}"
         )
         log.info("metrics: %s", line)
         return line

@@ -22,7 +22,7 @@ from edge_server.fusion import MapChange
 from edge_server.planner_runner import PlannerRunner
 from edge_server.planning import PlanningWorld, PlanProblem, make_planner
 from edge_server.planning.separation import TimedPath
-from edge_server.routes import ReplanReason, RouteConfig, RouteDecision
+from edge_server.routes import ReplanReason, RouteConfig, RouteDecision, route_cause
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +147,12 @@ class Replanner:
             waypoints = path if np.allclose(path[0], here) else np.vstack([here, path])
             decisions.append(
                 RouteDecision(
-                    rid, waypoints, self._fusion.version, cause_ns, sighting=cause_ns > 0, repair=True
+                    rid,
+                    waypoints,
+                    self._fusion.version,
+                    cause_ns,
+                    cause=route_cause(ReplanReason.MAP, cause_ns),
+                    repair=True,
                 )
             )
         log.debug("repaired %d route(s) in %.1f ms", len(todo), 1e3 * (time.perf_counter() - t0))
@@ -239,7 +244,7 @@ class Replanner:
             log.debug("route for %s (%s): %.1f m, %d waypoints", rid, reason, res.length_m, len(waypoints))
             cause_ns = cause if reason is not None else 0
             decisions.append(
-                RouteDecision(rid, waypoints, version, cause_ns, sighting=reason is ReplanReason.MAP)
+                RouteDecision(rid, waypoints, version, cause_ns, cause=route_cause(reason, cause_ns))
             )
         return decisions
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +47,28 @@ class RouteConfig:
     retry_s: float = 1.0  # first wait after a failed plan, doubled per failure up to `max_retry_s`
     max_retry_s: float = 8.0
     goal_dwell_s: float = 1.0  # wait at a reached goal before the next task
+
+
+RouteCause = Literal["", "sighting", "goal"]
+"""What caused a route whose latency is measured: a sighting (its map change blocked the route), a new
+goal, or "" (none measured: a refine, a retry, a re-send, a cause without a stamp)."""
+
+AWAITED_RECEIPTS = 32
+"""Routes with a measured cause a plan awaits the robot's receipt of, at most; beyond that the oldest is
+given up (a robot reports only the route it holds: one superseded before a status went out, or whose
+status was lost, is never reported)."""
+
+
+def route_cause(reason: ReplanReason | None, cause_ns: int) -> RouteCause:
+    """The measured cause of a route that answers a planning request for `reason` stamped `cause_ns`: a
+    map change's is a sighting's, a new goal's is the goal's; none without a stamp (0)."""
+    if cause_ns <= 0:
+        return ""
+    if reason is ReplanReason.MAP:
+        return "sighting"
+    if reason is ReplanReason.GOAL:
+        return "goal"
+    return ""
 
 
 _BOUND_MARGIN_M = 1e-9
@@ -125,16 +148,21 @@ def split_at(waypoints: FloatArray, horizon_m: float) -> tuple[FloatArray, int]:
 @dataclass(frozen=True)
 class RouteDecision:
     """A route the edge decided to send robot `robot_id`: `waypoints` from where the robot is, planned on
-    map `map_version`, answering the request stamped `cause_ns` (0: none). `sighting`: a sighting caused
-    it (its latency is counted, and the robot's receipt awaited); `repair`: a quick repair, which the
-    planner refines next."""
+    map `map_version`, answering the request stamped `cause_ns` (0: none). `cause`: what caused it, when
+    its latency is measured ("sighting" or "goal": counted, and the robot's receipt awaited; `route_cause`);
+    `repair`: a quick repair, which the planner refines next."""
 
     robot_id: str
     waypoints: FloatArray
     map_version: int
     cause_ns: int = 0
-    sighting: bool = False
+    cause: RouteCause = ""
     repair: bool = False
+
+    @property
+    def sighting(self) -> bool:
+        """Whether a sighting caused it."""
+        return self.cause == "sighting"
 
 
 @dataclass
@@ -156,7 +184,9 @@ class RobotPlan:
     goal_reached_ns: int = 0  # when the current goal was reached (0: not reached)
     goals_reached: int = 0
     progress_mark: tuple[int, float, float] | None = None  # (ns, x, y) for the blocked test
-    sighting_seqs: set[int] = field(default_factory=set)  # routes caused by a sighting, awaiting receipt
+    # route seq -> its measured cause, for routes awaiting the robot's receipt (oldest first, at most
+    # AWAITED_RECEIPTS)
+    awaited_receipts: dict[int, RouteCause] = field(default_factory=dict)
     # (the waypoints it was made from, their Polyline): routes are replaced, never changed in place
     _polyline: tuple[FloatArray, Polyline] | None = field(default=None, init=False, repr=False, compare=False)
     # (route line, x, y, distance) of the last pose projected on it, for `check_off_route`'s bound
@@ -216,12 +246,10 @@ class RobotPlan:
         self.pending = None
         return taken
 
-    def route_receipt(self, route_seq: int) -> bool:
-        """The robot reports it received route `route_seq`: True (once) for a route a sighting caused."""
-        if route_seq not in self.sighting_seqs:
-            return False
-        self.sighting_seqs.discard(route_seq)
-        return True
+    def route_receipt(self, route_seq: int) -> RouteCause | None:
+        """The robot reports it received route `route_seq`: its measured cause ("sighting" or "goal"),
+        once, for a route that had one; else None."""
+        return self.awaited_receipts.pop(route_seq, None)
 
     def request(self, reason: ReplanReason, cause_ns: int = 0) -> None:
         """Ask for a plan; a higher-priority reason (earlier in ReplanReason) wins over a pending one."""
@@ -303,14 +331,17 @@ class RobotPlan:
         map_version: int,
         cfg: RouteConfig,
         cause_ns: int,
-        sighting: bool = False,
+        cause: RouteCause = "",
     ) -> Route:
         """The next Route for `waypoints` (which start at the robot): a new seq, the lease's released part.
-        `sighting`: a sighting caused it, and the robot's receipt of it is awaited (`route_receipt`)."""
+        `cause`: what caused it ("sighting", "goal"); with one, the robot's receipt of it is awaited
+        (`route_receipt`)."""
         self.seq += 1
         self.sent_ns = now_ns
-        if sighting:
-            self.sighting_seqs.add(self.seq)
+        if cause:
+            self.awaited_receipts[self.seq] = cause
+            while len(self.awaited_receipts) > AWAITED_RECEIPTS:
+                del self.awaited_receipts[next(iter(self.awaited_receipts))]
         goal_id = self.goal.goal_id if self.goal is not None else ""
         points, released = split_at(waypoints, cfg.release_horizon_m)
         return Route(
@@ -328,12 +359,15 @@ class RobotPlan:
 
 
 __all__ = [
+    "AWAITED_RECEIPTS",
     "Polyline",
     "ReplanReason",
     "RobotPlan",
+    "RouteCause",
     "RouteConfig",
     "RouteDecision",
     "polyline_project",
     "remaining_route",
+    "route_cause",
     "split_at",
 ]

@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from edge_server.fleet_state import FleetState
-from edge_server.routes import RobotPlan, RouteConfig, RouteDecision
+from edge_server.routes import RobotPlan, RouteCause, RouteConfig, RouteDecision
 from shared.codec import encode
 from shared.keys import Keys
 
@@ -31,6 +31,8 @@ class CountsSent(Protocol):
     def on_sent(self, robot_id: str, key_kind: str, payload_bytes: int, sent_ns: int) -> None: ...
 
     def on_cause_to_publish(self, robot_id: str, latency_ns: int) -> None: ...
+
+    def on_goal_to_publish(self, robot_id: str, latency_ns: int) -> None: ...
 
 
 class RouteSender:
@@ -61,13 +63,14 @@ class RouteSender:
         for d in decisions:
             plan = self._state.plans[d.robot_id]
             plan.adopt(d)
-            self.send(plan, d.waypoints, now, d.cause_ns, sighting=d.sighting)
+            self.send(plan, d.waypoints, now, d.cause_ns, cause=d.cause)
 
     def send(
-        self, plan: RobotPlan, waypoints: np.ndarray, now: int, cause_ns: int, *, sighting: bool = False
+        self, plan: RobotPlan, waypoints: np.ndarray, now: int, cause_ns: int, *, cause: RouteCause = ""
     ) -> None:
         """Publish `waypoints` as `plan`'s next route (the edge's term, the map version, the lease),
-        stamped when it is sent (later than `now`, the loop pass's start, by the work done since)."""
+        stamped when it is sent (later than `now`, the loop pass's start, by the work done since).
+        `cause` ("sighting", "goal"): its cause-to-publish latency is counted under that cause."""
         now = max(now, self._clock_ns())
         msg = plan.route_message(
             waypoints,
@@ -76,13 +79,15 @@ class RouteSender:
             map_version=self._map_version(),
             cfg=self._routes,
             cause_ns=cause_ns,
-            sighting=sighting,
+            cause=cause,
         )
         payload = encode(msg)
         self._transport.put(self._keys.route(plan.robot_id), payload)
         self._metrics.on_sent(plan.robot_id, "route", len(payload), now)
-        if sighting and cause_ns:
+        if cause == "sighting" and cause_ns:
             self._metrics.on_cause_to_publish(plan.robot_id, now - cause_ns)
+        elif cause == "goal" and cause_ns:
+            self._metrics.on_goal_to_publish(plan.robot_id, now - cause_ns)
 
     def resend(self, now: int, *, older_than_s: float | None = None, by_id: bool = False) -> int:
         """Re-send the current route of every alive robot with a known pose, from where it is: those last

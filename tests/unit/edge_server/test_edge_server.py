@@ -15,13 +15,16 @@ import pytest
 from edge_server.fusion import MapChange
 from edge_server.planning import PlanningWorld
 from edge_server.routes import (
+    AWAITED_RECEIPTS,
     Polyline,
     ReplanReason,
     RobotPlan,
+    RouteCause,
     RouteConfig,
     RouteDecision,
     polyline_project,
     remaining_route,
+    route_cause,
     split_at,
 )
 from edge_server.server import EdgeConfig, EdgeServer, LoopPeriods, PlanningConfig
@@ -82,6 +85,80 @@ def test_a_sighting_of_one_robot_reroutes_another(crossing: MemFleet) -> None:
     snap = crossing.edge.snapshot(crossing.now)
     assert snap["fleet"]["discovered_obstacles"] >= 1
     assert snap["sighting_to_route_s"]["robot"]["count"] >= 1  # b reported the rerouted route's latency
+
+
+def _latency_counts(fleet: MemFleet) -> dict[str, tuple[int, int]]:
+    """(robot side, edge side) sample counts of the goal- and sighting-to-route latencies."""
+    snap = fleet.edge.snapshot(fleet.now)
+    return {
+        k: (snap[f"{k}_to_route_s"]["robot"]["count"], snap[f"{k}_to_route_s"]["edge"]["count"])
+        for k in ("goal", "sighting")
+    }
+
+
+def test_route_latency_is_counted_under_the_cause_of_its_route() -> None:
+    """A route a new goal caused counts its latency (the robot's receipt, the edge's publication) under
+    goal_to_route and not sighting_to_route, one a sighting caused the other way round, and a refine
+    (no measured cause, even with a stamp) under neither."""
+    # b alone: nobody sees the crate in these 4 s (b's sensor reaches 5 m, it starts 15 m from it)
+    fleet = MemFleet(load_scenario(DATA / "crossing.toml"), robots=["b"], tasks=False)
+    try:
+        fleet.step(1.0)  # b's first route answers its scenario goal
+        plan = fleet.edge.plans["b"]
+        [first] = fleet.routes_for("b")
+        assert first.cause_stamp_ns > 0
+        assert _latency_counts(fleet) == {"goal": (1, 1), "sighting": (0, 0)}
+        assert plan.awaited_receipts == {}  # its receipt came, and counted once
+
+        rec = fleet.edge.registry.record("b")
+        assert rec.pose is not None
+        sighting_ns = fleet.now - 20_000_000
+        rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
+        fleet.edge.parts.sender.send(plan, rest, fleet.now, sighting_ns, cause="sighting")
+        fleet.step(1.0)
+        assert _latency_counts(fleet) == {"goal": (1, 1), "sighting": (1, 1)}
+
+        fleet.probe.put(Keys("demo").goal("b"), encode(Goal("b", "client-1", fleet.now, 30.0, 9.0)))
+        fleet.step(1.0)
+        assert any(r.goal_id == "client-1" and r.cause_stamp_ns > 0 for r in fleet.routes_for("b"))
+        assert _latency_counts(fleet) == {"goal": (2, 2), "sighting": (1, 1)}
+
+        plan.request(ReplanReason.REFINE, fleet.now - 10_000_000)  # stamped: the robot measures it
+        fleet.step(1.0)
+        assert any(r.cause_stamp_ns > 0 for r in fleet.routes_for("b"))
+        assert _latency_counts(fleet) == {"goal": (2, 2), "sighting": (1, 1)}
+        assert plan.awaited_receipts == {}
+    finally:
+        fleet.close()
+
+
+def test_route_receipts_name_the_cause_once_and_stay_bounded() -> None:
+    assert route_cause(ReplanReason.GOAL, 5) == "goal"
+    assert route_cause(ReplanReason.MAP, 5) == "sighting"
+    assert route_cause(ReplanReason.GOAL, 0) == route_cause(ReplanReason.MAP, 0) == ""  # no stamp
+    for reason in (ReplanReason.OFF_ROUTE, ReplanReason.BLOCKED, ReplanReason.RETRY, ReplanReason.REFINE):
+        assert route_cause(reason, 5) == ""
+    assert route_cause(None, 5) == ""
+    assert RouteDecision("r1", np.zeros((1, 2)), 1, 5, cause="sighting").sighting
+    assert not RouteDecision("r1", np.zeros((1, 2)), 1, 5, cause="goal").sighting
+
+    plan = RobotPlan("r1", 0.25)
+    w = np.array([[0.0, 0.0], [4.0, 0.0]])
+
+    def send(cause: RouteCause) -> int:
+        return plan.route_message(
+            w, now_ns=10, term=1, map_version=1, cfg=RouteConfig(), cause_ns=5, cause=cause
+        ).seq
+
+    goal, sighting, refine = send("goal"), send("sighting"), send("")
+    assert plan.route_receipt(refine) is None
+    assert plan.route_receipt(sighting) == "sighting"
+    assert plan.route_receipt(goal) == "goal"
+    assert plan.route_receipt(goal) is None and plan.route_receipt(sighting) is None  # once each
+    assert plan.route_receipt(999) is None
+    seqs = [send("goal") for _ in range(AWAITED_RECEIPTS + 5)]  # receipts that never come: the oldest go
+    assert list(plan.awaited_receipts) == seqs[5:]
+    assert plan.route_receipt(seqs[0]) is None and plan.route_receipt(seqs[-1]) == "goal"
 
 
 def test_robot_drives_a_client_goal_and_arrives(crossing: MemFleet) -> None:
@@ -215,7 +292,7 @@ def test_a_repair_answers_the_sighting_even_with_a_goal_pending(crossing: MemFle
     parts.sender.apply(parts.replanner.repair(["b"], world, crossing.now, sighting_ns), crossing.now)
     [route] = _routes_of(crossing, "b")
     assert route.cause_stamp_ns == sighting_ns
-    assert route.seq in plan.sighting_seqs
+    assert plan.awaited_receipts.get(route.seq) == "sighting"
     assert world.path_valid(route.waypoints)  # the detour goes round the crate
 
 
@@ -267,7 +344,7 @@ def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
     assert sorted(r.robot_id for r in routes) == ["a", "b"]
     for route in routes:
         assert route.cause_stamp_ns == sighting_ns
-        assert route.seq in plans[route.robot_id].sighting_seqs
+        assert plans[route.robot_id].awaited_receipts.get(route.seq) == "sighting"
         assert world.path_valid(plans[route.robot_id].waypoints)  # the detour goes round the crate
 
 

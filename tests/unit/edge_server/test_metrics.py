@@ -151,6 +151,25 @@ def test_plan_time_and_sighting_to_route_latency_from_both_ends() -> None:
     assert robot["count"] == 4 and robot["max"] == pytest.approx(0.12)
     edge = snap["sighting_to_route_s"]["edge"]
     assert edge["count"] == 1 and edge["p50"] == pytest.approx(0.03)
+    assert snap["goal_to_route_s"]["robot"]["count"] == snap["goal_to_route_s"]["edge"]["count"] == 0
+
+
+def test_goal_to_route_latency_is_kept_apart_from_sighting_to_route() -> None:
+    m = EdgeMetrics()
+    m.on_goal_to_route("r1", 200 * MS_NS)
+    m.on_goal_to_route("r1", 100 * MS_NS)
+    m.on_goal_to_route("r1", -1)  # no route yet
+    m.on_goal_to_publish("r1", 40 * MS_NS)
+    m.on_sighting_to_route("r2", 10 * MS_NS)
+    m.on_cause_to_publish("r2", 5 * MS_NS)
+    snap = m.snapshot(S_NS)
+    robot, edge = snap["goal_to_route_s"]["robot"], snap["goal_to_route_s"]["edge"]
+    assert robot["count"] == 2 and robot["max"] == pytest.approx(0.2) and robot["p50"] == pytest.approx(0.15)
+    assert edge["count"] == 1 and edge["p50"] == pytest.approx(0.04)
+    sighting = snap["sighting_to_route_s"]
+    assert sighting["robot"]["count"] == 1 and sighting["robot"]["max"] == pytest.approx(0.01)
+    assert sighting["edge"]["count"] == 1 and sighting["edge"]["max"] == pytest.approx(0.005)
+    assert "goal_to_route_ms p99=199.0" in m.log_summary(S_NS)  # between 100 and 200 ms
 
 
 def test_sent_payloads_are_counted_per_robot_and_key() -> None:
@@ -197,6 +216,7 @@ def test_snapshot_is_plain_json_and_msgpack() -> None:
         "plan_time_s",
         "plan_batch",
         "sighting_to_route_s",
+        "goal_to_route_s",
         "rejected",
         "rejected_total",
     }
@@ -209,6 +229,7 @@ def test_log_summary_logs_one_line(caplog: pytest.LogCaptureFixture) -> None:
         line = m.log_summary()
     assert len(caplog.records) == 1 and "\n" not in caplog.records[0].getMessage()
     assert "robots=1" in line and "rejected=0" in line
+    assert "sighting_to_route_ms p50=- p99=-" in line and "goal_to_route_ms p99=-" in line
 
 
 def test_bad_window_is_rejected() -> None:
