@@ -210,6 +210,60 @@ def _history_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _path_list(text: str) -> list[Path]:
+    paths = [Path(v.strip()) for v in text.split(",") if v.strip()]
+    if not paths:
+        raise argparse.ArgumentTypeError(f"expected comma-separated paths, got {text!r}")
+    return paths
+
+
+def _name_list(text: str) -> list[str]:
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return names
+
+
+def _throughput_arguments(p: argparse.ArgumentParser) -> None:
+    narrow = LARGE_WAREHOUSE.with_name("warehouse-narrow.toml")
+    p.add_argument("--robots", type=_int_list, default=[10, 25, 50], help="fleet sizes (default 10,25,50)")
+    p.add_argument(
+        "--duration-min", type=_positive_float, default=10.0, help="measured minutes per run (default 10)"
+    )
+    p.add_argument(
+        "--planners",
+        type=_name_list,
+        default=["sa", "visibility"],
+        help="the edge's planner in each run, compared in the same sweep (default sa,visibility)",
+    )
+    p.add_argument(
+        "--scenarios",
+        type=_path_list,
+        default=[LARGE_WAREHOUSE, narrow],
+        help="scenario TOMLs (default scenarios/warehouse-large.toml,scenarios/warehouse-narrow.toml)",
+    )
+    p.add_argument(
+        "--processes",
+        type=_positive_int,
+        default=None,
+        metavar="K",
+        help="robot processes per run, each with N/K of the robots (default: one per CPU, at most N)",
+    )
+    p.add_argument(
+        "--safety-m", type=float, default=0.3, help="the safety distance between discs (default 0.3)"
+    )
+    p.add_argument(
+        "--cruise-speed", type=_positive_float, default=0.5, help="free-flow speed, m/s (the robots' 0.5)"
+    )
+    p.add_argument(
+        "--turn-rate", type=_positive_float, default=1.0, help="free-flow turn rate, rad/s (default 1.0)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="the edge's task seed (default 0)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the runs to FILE as JSON")
+    p.add_argument("--out", type=Path, default=None, help="write throughput.md and its plots to this folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
     "batching": (
@@ -241,6 +295,11 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]
         "benchmarks.history",
         "zenoh-ext history to a new subscriber: samples it misses, and fetch_history's repair of them",
         _history_arguments,
+    ),
+    "throughput": (
+        "benchmarks.throughput",
+        "lifelong pick-and-drop: tasks per robot-hour, gaps, near misses, deadlocks, planners A/B",
+        _throughput_arguments,
     ),
     "fleet": (
         "benchmarks.fleet",

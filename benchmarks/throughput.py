@@ -1,0 +1,318 @@
+"""`edgefleet bench throughput`: lifelong pick-and-drop at density (issue 21).
+
+For each scenario, fleet size N and planner it runs a Zenoh router, the edge server (with its task
+generator: every robot alternates pick-ups and drop-offs for as long as it runs) and the N robots in
+`--processes` robot processes on 127.0.0.1, waits until every robot is seen, then watches the fleet for
+`--duration-min` from its own session (benchmarks.throughput_watch: gaps, near misses, collisions,
+deadlocks, time shares and tasks from the robots' true poses and statuses) and stops everything. The
+edge's metrics give the planner's tick time and batch sizes and the goal→route and sighting→route
+latencies (a robot's receipt of a route less the stamp of the goal or sighting that caused it).
+
+After the runs, each task's free-flow time is computed from the map alone: the exact shortest path
+(`visibility`, inflated by the robot's radius) from where the task began to its goal at the cruise
+speed, plus its turns at `--turn-rate`. Writes `--json F` (one entry per run, rewritten after each run),
+and with `--out DIR` `throughput.md`'s tables and plots (benchmarks.throughput_report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from benchmarks.throughput_watch import Task, ThroughputWatch, WatchConfig, turn_angles_rad
+from edgefleet.procs import Children, free_port, wait_for_port
+from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario, load_scenario
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parents[1]
+FLEET = "demo"
+STARTUP_S = 180.0
+POLL_S = 0.1
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: a scenario, a fleet size and a planner."""
+
+    scenario: Path
+    robots: int
+    planner: str
+    duration_s: float
+    processes: int
+    seed: int
+    safety_m: float
+    cruise_speed_mps: float
+    turn_rate_radps: float
+
+
+def run(args: argparse.Namespace) -> int:
+    from edge_server.planning import planner_names
+
+    unknown = [p for p in args.planners if p not in planner_names()]
+    if unknown:
+        log.error("--planners: unknown %s (known: %s)", ", ".join(unknown), ", ".join(planner_names()))
+        return 2
+    for path in args.scenarios:
+        try:
+            load_scenario(path)
+        except (OSError, ValueError) as err:
+            log.error("--scenarios: %s: %s", path, err)
+            return 2
+    specs = [
+        RunSpec(
+            scenario=path,
+            robots=n,
+            planner=planner,
+            duration_s=args.duration_min * 60.0,
+            processes=args.processes or min(n, os.cpu_count() or 1),
+            seed=args.seed,
+            safety_m=args.safety_m,
+            cruise_speed_mps=args.cruise_speed,
+            turn_rate_radps=args.turn_rate,
+        )
+        for path in args.scenarios
+        for n in args.robots
+        for planner in args.planners
+    ]
+    doc: dict[str, Any] = {"config": _config(args), "runs": []}
+    for i, spec in enumerate(specs, 1):
+        log.info(
+            "run %d/%d: %s, %d robots, planner %s, %.1f min",
+            i,
+            len(specs),
+            spec.scenario.stem,
+            spec.robots,
+            spec.planner,
+            spec.duration_s / 60,
+        )
+        try:
+            row = run_one(spec, quiet=args.quiet)
+        except RuntimeError as err:
+            log.error("run %d/%d failed: %s", i, len(specs), err)
+            return 1
+        doc["runs"].append(row)
+        log.info("%s", one_line(row))
+        if args.json:
+            args.json.write_text(json.dumps(doc, indent=2) + "\n")  # kept after every run: long sweeps
+    if args.out:
+        from benchmarks.throughput_report import write_report
+
+        write_report(doc, args.out)
+    return 0
+
+
+def _config(args: argparse.Namespace) -> dict[str, Any]:
+    command = "edgefleet bench throughput " + " ".join(
+        [
+            "--robots " + ",".join(map(str, args.robots)),
+            f"--duration-min {args.duration_min:g}",
+            "--planners " + ",".join(args.planners),
+            "--scenarios " + ",".join(_shown(p) for p in args.scenarios),
+            *([f"--processes {args.processes}"] if args.processes else []),
+            *([f"--seed {args.seed}"] if args.seed else []),
+        ]
+    )
+    return {
+        "command": command,
+        "host": f"{platform.node() or 'host'} ({os.cpu_count()} CPUs, {platform.machine()})",
+        "safety_m": args.safety_m,
+        "cruise_speed_mps": args.cruise_speed,
+        "turn_rate_radps": args.turn_rate,
+        "deadlock": {"progress_m": WatchConfig.deadlock_m, "window_s": WatchConfig.deadlock_s},
+    }
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+# ---- one run ------------------------------------------------------------------------------------------
+def run_one(spec: RunSpec, *, quiet: bool = True) -> dict[str, Any]:
+    """One run (the module docstring); its row. RuntimeError when the fleet does not come up or a
+    process dies (its logs are named)."""
+    from edgefleet.monitor import FleetMonitor
+    from shared.transport import ConnectionConfig, open_transport
+
+    scenario = load_scenario(spec.scenario)
+    ids = _robot_ids(scenario, spec.robots)
+    children = Children()
+    transport = None
+    try:
+        endpoint = _start(spec, scenario, children)
+        transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
+        monitor = FleetMonitor(transport, FLEET, scenario, ids)
+        watch = ThroughputWatch(_radii(scenario, ids), cfg=WatchConfig(safety_m=spec.safety_m))
+        monitor.add_listener(watch.on_message)
+        _wait_seen(monitor, watch, children, spec.robots)
+        watch.start()
+        t0 = time.monotonic()
+        with tqdm(
+            total=round(spec.duration_s),
+            unit="s",
+            disable=quiet,
+            mininterval=5.0,
+            desc=f"N={spec.robots} {spec.planner}",
+        ) as bar:
+            while (elapsed := time.monotonic() - t0) < spec.duration_s:
+                _poll(monitor, watch, children)
+                bar.update(int(elapsed) - bar.n)
+                time.sleep(POLL_S)
+        _poll(monitor, watch, children)
+        watch.finish(time.time_ns())
+        metrics = monitor.query_metrics()
+        elapsed_s = time.monotonic() - t0
+    finally:
+        if transport is not None:
+            transport.close()
+        codes = children.stop()
+    bad = {name: c for name, c in codes.items() if c not in (0, None)}
+    if bad:
+        raise RuntimeError(f"processes exited with {bad} (logs: {children.log_dir})")
+    return _row(spec, scenario, watch, metrics, elapsed_s)
+
+
+def _robot_ids(scenario: Scenario, n: int) -> list[str]:
+    from benchmarks.fleet import fleet_ids
+
+    return fleet_ids(scenario, n)
+
+
+def _radii(scenario: Scenario, ids: list[str]) -> dict[str, float]:
+    listed = {r.robot_id: r.radius_m for r in scenario.robots}
+    return {rid: listed.get(rid, DEFAULT_ROBOT_RADIUS_M) for rid in ids}
+
+
+def _start(spec: RunSpec, scenario: Scenario, children: Children) -> str:
+    from benchmarks.fleet import robot_groups
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    children.start("router", ["router", "--listen", endpoint])
+    if not wait_for_port(port, 15):
+        raise RuntimeError(f"the router did not listen on {endpoint} (logs: {children.log_dir})")
+    conn = ["--connect", endpoint, "--fleet", FLEET, "--scenario", str(spec.scenario)]
+    edge = ["edge", *conn, "--planner", spec.planner, "--seed", str(spec.seed)]
+    children.start("edge", [*edge, "--metrics-json", str(children.log_dir / "edge-metrics.json")])
+    for k, group in enumerate(robot_groups(scenario, spec.robots, spec.processes)):
+        children.start(f"robot-{k}", ["robot", *conn, *group])
+    return endpoint
+
+
+def _poll(monitor: Any, watch: ThroughputWatch, children: Children) -> None:
+    failed = children.failed()
+    if failed:
+        raise RuntimeError(f"{', '.join(failed)} exited during the run (logs: {children.log_dir})")
+    monitor.poll()
+    watch.sample(time.time_ns())
+
+
+def _wait_seen(monitor: Any, watch: ThroughputWatch, children: Children, n: int) -> None:
+    deadline = time.monotonic() + STARTUP_S
+    while time.monotonic() < deadline:
+        _poll(monitor, watch, children)
+        seen = sum(1 for r in watch.robots.values() if r.pose is not None and r.status is not None)
+        if seen >= n:
+            return
+        time.sleep(POLL_S)
+    raise RuntimeError(f"only {len(monitor.poses)}/{n} robots seen after {STARTUP_S:.0f} s")
+
+
+# ---- the row ------------------------------------------------------------------------------------------
+def _row(
+    spec: RunSpec, scenario: Scenario, watch: ThroughputWatch, metrics: dict[str, Any], elapsed_s: float
+) -> dict[str, Any]:
+    s = watch.summary()
+    ratios = free_flow_ratios(scenario, watch.tasks, spec)
+    hours = spec.robots * elapsed_s / 3600.0
+    stats = _edge_stats(metrics)
+    return {
+        "scenario": scenario.name,
+        "robots": spec.robots,
+        "planner": spec.planner,
+        "duration_s": round(elapsed_s, 1),
+        "tasks_per_robot_hour": s["tasks"] / hours if hours > 0 else None,
+        "free_flow_ratio": float(np.median(ratios)) if ratios else None,
+        "free_flow_ratio_p90": float(np.percentile(ratios, 90)) if ratios else None,
+        "free_flow_tasks": len(ratios),
+        **s,
+        **stats,
+        "spec": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(spec).items()},
+    }
+
+
+def _edge_stats(m: dict[str, Any]) -> dict[str, Any]:
+    def p(block: Any, q: str) -> float | None:
+        return block.get(q) if isinstance(block, dict) else None
+
+    goal = (m.get("goal_to_route_s") or {}).get("robot")
+    sighting = (m.get("sighting_to_route_s") or {}).get("robot")
+    plan, batch = m.get("plan_time_s"), m.get("plan_batch")
+    return {
+        "goal_to_route_p50_s": p(goal, "p50"),
+        "goal_to_route_p99_s": p(goal, "p99"),
+        "goal_to_route_count": p(goal, "count") or 0,
+        "sighting_to_route_p50_s": p(sighting, "p50"),
+        "sighting_to_route_p99_s": p(sighting, "p99"),
+        "sighting_to_route_count": p(sighting, "count") or 0,
+        "plan_tick_p50_s": p(plan, "p50"),
+        "plan_tick_p99_s": p(plan, "p99"),
+        "plan_ticks": p(plan, "count") or 0,
+        "plan_batch_p50": p(batch, "p50"),
+        "plan_batch_mean": p(batch, "mean"),
+        "plan_batch_max": p(batch, "max"),
+        "rejected_total": m.get("rejected_total"),
+    }
+
+
+def free_flow_ratios(scenario: Scenario, tasks: list[Task], spec: RunSpec) -> list[float]:
+    """Each finished task's time ÷ its free-flow time (the module docstring); tasks whose free-flow path
+    the exact planner cannot find (a start inside an inflated obstacle) are left out."""
+    from edge_server.planning import PlanningWorld, PlanProblem, make_planner
+
+    planner = make_planner("visibility")
+    worlds: dict[float, PlanningWorld] = {}
+    radii = {r.robot_id: r.radius_m for r in scenario.robots}
+    out = []
+    for t in tasks:
+        if t.goal_xy is None or t.duration_s is None or t.duration_s <= 0:
+            continue
+        radius = radii.get(t.robot_id, DEFAULT_ROBOT_RADIUS_M)
+        world = worlds.setdefault(radius, PlanningWorld(scenario.grid, robot_radius_m=radius))
+        (res,) = planner.plan(world, [PlanProblem(t.start_xy, t.goal_xy)])
+        if not res.ok:
+            continue
+        free_s = res.length_m / spec.cruise_speed_mps
+        free_s += turn_angles_rad(t.start_heading_rad, res.waypoints) / spec.turn_rate_radps
+        if free_s > 0:
+            out.append(t.duration_s / free_s)
+    return out
+
+
+def one_line(row: dict[str, Any]) -> str:
+    def f(v: Any, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    return (
+        f"{row['scenario']} N={row['robots']} {row['planner']}: {row['tasks']} tasks, "
+        f"{f(row['tasks_per_robot_hour'], '.1f')} /robot-h, free-flow x{f(row['free_flow_ratio'], '.2f')}, "
+        f"min gap {f(row['min_gap_m'], '.3f')} m, near misses {row['near_misses']}, collisions "
+        f"{row['collisions']}, deadlocks {row['deadlocks']} (longest {row['longest_deadlock_s']:.0f} s), "
+        f"goal->route p99 {f(row['goal_to_route_p99_s'], '.3f')} s, lateral {f(row['max_lateral_dev_m'], '.3f')} m"
+    )
+
+
+__all__ = ["RunSpec", "free_flow_ratios", "one_line", "run", "run_one"]
