@@ -36,6 +36,9 @@ LINK_LEASE_S = 1.5  # transport.link.tx.lease: a frozen robot is noticed after t
 COMMAND_TIMEOUT_S = 0.5  # AgentConfig.command_timeout_s
 
 
+SAFETY_DISTANCE_M = 0.3  # robot_agent.safety.SafetyConfig's default (numpy stays out of `--help`)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     _add_fleet_arguments(p)
     _add_control_arguments(p)
@@ -69,6 +72,13 @@ def _add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the first robot's noise (the next get +1, ...)"
+    )
+    p.add_argument(
+        "--safety-distance",
+        type=float,
+        default=SAFETY_DISTANCE_M,
+        metavar="M",
+        help=f"the gap kept from other robots' discs, m (default {SAFETY_DISTANCE_M:g}; 0: off)",
     )
     p.add_argument(
         "--link-lease-s",
@@ -139,6 +149,8 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--command-timeout-s must be > 0, got {args.command_timeout_s}"
     if not (math.isfinite(args.max_lease_s) and args.max_lease_s > 0):
         return f"--max-lease-s must be > 0, got {args.max_lease_s}"
+    if not (math.isfinite(args.safety_distance) and args.safety_distance >= 0):
+        return f"--safety-distance must be >= 0 m, got {args.safety_distance}"
     if not 1 <= args.sensor_beams <= 4096:
         return f"--sensor-beams must be in [1, 4096], got {args.sensor_beams}"
     if args.count is not None and args.count < 1:
@@ -199,6 +211,7 @@ def _setup(args: argparse.Namespace) -> _Setup | None:
 def agent_config(args: argparse.Namespace, rate_hz: float) -> AgentConfig:
     """Every agent's AgentConfig: the flags, at control rate `rate_hz`."""
     from robot_agent.agent import AgentConfig
+    from robot_agent.safety import SafetyConfig
 
     return AgentConfig(
         rate_hz=rate_hz,
@@ -208,6 +221,7 @@ def agent_config(args: argparse.Namespace, rate_hz: float) -> AgentConfig:
         command_timeout_s=args.command_timeout_s,
         others_from=args.others_from,
         max_lease_s=args.max_lease_s,
+        safety=SafetyConfig(distance_m=args.safety_distance),
     )
 
 

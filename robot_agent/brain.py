@@ -10,6 +10,7 @@ commands (robot_agent.central_mode).
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -20,6 +21,7 @@ from robot_agent.evidence import EvidenceConfig, EvidenceFilter
 from robot_agent.kinematics import DiffDriveParams
 from robot_agent.pilot import Pilot, PilotCommand, PilotConfig
 from robot_agent.route import RouteBook
+from robot_agent.safety import SafetyConfig, governed, inflated_scan
 from shared.maps.grid import OccupancyGrid
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario
 from shared.messages import RobotMode, Route, Scan, Sightings
@@ -46,8 +48,11 @@ class Brain:
         cruise_speed_mps: float,
         pilot_config: PilotConfig,
         evidence_config: EvidenceConfig,
+        safety: SafetyConfig | None = None,
     ) -> None:
         self.robot_id = robot_id
+        self.radius_m = params.radius_m
+        self.safety = safety or SafetyConfig()
         self.pilot = Pilot(params=params, cruise_speed_mps=cruise_speed_mps, config=pilot_config)
         self.routes = RouteBook()
         self.evidence = EvidenceFilter(robot_id, grid, evidence_config)
@@ -75,10 +80,28 @@ class Brain:
         ranges_m: FloatArray,
         *,
         max_range_m: float,
+        robots: npt.ArrayLike = (),
     ) -> PilotCommand:
         """This tick's command for the robot at `pose` with the scan (K,) beams taken there (angles
-        relative to the heading, rad; ranges m, `max_range_m`: nothing hit). Never blocks."""
+        relative to the heading, rad; ranges m, `max_range_m`: nothing hit), its speed capped to keep the
+        safety distance from `robots` (x_m, y_m, radius_m) rows, the others known now
+        (robot_agent.safety). Never blocks."""
+        seen = robots if len(robots) and self.safety.distance_m > 0 else ()  # type: ignore[arg-type]
+        if len(seen):  # type: ignore[arg-type]
+            ranges_m = inflated_scan(pose, angles_rel_rad, ranges_m, seen, self.safety.distance_m)
         cmd = self._decide(now_ns, pose, angles_rel_rad, ranges_m, max_range_m)
+        if cmd.v_mps > 0.0 and len(seen):  # type: ignore[arg-type]
+            v, w = governed(
+                cmd.v_mps,
+                cmd.w_radps,
+                tracking=cmd.mode == "tracking",
+                pose=pose,
+                radius_m=self.radius_m,
+                others=robots,
+                cfg=self.safety,
+            )
+            if v < cmd.v_mps:
+                cmd = replace(cmd, v_mps=v, w_radps=w)
         self.last_command = cmd
         self.mode = cmd.mode
         return cmd
@@ -136,6 +159,7 @@ def build_brain(robot_id: str, scenario: Scenario, config: AgentConfig) -> Brain
         cruise_speed_mps=config.cruise_speed_mps,
         pilot_config=config.pilot,
         evidence_config=config.evidence,
+        safety=config.safety,
     )
 
 

@@ -14,6 +14,7 @@ from typing import Literal
 from robot_agent.evidence import EvidenceConfig
 from robot_agent.kinematics import Perturbation
 from robot_agent.pilot import PilotConfig
+from robot_agent.safety import SafetyConfig
 from shared.bounds import DEFAULT_MAX_LEASE_S
 from shared.transport import SIGHTINGS_HISTORY
 
@@ -35,6 +36,7 @@ class AgentConfig:
     sensor_noise_m: float = 0.01
     evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
     pilot: PilotConfig = field(default_factory=PilotConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # the gap kept from other robots
     perturbation: Perturbation = field(
         default_factory=lambda: Perturbation(noise_v_mps=0.01, noise_w_radps=0.03, slip_radps=0.05)
     )

@@ -69,7 +69,7 @@ class OnboardCore:
         pose = body.pose
         scan = body.scan()
         angles, ranges, max_range_m = scan.angles_rel_rad, scan.ranges_m, scan.max_range_m
-        cmd = brain.decide(now_ns, pose, angles, ranges, max_range_m=max_range_m)
+        cmd = brain.decide(now_ns, pose, angles, ranges, max_range_m=max_range_m, robots=others)
         report.account(now_ns, cmd, self.mode)
 
         sightings = brain.sightings(now_ns, pose, angles, ranges, max_range_m=max_range_m, robots=others)
