@@ -85,7 +85,23 @@ def run(args: argparse.Namespace) -> int:
         for n in args.robots
         for planner in args.planners
     ]
+    from shared.host import interrupt_on_signals
+
     doc: dict[str, Any] = {"config": _config(args), "runs": []}
+    try:
+        with interrupt_on_signals():  # SIGTERM too: each run's `finally` stops its children
+            code = _sweep(specs, doc, args)
+    except KeyboardInterrupt:
+        log.warning("interrupted: the runs done so far are in %s", args.json or "no file (no --json)")
+        return 130
+    if code == 0 and args.out:
+        from benchmarks.throughput_report import write_report
+
+        write_report(doc, args.out)
+    return code
+
+
+def _sweep(specs: list[RunSpec], doc: dict[str, Any], args: argparse.Namespace) -> int:
     for i, spec in enumerate(specs, 1):
         log.info(
             "run %d/%d: %s, %d robots, planner %s, %.1f min",
@@ -105,10 +121,6 @@ def run(args: argparse.Namespace) -> int:
         log.info("%s", one_line(row))
         if args.json:
             args.json.write_text(json.dumps(doc, indent=2) + "\n")  # kept after every run: long sweeps
-    if args.out:
-        from benchmarks.throughput_report import write_report
-
-        write_report(doc, args.out)
     return 0
 
 

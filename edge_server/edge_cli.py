@@ -36,6 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-tasks", action="store_true", help="do not generate goals; only serve client goals")
     p.add_argument("--no-separation", action="store_true", help="plan without other robots' routes")
+    p.add_argument(
+        "--no-fast-goals",
+        action="store_true",
+        help="a new goal waits for the planning tick (default: a quick route at once, refined by the tick)",
+    )
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: until signalled)")
     p.add_argument(
         "--rerun", nargs="+", metavar=("MODE", "FILE"), help="live view: spawn | serve | save FILE"
@@ -98,6 +103,7 @@ def edge_config(args: argparse.Namespace) -> EdgeConfig:
         period_s=args.plan_period_s,
         iterations=args.plan_iterations,
         separation=not args.no_separation,
+        fast_goals=not args.no_fast_goals,
         process=args.planner_worker == "process",
         nice=args.planner_nice,
         threads=args.planner_threads,

@@ -196,7 +196,10 @@ class Ingest:
 
     def _reached(self, plan: RobotPlan, status: Status, now: int) -> None:
         if status.route_latency_ns >= 0:
-            match plan.route_receipt(status.route_seq):  # the route's measured cause, once per route
+            # the route the latency is of (a quick route superseded before a status went out is still
+            # counted); a robot that does not say is taken to report its current route's
+            of_seq = status.route_latency_seq if status.route_latency_seq >= 0 else status.route_seq
+            match plan.route_receipt(of_seq):  # the route's measured cause, once per route
                 case "sighting":
                     self._metrics.on_sighting_to_route(plan.robot_id, status.route_latency_ns)
                 case "goal":

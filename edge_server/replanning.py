@@ -1,6 +1,7 @@
 """The loop's replanning stage: which robots need a route, and the routes decided for them.
 
-Two ways to a route. A map change (`on_map_change`, from the fusion stage's `MapChange`) is checked
+Three ways to a route. A new goal is answered at once by the "repair" planner (`answer_goals`, with
+`fast_goals`). A map change (`on_map_change`, from the fusion stage's `MapChange`) is checked
 against the routes near the area it newly blocked; each route it blocks is asked to be replanned and,
 with `fast_repair`, repaired at once by the "repair" planner (edge_server.planning.repair). The planning
 tick (`start`, then `collect`) hands every ready robot's problem to the planner runner as one batch and
@@ -128,6 +129,29 @@ class Replanner:
         planner, from where the robot is; the planning tick then refines it. `cause_ns` is the stamp of
         the sighting that made the change: the detour answers it, also when a robot had another request
         pending (a new goal's, whose stamp is older)."""
+        return self._quick(robot_ids, world, ReplanReason.MAP, dict.fromkeys(robot_ids, cause_ns))
+
+    def answer_goals(self, now: int) -> list[RouteDecision]:
+        """A route at once for every alive robot whose new goal waits for one, by the "repair" planner
+        (milliseconds, in this thread: a goal is answered within the loop pass that took it, not a
+        planning tick later); the planning tick then refines it with its planner and the other robots'
+        routes. Each answers its goal's stamp, so the goal-to-route latency is this route's."""
+        alive = set(self._state.registry.alive_ids())
+        waiting = {
+            rid: plan.pending_cause_ns
+            for rid, plan in self._state.plans.items()
+            if plan.pending is ReplanReason.GOAL and rid in alive and plan.ready(now)
+        }
+        if not waiting:
+            return []
+        world = self._fusion.planning_world(self._radii.default_m)
+        return self._quick(list(waiting), world, ReplanReason.GOAL, waiting)
+
+    def _quick(
+        self, robot_ids: list[str], world: PlanningWorld, reason: ReplanReason, causes: dict[str, int]
+    ) -> list[RouteDecision]:
+        """The "repair" planner's routes for `robot_ids` from where each is, answering `reason` stamped
+        `causes[rid]`: decisions marked `repair` (the planning tick refines them)."""
         todo = []
         for rid in robot_ids:
             plan, rec = self._state.plans[rid], self._state.registry.peek(rid)
@@ -145,17 +169,23 @@ class Replanner:
                 continue
             path = res.waypoints
             waypoints = path if np.allclose(path[0], here) else np.vstack([here, path])
+            cause_ns = causes[rid]
             decisions.append(
                 RouteDecision(
                     rid,
                     waypoints,
                     self._fusion.version,
                     cause_ns,
-                    cause=route_cause(ReplanReason.MAP, cause_ns),
+                    cause=route_cause(reason, cause_ns),
                     repair=True,
                 )
             )
-        log.debug("repaired %d route(s) in %.1f ms", len(todo), 1e3 * (time.perf_counter() - t0))
+        log.debug(
+            "quick routes (%s) for %d robot(s) in %.1f ms",
+            reason,
+            len(todo),
+            1e3 * (time.perf_counter() - t0),
+        )
         return decisions
 
     # ---- the planning tick ------------------------------------------------------------------------------

@@ -161,6 +161,8 @@ class EdgeServer:
             self.reroute(change, now)
         p.sender.apply(p.replanner.collect(now), now)
         p.plan_book.hand_out_tasks(now, self.cfg.routes.goal_dwell_s)
+        if self.cfg.planning.fast_goals:
+            p.sender.apply(p.replanner.answer_goals(now), now)
         if p.planner_runner.inflight is None and due("plan", now, self.cfg.planning.period_s):
             p.replanner.start(now)
         p.sender.resend(now, older_than_s=self.cfg.routes.refresh_s)

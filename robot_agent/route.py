@@ -63,7 +63,7 @@ class RouteBook:
 
     `routes_rejected` counts refused routes, `rejected_by` by reason: "stale" (not newer in (term, seq)
     than the last accepted), "implausible_term" (module docstring); `route_latency_ns` is the last
-    accepted route's cause stamp to its receipt (-1: none).
+    accepted route's cause stamp to its receipt (-1: none), of route `route_latency_seq`.
     """
 
     def __init__(self) -> None:
@@ -72,6 +72,7 @@ class RouteBook:
         self.routes_rejected = 0
         self.rejected_by: dict[str, int] = {}
         self.route_latency_ns = -1
+        self.route_latency_seq = -1  # the route it is of
         self.goals_reached = 0
         self._reached: collections.OrderedDict[str, None] = collections.OrderedDict()
 
@@ -123,6 +124,7 @@ class RouteBook:
         self.routes_accepted += 1
         if route.cause_stamp_ns > 0:
             self.route_latency_ns = max(0, received_wall_ns - route.cause_stamp_ns)
+            self.route_latency_seq = route.seq
         return True
 
     def goal_key(self) -> str | None:

@@ -153,6 +153,7 @@ class Telemetry:
             collisions_obstacle=self._body.collisions,
             max_lateral_dev_m=self.max_lateral_dev_m,
             route_latency_ns=routes.route_latency_ns,
+            route_latency_seq=routes.route_latency_seq,
             routes_rejected=routes.routes_rejected,
             payloads_rejected=sum(link.bad_payloads.values()),
             clock_offset_ns=link.clock[0],

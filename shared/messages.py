@@ -128,6 +128,7 @@ class Status(_Message, tag="status", frozen=True):
     clock_rtt_ns: NoneOrNonNegInt = -1
     route_age_ns: NoneOrNonNegInt = -1  # last accepted route: its stamp to its receipt, on the edge's clock
     run_ns: NonNegInt = 0  # when the robot process began (wall ns): `seq` counts within one run (0: unknown)
+    route_latency_seq: NoneOrNonNegInt = -1  # the route `route_latency_ns` is of (-1: none, or not said)
 
     def __post_init__(self) -> None:
         # a status brings its own clock estimate: its stamp is checked with it where the robot has one

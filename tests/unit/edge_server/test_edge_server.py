@@ -105,8 +105,9 @@ def test_route_latency_is_counted_under_the_cause_of_its_route() -> None:
     try:
         fleet.step(1.0)  # b's first route answers its scenario goal
         plan = fleet.edge.plans["b"]
-        [first] = fleet.routes_for("b")
+        first, *refined = fleet.routes_for("b")  # the goal's quick route, then the planning tick's
         assert first.cause_stamp_ns > 0
+        assert all(r.cause_stamp_ns == 0 for r in refined)
         assert _latency_counts(fleet) == {"goal": (1, 1), "sighting": (0, 0)}
         assert plan.awaited_receipts == {}  # its receipt came, and counted once
 
@@ -128,6 +129,43 @@ def test_route_latency_is_counted_under_the_cause_of_its_route() -> None:
         assert any(r.cause_stamp_ns > 0 for r in fleet.routes_for("b"))
         assert _latency_counts(fleet) == {"goal": (2, 2), "sighting": (1, 1)}
         assert plan.awaited_receipts == {}
+    finally:
+        fleet.close()
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["fast goals", "tick only"])
+def test_a_new_goal_is_answered_in_the_pass_that_takes_it_then_refined_by_the_tick(fast: bool) -> None:
+    fleet = MemFleet(
+        load_scenario(DATA / "crossing.toml"),
+        robots=["b"],
+        tasks=False,
+        planning=PlanningConfig(iterations=60, fast_goals=fast),
+    )
+    try:
+        fleet.step(2.0)
+        fleet.drain_routes()
+        counted = _latency_counts(fleet)["goal"][0]
+        assert counted == 1  # the scenario goal's route
+        goal = Goal("b", "client-1", fleet.now, 30.0, 9.0)
+        fleet.probe.put(Keys("demo").goal("b"), encode(goal))
+        fleet.tick()  # one pass of the edge takes the goal
+        routes = fleet.routes_for("b")
+        plan = fleet.edge.plans["b"]
+        if fast:
+            [quick] = routes
+            assert (quick.goal_id, quick.cause_stamp_ns) == ("client-1", goal.stamp_ns)
+            assert quick.waypoints[-1] == pytest.approx((30.0, 9.0))
+            assert plan.pending is ReplanReason.REFINE or fleet.edge.parts.planner_runner.inflight is not None
+        else:
+            assert routes == []  # it waits for the planning tick
+        fleet.step(1.0)
+        later = [r for r in fleet.routes_for("b") if r.goal_id == "client-1"]
+        assert later, "no route for the goal"
+        stamps = {r.cause_stamp_ns for r in later}
+        assert stamps == ({0} if fast else {goal.stamp_ns} | ({0} & stamps))
+        fleet.step(1.5)  # a status at 1 Hz: the robot reports the latency of the route the goal caused,
+        # also when a refined route replaced the quick one before the status went out
+        assert _latency_counts(fleet)["goal"][0] == counted + 1
     finally:
         fleet.close()
 
