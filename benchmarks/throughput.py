@@ -4,9 +4,9 @@ For each scenario, fleet size N and planner it runs a Zenoh router, the edge ser
 generator: every robot alternates pick-ups and drop-offs for as long as it runs) and the N robots in
 `--processes` robot processes on 127.0.0.1, waits until every robot is seen, then watches the fleet for
 `--duration-min` from its own session (benchmarks.throughput_watch: gaps, near misses, collisions,
-deadlocks, time shares and tasks from the robots' true poses and statuses) and stops everything. The
-edge's metrics give the planner's tick time and batch sizes and the goal→route and sighting→route
-latencies (a robot's receipt of a route less the stamp of the goal or sighting that caused it).
+deadlocks, time shares, tasks, and the goal→route and sighting→route latencies of the routes it sees
+arrive, from the robots' true poses and statuses) and stops everything. The edge's metrics give the
+planner's tick time and batch sizes (and its own latency figures, which include its start-up).
 
 After the runs, each task's free-flow time is computed from the map alone: the exact shortest path
 (`visibility`, inflated by the robot's radius) from where the task began to its goal at the cruise
@@ -273,13 +273,11 @@ def _edge_stats(m: dict[str, Any]) -> dict[str, Any]:
     goal = (m.get("goal_to_route_s") or {}).get("robot")
     sighting = (m.get("sighting_to_route_s") or {}).get("robot")
     plan, batch = m.get("plan_time_s"), m.get("plan_batch")
-    return {
-        "goal_to_route_p50_s": p(goal, "p50"),
-        "goal_to_route_p99_s": p(goal, "p99"),
-        "goal_to_route_count": p(goal, "count") or 0,
-        "sighting_to_route_p50_s": p(sighting, "p50"),
-        "sighting_to_route_p99_s": p(sighting, "p99"),
-        "sighting_to_route_count": p(sighting, "count") or 0,
+    return {  # the edge's own figures cover its whole run, start-up included (`edge_` prefix)
+        "edge_goal_to_route_p99_s": p(goal, "p99"),
+        "edge_goal_to_route_count": p(goal, "count") or 0,
+        "edge_sighting_to_route_p99_s": p(sighting, "p99"),
+        "edge_sighting_to_route_count": p(sighting, "count") or 0,
         "plan_tick_p50_s": p(plan, "p50"),
         "plan_tick_p99_s": p(plan, "p99"),
         "plan_ticks": p(plan, "count") or 0,

@@ -15,6 +15,10 @@ Pure logic, fed by the observer's FleetMonitor (`on_message`) and sampled on its
   `goals_reached` counts it; its goal's position is the last waypoint of a route for it. Its free-flow
   time (computed after the run, `free_flow_s`) is the exact shortest path from where the task started at
   the nominal speed, plus the turns at the nominal turn rate.
+- **Latency.** The first route for a goal that carries a cause stamp answers the goal: its arrival here
+  (where the robots' routes arrive too, through the same router) less the goal's stamp is a goal→route
+  latency; a later stamped route for the same goal answers a sighting (a map change blocked the route).
+  Refined and re-sent routes carry no stamp.
 - **Deadlocks.** A robot with an unreached goal that stays within `deadlock_m` of where it was
   `deadlock_s` ago is in a deadlock, from that moment `deadlock_s` back until it moves `deadlock_m` from
   there or its goal changes; each episode counts once, with its length (one still open at the end
@@ -105,6 +109,8 @@ class ThroughputWatch:
     collisions: int = 0
     deadlocks_s: list[float] = field(default_factory=list)
     max_lateral_dev_m: float = 0.0
+    goal_latency_s: list[float] = field(default_factory=list)
+    sighting_latency_s: list[float] = field(default_factory=list)
     _near: set[tuple[str, str]] = field(default_factory=set)
     _touching: set[tuple[str, str]] = field(default_factory=set)
     _last_sample_ns: int | None = None
@@ -115,17 +121,26 @@ class ThroughputWatch:
         """From now on samples count (before, messages only keep the robots' latest state)."""
         self._measuring = True
 
-    def on_message(self, msg: Message, _sample: object = None) -> None:
+    def on_message(self, msg: Message, sample: object = None) -> None:
         match msg:
             case Pose():
                 self._robot(msg.robot_id).pose = msg
             case Status():
                 self._on_status(msg)
             case Route() if msg.goal_id and msg.waypoints:
-                x, y = msg.waypoints[-1]
-                self.goal_xy[(msg.robot_id, msg.goal_id)] = (float(x), float(y))
+                self._on_route(msg, getattr(sample, "received_ns", None))
             case _:
                 pass
+
+    def _on_route(self, route: Route, received_ns: int | None) -> None:
+        key = (route.robot_id, route.goal_id)
+        first = key not in self.goal_xy
+        x, y = route.waypoints[-1]
+        self.goal_xy[key] = (float(x), float(y))
+        if not self._measuring or received_ns is None or route.cause_stamp_ns <= 0:
+            return
+        latency_s = (received_ns - route.cause_stamp_ns) / S_NS
+        (self.goal_latency_s if first else self.sighting_latency_s).append(latency_s)
 
     def _robot(self, rid: str) -> _Robot:
         return self.robots.setdefault(rid, _Robot())
@@ -239,7 +254,19 @@ class ThroughputWatch:
             "deadlocks_over_60s": sum(1 for d in self.deadlocks_s if d > 60.0),
             "time_shares": {k: (v / total if total > 0 else None) for k, v in self.mode_s.items()},
             "max_lateral_dev_m": self.max_lateral_dev_m,
+            **_latency("goal_to_route", self.goal_latency_s),
+            **_latency("sighting_to_route", self.sighting_latency_s),
         }
+
+
+def _latency(name: str, samples: list[float]) -> dict[str, Any]:
+    a = np.asarray(samples)
+    return {
+        f"{name}_p50_s": float(np.percentile(a, 50)) if a.size else None,
+        f"{name}_p99_s": float(np.percentile(a, 99)) if a.size else None,
+        f"{name}_max_s": float(a.max()) if a.size else None,
+        f"{name}_count": int(a.size),
+    }
 
 
 def turn_angles_rad(heading_rad: float, waypoints: npt.ArrayLike) -> float:

@@ -169,7 +169,8 @@ class CentralController:
         """Decide on `scan` as the robot would on board, send the command, then the sightings if due."""
         brain = robot.brain
         pose, angles, ranges = self._scan_arrays(scan)
-        cmd = brain.decide(now_ns, pose, angles, ranges, max_range_m=scan.max_range_m)
+        others = self._others(scan.robot_id, now_ns)  # the safety distance is kept from them, as on board
+        cmd = brain.decide(now_ns, pose, angles, ranges, max_range_m=scan.max_range_m, robots=others)
         lease = brain.routes.lease
         route_term, route_seq = lease.order if lease is not None else (0, -1)
         robot.cmd_seq += 1
@@ -194,7 +195,7 @@ class CentralController:
             angles,
             ranges,
             max_range_m=scan.max_range_m,
-            robots=self._others(scan.robot_id, now_ns),
+            robots=others,
         )
         if sightings is not None:
             robot.sightings_pub.put(encode(sightings))

@@ -14,6 +14,7 @@ from benchmarks.throughput_watch import Task, ThroughputWatch, WatchConfig, turn
 from edgefleet.cli import main
 from shared.maps.scenario import load_scenario
 from shared.messages import Pose, Route, Status
+from shared.transport import Received
 from tests.support.paths import ROOT
 
 S = 1_000_000_000
@@ -205,3 +206,24 @@ def test_unknown_planners_and_bad_scenarios_are_refused_before_anything_starts(
     assert "bad.toml" in caplog.text
     with pytest.raises(SystemExit):
         main(["bench", "throughput", "--robots", "0"])
+
+
+def test_the_first_stamped_route_for_a_goal_answers_it_and_a_later_stamped_one_a_sighting() -> None:
+    w = _watch()
+    w.on_message(_route(1, "a-g1", cause_ns=T0), Received("k", b"", T0 + 20_000_000))
+    w.on_message(_route(2, "a-g1", cause_ns=0), Received("k", b"", T0 + S))  # the tick's refinement
+    w.on_message(_route(3, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 2 * S + 40_000_000))
+    w.on_message(_route(4, "a-g2", cause_ns=0), Received("k", b"", T0 + 3 * S))  # not measured
+    s = w.summary()
+    assert (s["goal_to_route_count"], s["goal_to_route_p50_s"]) == (1, pytest.approx(0.02))
+    assert (s["sighting_to_route_count"], s["sighting_to_route_max_s"]) == (1, pytest.approx(0.04))
+    early = ThroughputWatch({"a": 0.25})  # before the measurement starts: its goal is known, not timed
+    early.on_message(_route(1, "a-g1", cause_ns=T0), Received("k", b"", T0 + S))
+    early.start()
+    early.on_message(_route(2, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 3 * S))
+    assert early.summary()["goal_to_route_count"] == 0
+    assert early.summary()["sighting_to_route_count"] == 1
+
+
+def _route(seq: int, goal: str, *, cause_ns: int) -> Route:
+    return Route("a", seq, T0, 0, [(0.0, 0.0), (4.0, 0.0)], 2, 3.0, goal_id=goal, cause_stamp_ns=cause_ns)
