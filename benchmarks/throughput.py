@@ -170,7 +170,7 @@ def run_one(spec: RunSpec, *, quiet: bool = True) -> dict[str, Any]:
         watch = ThroughputWatch(_radii(scenario, ids), cfg=WatchConfig(safety_m=spec.safety_m))
         monitor.add_listener(watch.on_message)
         _wait_seen(monitor, watch, children, spec.robots)
-        watch.start()
+        watch.start(time.time_ns())
         t0 = time.monotonic()
         with tqdm(
             total=round(spec.duration_s),

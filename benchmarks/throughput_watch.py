@@ -17,8 +17,9 @@ Pure logic, fed by the observer's FleetMonitor (`on_message`) and sampled on its
   the nominal speed, plus the turns at the nominal turn rate.
 - **Latency.** The first route for a goal that carries a cause stamp answers the goal: its arrival here
   (where the robots' routes arrive too, through the same router) less the goal's stamp is a goal→route
-  latency; a later stamped route for the same goal answers a sighting (a map change blocked the route).
-  Refined and re-sent routes carry no stamp.
+  latency; a later route for the same goal with a stamp not seen before answers a sighting (a map change
+  blocked the route). Only the first route with a given stamp counts (one planned again on a newer map
+  answers the same cause); refined and re-sent routes carry no stamp.
 - **Deadlocks.** A robot with an unreached goal that stays within `deadlock_m` of where it was
   `deadlock_s` ago is in a deadlock, from that moment `deadlock_s` back until it moves `deadlock_m` from
   there or its goal changes; each episode counts once, with its length (one still open at the end
@@ -111,15 +112,19 @@ class ThroughputWatch:
     max_lateral_dev_m: float = 0.0
     goal_latency_s: list[float] = field(default_factory=list)
     sighting_latency_s: list[float] = field(default_factory=list)
+    _causes_seen: set[tuple[str, int]] = field(default_factory=set)
     _near: set[tuple[str, str]] = field(default_factory=set)
     _touching: set[tuple[str, str]] = field(default_factory=set)
     _last_sample_ns: int | None = None
     _measuring: bool = False
+    _start_ns: int = 0
 
     # ---- input ---------------------------------------------------------------------------------------
-    def start(self) -> None:
-        """From now on samples count (before, messages only keep the robots' latest state)."""
+    def start(self, now_ns: int) -> None:
+        """From `now_ns` on samples count (before, messages only keep the robots' latest state); a
+        latency counts when its cause came after it (not the start-up's first goals)."""
         self._measuring = True
+        self._start_ns = now_ns
 
     def on_message(self, msg: Message, sample: object = None) -> None:
         match msg:
@@ -137,10 +142,13 @@ class ThroughputWatch:
         first = key not in self.goal_xy
         x, y = route.waypoints[-1]
         self.goal_xy[key] = (float(x), float(y))
-        if not self._measuring or received_ns is None or route.cause_stamp_ns <= 0:
-            return
-        latency_s = (received_ns - route.cause_stamp_ns) / S_NS
-        (self.goal_latency_s if first else self.sighting_latency_s).append(latency_s)
+        cause = (route.robot_id, route.cause_stamp_ns)
+        if route.cause_stamp_ns <= 0 or cause in self._causes_seen:
+            return  # unmeasured, or a later route answering the same cause (a replan on a newer map)
+        self._causes_seen.add(cause)
+        if self._measuring and received_ns is not None and route.cause_stamp_ns >= self._start_ns:
+            latency_s = (received_ns - route.cause_stamp_ns) / S_NS
+            (self.goal_latency_s if first else self.sighting_latency_s).append(latency_s)
 
     def _robot(self, rid: str) -> _Robot:
         return self.robots.setdefault(rid, _Robot())

@@ -7,8 +7,8 @@ v·cos β, may be at most (gap − `distance_m` − `buffer_m`·cos β) / `horiz
 is that small. Each robot caps only its own approach, so two robots that both do close at most twice as
 fast and stop `buffer_m` outside the safety distance when they meet head-on: the buffer covers what the
 other robot did since its position was heard of (a pose at 10 Hz, a little network, 50 ms ticks: about
-10 cm at 0.5 m/s), and shrinks with the closing part of the speed (a robot passing beside another may
-come closer, slowly).
+10 cm at 0.5 m/s; 15 cm, for a loaded host whose ticks slip), and shrinks with the closing part of the
+speed (a robot passing beside another may come closer, slowly).
 Moving away, sideways and turning on the spot are never capped: a disc that turns keeps its footprint.
 
 While the path tracker drives, the turn rate is scaled with the speed so the robot keeps its path and
@@ -40,7 +40,7 @@ class SafetyConfig:
     within which it may close what is left of the gap (s). distance_m = 0 turns the cap off."""
 
     distance_m: float = 0.3
-    buffer_m: float = 0.1
+    buffer_m: float = 0.15
     horizon_s: float = 1.0
     turn_gain: float = 2.0  # rad/s per rad of heading error, turning onto the tangent
     turn_rate_radps: float = 1.5

@@ -51,7 +51,7 @@ def test_a_small_sweep_writes_every_figure_and_leaves_no_process(tmp_path: Path)
         assert run["robots"] == 3 and run["duration_s"] >= 60.0
         assert run["collisions"] == 0
         assert run["gap_samples"] > 300  # 10 Hz for a minute: the gaps were watched throughout
-        assert run["goal_to_route_count"] >= 3  # every robot got a route for a goal, and said so
+        assert run["edge_goal_to_route_count"] >= 3  # every robot got a route for a goal, and said so
         assert sum(v for v in run["time_shares"].values()) == pytest.approx(1.0)
         assert run["plan_ticks"] > 0
     assert sum(r["tasks"] for r in doc["runs"]) > 0  # the small hall's stations are a few metres apart

@@ -32,7 +32,7 @@ def _status(rid: str, t_ns: int, mode: str = "tracking", goal: str = "", reached
 
 def _watch(**cfg: float) -> ThroughputWatch:
     w = ThroughputWatch({"a": 0.25, "b": 0.25}, cfg=WatchConfig(**cfg))
-    w.start()
+    w.start(0)
     return w
 
 
@@ -106,7 +106,7 @@ def test_a_task_reached_before_the_measurement_started_is_not_counted() -> None:
     w.on_message(_pose("a", T0, 1.0))
     w.on_message(_status("a", T0, goal="a-g1"))
     w.on_message(_status("a", T0 + S, goal="a-g1", reached=1))
-    w.start()
+    w.start(T0 + S)
     w.on_message(_status("a", T0 + 2 * S, goal="a-g2", reached=1))
     w.on_message(_status("a", T0 + 9 * S, goal="a-g2", reached=2))
     assert [t.goal_id for t in w.tasks] == ["a-g2"]
@@ -213,14 +213,16 @@ def test_the_first_stamped_route_for_a_goal_answers_it_and_a_later_stamped_one_a
     w.on_message(_route(1, "a-g1", cause_ns=T0), Received("k", b"", T0 + 20_000_000))
     w.on_message(_route(2, "a-g1", cause_ns=0), Received("k", b"", T0 + S))  # the tick's refinement
     w.on_message(_route(3, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 2 * S + 40_000_000))
-    w.on_message(_route(4, "a-g2", cause_ns=0), Received("k", b"", T0 + 3 * S))  # not measured
+    w.on_message(_route(4, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 3 * S))  # same cause
+    w.on_message(_route(5, "a-g2", cause_ns=0), Received("k", b"", T0 + 3 * S))  # not measured
     s = w.summary()
     assert (s["goal_to_route_count"], s["goal_to_route_p50_s"]) == (1, pytest.approx(0.02))
     assert (s["sighting_to_route_count"], s["sighting_to_route_max_s"]) == (1, pytest.approx(0.04))
     early = ThroughputWatch({"a": 0.25})  # before the measurement starts: its goal is known, not timed
     early.on_message(_route(1, "a-g1", cause_ns=T0), Received("k", b"", T0 + S))
-    early.start()
-    early.on_message(_route(2, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 3 * S))
+    early.start(T0 + S // 2)
+    early.on_message(_route(2, "a-g2", cause_ns=T0), Received("k", b"", T0 + S))  # caused before the start
+    early.on_message(_route(3, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 3 * S))
     assert early.summary()["goal_to_route_count"] == 0
     assert early.summary()["sighting_to_route_count"] == 1
 

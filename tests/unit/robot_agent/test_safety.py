@@ -60,7 +60,7 @@ def test_the_tracker_s_turn_scales_with_its_speed_and_the_behaviours_turn_is_kep
     me, other = (0.0, 0.0, 0.0), [(1.1, 0.0, 0.25)]  # gap 0.6: 0.2 m/s
     v, w = governed(0.5, 0.4, tracking=True, pose=me, radius_m=0.25, others=other, cfg=CFG)
     assert (v, w) == (pytest.approx(0.2), pytest.approx(0.16))  # type: ignore[comparison-overlap]
-    slowed = SafetyConfig(slide_below=0.3)  # 0.2 of 0.5 is more than 30 %: the behaviours' turn stays
+    slowed = SafetyConfig(buffer_m=0.1, slide_below=0.3)  # 0.2 of 0.5 is over 30 %: the turn stays
     v, w = governed(0.5, 0.4, tracking=False, pose=me, radius_m=0.25, others=other, cfg=slowed)
     assert v == pytest.approx(0.2) and w == 0.4
 
