@@ -163,7 +163,7 @@ def drive_past_r9(bus: MemoryBus, others_from: str, publish: str) -> tuple[set[s
         edge.put(KEYS.route("r1"), encode(route))
         modes: set[str] = set()
         min_gap_m = math.inf
-        for seq in range(1, 900):
+        for seq in range(1, 1800):  # 90 s: passing at the safety distance takes about 46
             now_ns += TICK_NS
             if publish == "poses":
                 edge.put(KEYS.pose("r9"), encode(Pose("r9", seq, now_ns, 7.0, 5.0, math.pi)))
@@ -189,7 +189,7 @@ def test_a_robot_avoids_another_robot_from_poses_or_from_the_fleet_view(
 ) -> None:
     modes, min_gap_m, agent = drive_past_r9(bus, others_from, publish=others_from)
     assert "avoiding" in modes, modes
-    assert min_gap_m > 0.0
+    assert min_gap_m >= 0.3  # the safety distance
     assert agent.mode == "arrived"
     assert agent.collisions_obstacle == 0
 

@@ -181,7 +181,7 @@ def test_another_robot_ahead_is_avoided_without_contact(rig: Rig) -> None:
         rig.route(1, [(2.0, 5.0), (12.0, 5.0)])
         modes = set()
         min_gap_m = math.inf
-        for seq in range(1, 900):
+        for seq in range(1, 1800):  # 90 s: passing at the safety distance takes about 46
             other.put(KEYS.pose("r9"), encode(Pose("r9", seq, rig.now_ns, 7.0, 5.0, math.pi)))
             rig.tick()
             modes.add(rig.agent.mode)
@@ -190,7 +190,7 @@ def test_another_robot_ahead_is_avoided_without_contact(rig: Rig) -> None:
             if rig.agent.mode == "arrived":
                 break
         assert "avoiding" in modes, modes
-        assert min_gap_m > 0.0
+        assert min_gap_m >= 0.3  # the safety distance
         assert rig.agent.mode == "arrived"  # it went round the other robot
         assert rig.agent.collisions_obstacle == 0
     finally:
