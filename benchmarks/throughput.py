@@ -234,13 +234,14 @@ def _poll(monitor: Any, watch: ThroughputWatch, children: Children) -> None:
 
 def _wait_seen(monitor: Any, watch: ThroughputWatch, children: Children, n: int) -> None:
     deadline = time.monotonic() + STARTUP_S
+    seen = 0
     while time.monotonic() < deadline:
         _poll(monitor, watch, children)
         seen = sum(1 for r in watch.robots.values() if r.pose is not None and r.status is not None)
         if seen >= n:
             return
         time.sleep(POLL_S)
-    raise RuntimeError(f"only {len(monitor.poses)}/{n} robots seen after {STARTUP_S:.0f} s")
+    raise RuntimeError(f"only {seen}/{n} robots seen (pose and status) after {STARTUP_S:.0f} s")
 
 
 # ---- the row ------------------------------------------------------------------------------------------

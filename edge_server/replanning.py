@@ -136,11 +136,13 @@ class Replanner:
         (milliseconds, in this thread: a goal is answered within the loop pass that took it, not a
         planning tick later); the planning tick then refines it with its planner and the other robots'
         routes. Each answers its goal's stamp, so the goal-to-route latency is this route's."""
+        goals = [rid for rid, plan in self._state.plans.items() if plan.pending is ReplanReason.GOAL]
+        if not goals:  # every loop pass asks: most find none, at the cost of one look per plan
+            return []
         alive = set(self._state.registry.alive_ids())
+        plans = self._state.plans
         waiting = {
-            rid: plan.pending_cause_ns
-            for rid, plan in self._state.plans.items()
-            if plan.pending is ReplanReason.GOAL and rid in alive and plan.ready(now)
+            rid: plans[rid].pending_cause_ns for rid in goals if rid in alive and plans[rid].ready(now)
         }
         if not waiting:
             return []

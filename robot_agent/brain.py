@@ -86,18 +86,19 @@ class Brain:
         relative to the heading, rad; ranges m, `max_range_m`: nothing hit), its speed capped to keep the
         safety distance from `robots` (x_m, y_m, radius_m) rows, the others known now
         (robot_agent.safety). Never blocks."""
-        seen = robots if len(robots) and self.safety.distance_m > 0 else ()  # type: ignore[arg-type]
-        if len(seen):  # type: ignore[arg-type]
-            ranges_m = inflated_scan(pose, angles_rel_rad, ranges_m, seen, self.safety.distance_m)
+        others = np.asarray(robots, dtype=np.float64).reshape(-1, 3)
+        guarded = len(others) > 0 and self.safety.distance_m > 0
+        if guarded:
+            ranges_m = inflated_scan(pose, angles_rel_rad, ranges_m, others, self.safety.distance_m)
         cmd = self._decide(now_ns, pose, angles_rel_rad, ranges_m, max_range_m)
-        if cmd.v_mps > 0.0 and len(seen):  # type: ignore[arg-type]
+        if guarded and cmd.v_mps > 0.0:
             v, w = governed(
                 cmd.v_mps,
                 cmd.w_radps,
                 tracking=cmd.mode == "tracking",
                 pose=pose,
                 radius_m=self.radius_m,
-                others=robots,
+                others=others,
                 cfg=self.safety,
             )
             if v < cmd.v_mps:
