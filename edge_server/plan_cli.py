@@ -40,7 +40,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goal", type=_point, help="X,Y in metres")
     p.add_argument("--scen", type=Path, help="a MovingAI .scen file: plan its problems")
     p.add_argument("--limit", type=int, default=None, help="plan only the first N problems of --scen")
-    p.add_argument("--planner", default="sa", help="sa | astar | thetastar | apf | rrtstar | visibility")
+    p.add_argument(
+        "--planner",
+        default="sa",
+        help="sa | tiered | astar | thetastar | anyangle | apf | rrtstar | visibility",
+    )
     p.add_argument("--robot-radius", type=float, default=0.0, help="robot radius in metres (default 0)")
     p.add_argument("--iterations", type=int, default=None, help="iteration budget (planner default if unset)")
     p.add_argument("--time-budget", type=float, default=None, help="time budget per call in seconds")

@@ -212,6 +212,7 @@ BUILTIN_PLANNERS: dict[str, str] = {
     "rrtstar": "edge_server.planning.rrtstar",
     "visibility": "edge_server.planning.visibility",
     "repair": "edge_server.planning.repair",
+    "tiered": "edge_server.planning.tiered",
 }
 
 

@@ -1,0 +1,57 @@
+"""`tiered`: the exact shortest path where it keeps apart from the other robots in time, `sa` only where
+it does not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, make_planner
+from edge_server.planning.separation import TimedPath, conflicts
+from shared.maps.grid import OccupancyGrid
+
+# robot 1 drives (1, 6) -> (11, 6) at 0.5 m/s: it is at the crossing (6, 6) at t = 10 s
+ROUTE_1 = TimedPath(np.array([[1.0, 6.0], [11.0, 6.0]]), speed_mps=0.5, radius_m=1.0)
+# the same route 60 s later: long gone when the crossing robot passes
+LATE = TimedPath(ROUTE_1.waypoints, speed_mps=0.5, start_s=60.0, radius_m=1.0)
+OPEN = PlanningWorld(OccupancyGrid(np.zeros((12, 12), dtype=np.int8)))
+
+
+def test_a_shortest_path_that_keeps_apart_is_final() -> None:
+    clear = PlanProblem((6.0, 1.0), (6.0, 11.0), avoid=(LATE,), speed_mps=0.5)
+    alone = PlanProblem((2.0, 1.0), (2.0, 11.0))
+    got = make_planner("tiered").plan(OPEN, [clear, alone])
+    exact = make_planner("visibility").plan(OPEN, [clear, alone])
+    for g, e in zip(got, exact, strict=True):
+        assert g.ok and g.info["source"] == "visibility" and g.info["separation_conflicts"] == 0
+        np.testing.assert_array_equal(g.waypoints, e.waypoints)
+        assert g.info["batch_size"] == 2 and g.info["refined_in_batch"] == 0
+
+
+def test_a_conflicting_shortest_path_is_annealed_apart() -> None:
+    crossing = PlanProblem((6.0, 1.0), (6.0, 11.0), avoid=(ROUTE_1,), speed_mps=0.5)
+    alone = PlanProblem((2.0, 1.0), (2.0, 11.0))
+    exact = make_planner("visibility").plan(OPEN, [crossing])[0]
+    assert conflicts(exact.waypoints, [ROUTE_1], speed_mps=0.5) > 0  # the straight line meets robot 1
+    got, plain = make_planner("tiered").plan(OPEN, [crossing, alone], seed=3)
+    assert got.ok and got.info["source"] == "sa" and OPEN.path_valid(got.waypoints)
+    assert got.info["separation_conflicts"] == 0
+    assert conflicts(got.waypoints, [ROUTE_1], speed_mps=0.5) == 0
+    assert got.length_m > exact.length_m  # the detour is the price of the separation
+    assert plain.info["source"] == "visibility"  # only the conflicting problem was annealed
+    assert got.info["refined_in_batch"] == 1
+
+
+def test_a_refinement_with_no_time_keeps_the_shortest_path() -> None:
+    crossing = PlanProblem((6.0, 1.0), (6.0, 11.0), avoid=(ROUTE_1,), speed_mps=0.5)
+    got = make_planner("tiered").plan(OPEN, [crossing], budget=PlanBudget(cancel=lambda: True))[0]
+    assert not got.ok  # cancelled before the fast planner: it says so, nothing is made up
+    polls = iter([False])  # the fast planner's one poll passes; the tick is cancelled after it
+    late = PlanBudget(cancel=lambda: next(polls, True))
+    keep = make_planner("tiered").plan(OPEN, [crossing], budget=late)[0]
+    assert keep.ok and keep.info["source"] == "visibility" and keep.info["separation_conflicts"] > 0
+
+
+def test_it_cannot_tier_itself() -> None:
+    with pytest.raises(ValueError, match="tier itself"):
+        make_planner("tiered", refine="tiered")
