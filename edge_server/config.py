@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from edge_server.deadlock import DeadlockConfig
 from edge_server.fusion import FusionConfig
 from edge_server.routes import RouteConfig
 from edge_server.trust import TrustConfig
@@ -18,7 +19,7 @@ class PlanningConfig:
     """How the edge plans routes: which planner, where it runs, how long a tick may take, and what a
     problem holds (the other robots' routes, with separation)."""
 
-    planner: str = "sa"
+    planner: str = "tiered"  # the exact shortest path; sa where it comes too close to another robot in time
     process: bool = False  # plan in a child process (edge_server.planner_worker), not a thread
     nice: int = 10  # ... which lowers its CPU priority by this much (0: as the loop's)
     threads: int = 0  # torch threads of that process (0: torch's default)
@@ -65,6 +66,8 @@ class EdgeConfig:
     standby_grace_s: float = 1.0  # a standby waits this long after start before it may take over
     # what a message must be to count: seqs, evidence, bounds (edge_server.trust)
     trust: TrustConfig = field(default_factory=TrustConfig)
+    # how robots blocked by others get a way out: a detour, or yielding by priority (edge_server.deadlock)
+    deadlock: DeadlockConfig = field(default_factory=DeadlockConfig)
 
 
 __all__ = ["EdgeConfig", "LoopPeriods", "PlanningConfig"]

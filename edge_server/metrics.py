@@ -173,6 +173,7 @@ class EdgeMetrics:
         self._goal_latency_edge = SampleWindow(max_samples)
         self._last_reported_route: dict[str, int] = {}
         self._rejected: dict[tuple[str, str], int] = {}
+        self.deadlock_resolutions: dict[str, int] = {"detour": 0, "yield": 0, "released": 0}
         self.latest_ns = 0
         """The newest time any feed reported (`log_summary`'s default clock)."""
 
@@ -230,6 +231,11 @@ class EdgeMetrics:
     def on_status(self, status: Status) -> None:
         """The sighting-to-route latency an accepted status reports (see `on_sighting_to_route`)."""
         self.on_sighting_to_route(status.robot_id, status.route_latency_ns, route_seq=status.route_seq)
+
+    def on_resolution(self, kind: str) -> None:
+        """The deadlock resolver (edge_server.deadlock) sent a blocked robot a "detour", made one
+        "yield", or "released" one from its hold."""
+        self.deadlock_resolutions[kind] = self.deadlock_resolutions.get(kind, 0) + 1
 
     def on_plan(self, n_requests: int, duration_s: float) -> None:
         """One planning tick that solved `n_requests` routes in `duration_s` seconds."""
@@ -326,6 +332,7 @@ class EdgeMetrics:
               "goal_to_route_s": {"robot": STATS,  # goal stamp -> route received (robot clock)
                                   "edge": STATS},  # goal stamp -> route published (edge clock)
               "rejected": {key_kind: {reason: int}}, "rejected_total": int,
+              "deadlock_resolutions": {"detour": int, "yield": int, "released": int},
             }
 
         STATS is {"count", "window", "p50", "p90", "p99", "max", "mean"} (`SampleWindow.stats`).
@@ -362,6 +369,7 @@ class EdgeMetrics:
             },
             "rejected": rejected,
             "rejected_total": self.rejected_total(),
+            "deadlock_resolutions": dict(self.deadlock_resolutions),
         }
 
     def log_summary(self, now_ns: int | None = None) -> str:

@@ -53,6 +53,10 @@ RouteCause = Literal["", "sighting", "goal"]
 """What caused a route whose latency is measured: a sighting (its map change blocked the route), a new
 goal, or "" (none measured: a refine, a retry, a re-send, a cause without a stamp)."""
 
+RELEASE_STUB_M = 0.05
+"""A held route's stub: its last waypoint lies this far back along its last segment and is never released
+while the hold lasts, so the robot stops at the one before and holds there (it does not arrive)."""
+
 AWAITED_RECEIPTS = 32
 """Routes with a measured cause a plan awaits the robot's receipt of, at most; beyond that the oldest is
 given up (a robot reports only the route it holds: one superseded before a status went out, or whose
@@ -150,7 +154,8 @@ class RouteDecision:
     """A route the edge decided to send robot `robot_id`: `waypoints` from where the robot is, planned on
     map `map_version`, answering the request stamped `cause_ns` (0: none). `cause`: what caused it, when
     its latency is measured ("sighting" or "goal": counted, and the robot's receipt awaited; `route_cause`);
-    `repair`: a quick repair, which the planner refines next."""
+    `repair`: a quick repair, which the planner refines next; `hold_s`: the robot holds at the route's
+    second-last waypoint this long (the last is a stub, `RELEASE_STUB_M`), then is planned again."""
 
     robot_id: str
     waypoints: FloatArray
@@ -158,6 +163,7 @@ class RouteDecision:
     cause_ns: int = 0
     cause: RouteCause = ""
     repair: bool = False
+    hold_s: float = 0.0
 
     @property
     def sighting(self) -> bool:
@@ -184,6 +190,9 @@ class RobotPlan:
     goal_reached_ns: int = 0  # when the current goal was reached (0: not reached)
     goals_reached: int = 0
     progress_mark: tuple[int, float, float] | None = None  # (ns, x, y) for the blocked test
+    still_since_ns: int = 0  # since when it has stayed near the mark (0: no mark); a request keeps it
+    held: bool = False  # the current route is held (edge_server.deadlock's yield): its stub is never released
+    hold_until_ns: int = 0  # ... and the robot holds on it until then (it is planned again after)
     # route seq -> its measured cause, for routes awaiting the robot's receipt (oldest first, at most
     # AWAITED_RECEIPTS)
     awaited_receipts: dict[int, RouteCause] = field(default_factory=dict)
@@ -213,13 +222,15 @@ class RobotPlan:
             return False
         return self.route_goal_id == (self.goal.goal_id if self.goal else "")
 
-    def adopt(self, decision: RouteDecision) -> None:
+    def adopt(self, decision: RouteDecision, now_ns: int = 0) -> None:
         """Make `decision`'s route the current one (sent next, by `route_message`). A planned route ends
-        the failures; a quick repair asks the planner to refine it."""
+        the failures; a quick repair asks the planner to refine it; a held one holds from `now_ns`."""
         self.waypoints = decision.waypoints
         self.route_goal_id = self.goal.goal_id if self.goal else ""
         self.route_map_version = decision.map_version
         self.progress_mark = None
+        self.held = decision.hold_s > 0
+        self.hold_until_ns = now_ns + int(decision.hold_s * 1e9) if self.held else 0
         if decision.repair:
             self.pending, self.pending_cause_ns = ReplanReason.REFINE, 0
         else:
@@ -267,19 +278,31 @@ class RobotPlan:
         self.request(ReplanReason.GOAL, goal.stamp_ns)
 
     def check_progress(self, pose: Pose, now_ns: int, cfg: RouteConfig) -> None:
-        """Mark the robot blocked when it has a route and an unreached goal but has not moved."""
-        if self.goal is None or self.goal_reached_ns or self.waypoints is None:
+        """Mark the robot blocked when it has a route and an unreached goal but has not moved (unless it
+        holds where it was told to): every `blocked_s` it stays within `blocked_progress_m`."""
+        if self.goal is None or self.goal_reached_ns or self.waypoints is None or self.holding(now_ns):
             self.progress_mark = None
+            self.still_since_ns = 0
             return
-        if self.progress_mark is None:
+        if self.progress_mark is None:  # a new route: the stall it may not have ended goes on counting
             self.progress_mark = (now_ns, pose.x_m, pose.y_m)
+            self.still_since_ns = self.still_since_ns or now_ns
             return
         t0, x0, y0 = self.progress_mark
         if math.hypot(pose.x_m - x0, pose.y_m - y0) >= cfg.blocked_progress_m:
             self.progress_mark = (now_ns, pose.x_m, pose.y_m)
+            self.still_since_ns = now_ns
         elif now_ns - t0 >= cfg.blocked_s * 1e9:
             self.request(ReplanReason.BLOCKED, pose.stamp_ns)
-            self.progress_mark = (now_ns, pose.x_m, pose.y_m)
+            self.progress_mark = (now_ns, pose.x_m, pose.y_m)  # asked again after another blocked_s
+
+    def holding(self, now_ns: int) -> bool:
+        """Whether the robot holds on a held route (`RouteDecision.hold_s`) at `now_ns`."""
+        return self.hold_until_ns > now_ns
+
+    def stalled_s(self, now_ns: int) -> float:
+        """How long the robot with a goal has made no progress (the blocked test's; 0 while it moves)."""
+        return 0.0 if not self.still_since_ns else max(0, now_ns - self.still_since_ns) / 1e9
 
     def check_off_route(self, pose: Pose, cfg: RouteConfig) -> None:
         if self.waypoints is None or self.goal is None or self.goal_reached_ns:
@@ -344,6 +367,8 @@ class RobotPlan:
                 del self.awaited_receipts[next(iter(self.awaited_receipts))]
         goal_id = self.goal.goal_id if self.goal is not None else ""
         points, released = split_at(waypoints, cfg.release_horizon_m)
+        if self.held and len(points) >= 2:
+            released = min(released, len(points) - 1)  # never the stub: it holds, it does not arrive
         return Route(
             robot_id=self.robot_id,
             seq=self.seq,
@@ -360,6 +385,7 @@ class RobotPlan:
 
 __all__ = [
     "AWAITED_RECEIPTS",
+    "RELEASE_STUB_M",
     "Polyline",
     "ReplanReason",
     "RobotPlan",

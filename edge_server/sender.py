@@ -62,7 +62,7 @@ class RouteSender:
         """Make each decided route its robot's current one and send it."""
         for d in decisions:
             plan = self._state.plans[d.robot_id]
-            plan.adopt(d)
+            plan.adopt(d, now)
             self.send(plan, d.waypoints, now, d.cause_ns, cause=d.cause)
 
     def send(

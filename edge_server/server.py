@@ -10,8 +10,9 @@ collaborators it needs, never the server:
   dropped) and dispatch it; sightings go through the evidence gate and the ledger into the map
   (edge_server.intake);
 - fuse: `FusedMap.update` returns the `MapChange`, if any;
-- replan (edge_server.replanning): the routes a change blocks, repaired at once, and the planning tick
-  on the planner runner (edge_server.planner_runner) return route decisions;
+- replan (edge_server.replanning): the routes a change blocks, repaired at once, new goals answered at
+  once, robots blocked by others given a way out (edge_server.deadlock), and the planning tick on the
+  planner runner (edge_server.planner_runner) return route decisions;
 - send (edge_server.sender): the decisions are published, and every route re-sent at `refresh_s`,
   releasing the next part of it (the lease).
 
@@ -163,6 +164,7 @@ class EdgeServer:
         p.plan_book.hand_out_tasks(now, self.cfg.routes.goal_dwell_s)
         if self.cfg.planning.fast_goals:
             p.sender.apply(p.replanner.answer_goals(now), now)
+        p.sender.apply(p.deadlocks.resolve(now), now)  # before the tick plans blocked robots again
         if p.planner_runner.inflight is None and due("plan", now, self.cfg.planning.period_s):
             p.replanner.start(now)
         p.sender.resend(now, older_than_s=self.cfg.routes.refresh_s)

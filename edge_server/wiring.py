@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from edge_server.admission import Guard, MapArea, WireBounds
 from edge_server.config import EdgeConfig
+from edge_server.deadlock import DeadlockResolver
 from edge_server.durable import StateFile, StateKeeper
 from edge_server.fleet_state import FleetState, Radii
 from edge_server.fusion import FusedMap
@@ -102,6 +103,7 @@ class EdgeParts:
     roles: Roles
     peers: Peers
     durable: StateKeeper
+    deadlocks: DeadlockResolver
 
 
 def build(b: Basics) -> EdgeParts:
@@ -145,9 +147,10 @@ def build(b: Basics) -> EdgeParts:
     )
     durable = _durable(b, fusion, sightings, tasks)
     repair = SightingRepair(sightings, b.transport, b.keys, inboxes.sightings)
+    deadlocks = DeadlockResolver(b.state, fusion=fusion, radii=b.radii, metrics=metrics, cfg=cfg.deadlock)
     return EdgeParts(
         b, fusion, metrics, sightings, evidence, tasks, plan_book, guard, bounds_for, inboxes, ingest, repair,
-        runner, replanner, sender, outputs, roles, peers, durable,
+        runner, replanner, sender, outputs, roles, peers, durable, deadlocks,
     )  # fmt: skip
 
 

@@ -219,7 +219,9 @@ def test_snapshot_is_plain_json_and_msgpack() -> None:
         "goal_to_route_s",
         "rejected",
         "rejected_total",
+        "deadlock_resolutions",
     }
+    assert snap["deadlock_resolutions"] == {"detour": 0, "yield": 0, "released": 0}
 
 
 def test_log_summary_logs_one_line(caplog: pytest.LogCaptureFixture) -> None:
