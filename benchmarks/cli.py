@@ -224,6 +224,14 @@ def _name_list(text: str) -> list[str]:
     return names
 
 
+def _on_off_list(text: str) -> list[bool]:
+    words = _name_list(text)
+    bad = [w for w in words if w not in ("on", "off")]
+    if bad:
+        raise argparse.ArgumentTypeError(f"expected on, off or on,off, got {text!r}")
+    return list(dict.fromkeys(w == "on" for w in words))
+
+
 def _throughput_arguments(p: argparse.ArgumentParser) -> None:
     narrow = LARGE_WAREHOUSE.with_name("warehouse-narrow.toml")
     p.add_argument("--robots", type=_int_list, default=[10, 25, 50], help="fleet sizes (default 10,25,50)")
@@ -233,8 +241,8 @@ def _throughput_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--planners",
         type=_name_list,
-        default=["sa", "visibility"],
-        help="the edge's planner in each run, compared in the same sweep (default sa,visibility)",
+        default=["tiered", "sa", "visibility"],
+        help="the edge's planner in each run, compared in the same sweep (default tiered,sa,visibility)",
     )
     p.add_argument(
         "--scenarios",
@@ -257,6 +265,18 @@ def _throughput_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--turn-rate", type=_positive_float, default=1.0, help="free-flow turn rate, rad/s (default 1.0)"
+    )
+    p.add_argument(
+        "--pallets",
+        type=int,
+        default=6,
+        help="hidden pallets on the floor for the robots to discover, so sightings are timed (default 6)",
+    )
+    p.add_argument(
+        "--resolution",
+        type=_on_off_list,
+        default=[True],
+        help="the edge resolves deadlocks: on, off, or on,off to compare (default on)",
     )
     p.add_argument("--seed", type=int, default=0, help="the edge's task seed (default 0)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the runs to FILE as JSON")

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks.throughput_pallets import pallet_positions, pallet_scenario
 from benchmarks.throughput_watch import Task, ThroughputWatch, WatchConfig, turn_angles_rad
 from edgefleet.procs import Children, free_port, wait_for_port
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario, load_scenario
@@ -54,6 +55,8 @@ class RunSpec:
     safety_m: float
     cruise_speed_mps: float
     turn_rate_radps: float
+    resolution: bool = True  # the edge resolves deadlocks (edge_server.deadlock)
+    pallets: int = 0  # hidden pallets the robots discover (benchmarks.throughput_pallets)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,11 +66,19 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         log.error("--planners: unknown %s (known: %s)", ", ".join(unknown), ", ".join(planner_names()))
         return 2
+    if args.pallets < 0:
+        log.error("--pallets must be 0 or more, got %d", args.pallets)
+        return 2
     for path in args.scenarios:
         try:
-            load_scenario(path)
+            scenario = load_scenario(path)
         except (OSError, ValueError) as err:
             log.error("--scenarios: %s: %s", path, err)
+            return 2
+        try:
+            pallet_positions(scenario, args.pallets, seed=args.seed, safety_m=args.safety_m)
+        except ValueError as err:
+            log.error("--pallets %d: %s", args.pallets, err)
             return 2
     specs = [
         RunSpec(
@@ -80,10 +91,13 @@ def run(args: argparse.Namespace) -> int:
             safety_m=args.safety_m,
             cruise_speed_mps=args.cruise_speed,
             turn_rate_radps=args.turn_rate,
+            resolution=resolution,
+            pallets=args.pallets,
         )
         for path in args.scenarios
         for n in args.robots
         for planner in args.planners
+        for resolution in args.resolution
     ]
     from shared.host import interrupt_on_signals
 
@@ -104,12 +118,12 @@ def run(args: argparse.Namespace) -> int:
 def _sweep(specs: list[RunSpec], doc: dict[str, Any], args: argparse.Namespace) -> int:
     for i, spec in enumerate(specs, 1):
         log.info(
-            "run %d/%d: %s, %d robots, planner %s, %.1f min",
+            "run %d/%d: %s, %d robots, %s, %.1f min",
             i,
             len(specs),
             spec.scenario.stem,
             spec.robots,
-            spec.planner,
+            coordination(spec),
             spec.duration_s / 60,
         )
         try:
@@ -130,8 +144,14 @@ def _config(args: argparse.Namespace) -> dict[str, Any]:
             "--robots " + ",".join(map(str, args.robots)),
             f"--duration-min {args.duration_min:g}",
             "--planners " + ",".join(args.planners),
+            *(
+                ["--resolution " + ",".join("on" if r else "off" for r in args.resolution)]
+                if args.resolution != [True]
+                else []
+            ),
             "--scenarios " + ",".join(_shown(p) for p in args.scenarios),
             *([f"--processes {args.processes}"] if args.processes else []),
+            f"--pallets {args.pallets}",
             *([f"--seed {args.seed}"] if args.seed else []),
         ]
     )
@@ -141,6 +161,7 @@ def _config(args: argparse.Namespace) -> dict[str, Any]:
         "safety_m": args.safety_m,
         "cruise_speed_mps": args.cruise_speed,
         "turn_rate_radps": args.turn_rate,
+        "pallets": args.pallets,
         "deadlock": {"progress_m": WatchConfig.deadlock_m, "window_s": WatchConfig.deadlock_s},
     }
 
@@ -159,12 +180,15 @@ def run_one(spec: RunSpec, *, quiet: bool = True) -> dict[str, Any]:
     from edgefleet.monitor import FleetMonitor
     from shared.transport import ConnectionConfig, open_transport
 
-    scenario = load_scenario(spec.scenario)
-    ids = _robot_ids(scenario, spec.robots)
     children = Children()
+    floor = pallet_scenario(
+        spec.scenario, spec.pallets, children.log_dir, seed=spec.seed, safety_m=spec.safety_m
+    )
+    scenario = load_scenario(floor)
+    ids = _robot_ids(scenario, spec.robots)
     transport = None
     try:
-        endpoint = _start(spec, scenario, children)
+        endpoint = _start(spec, floor, scenario, children)
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
         monitor = FleetMonitor(transport, FLEET, scenario, ids)
         watch = ThroughputWatch(_radii(scenario, ids), cfg=WatchConfig(safety_m=spec.safety_m))
@@ -208,7 +232,7 @@ def _radii(scenario: Scenario, ids: list[str]) -> dict[str, float]:
     return {rid: listed.get(rid, DEFAULT_ROBOT_RADIUS_M) for rid in ids}
 
 
-def _start(spec: RunSpec, scenario: Scenario, children: Children) -> str:
+def _start(spec: RunSpec, floor: Path, scenario: Scenario, children: Children) -> str:
     from benchmarks.fleet import robot_groups
 
     port = free_port()
@@ -216,8 +240,10 @@ def _start(spec: RunSpec, scenario: Scenario, children: Children) -> str:
     children.start("router", ["router", "--listen", endpoint])
     if not wait_for_port(port, 15):
         raise RuntimeError(f"the router did not listen on {endpoint} (logs: {children.log_dir})")
-    conn = ["--connect", endpoint, "--fleet", FLEET, "--scenario", str(spec.scenario)]
+    conn = ["--connect", endpoint, "--fleet", FLEET, "--scenario", str(floor)]
     edge = ["edge", *conn, "--planner", spec.planner, "--seed", str(spec.seed)]
+    if not spec.resolution:
+        edge.append("--no-deadlock-resolution")
     children.start("edge", [*edge, "--metrics-json", str(children.log_dir / "edge-metrics.json")])
     for k, group in enumerate(robot_groups(scenario, spec.robots, spec.processes)):
         children.start(f"robot-{k}", ["robot", *conn, *group])
@@ -254,8 +280,11 @@ def _row(
     stats = _edge_stats(metrics)
     return {
         "scenario": scenario.name,
+        "pallets": spec.pallets,
         "robots": spec.robots,
         "planner": spec.planner,
+        "coordination": coordination(spec),
+        "deadlock_resolution": spec.resolution,
         "duration_s": round(elapsed_s, 1),
         "tasks_per_robot_hour": s["tasks"] / hours if hours > 0 else None,
         "free_flow_ratio": float(np.median(ratios)) if ratios else None,
@@ -265,6 +294,11 @@ def _row(
         **stats,
         "spec": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(spec).items()},
     }
+
+
+def coordination(spec: RunSpec) -> str:
+    """The run's label in the A/B: its planner, marked when the edge did not resolve deadlocks."""
+    return spec.planner if spec.resolution else f"{spec.planner} (no resolution)"
 
 
 def _edge_stats(m: dict[str, Any]) -> dict[str, Any]:
@@ -285,13 +319,21 @@ def _edge_stats(m: dict[str, Any]) -> dict[str, Any]:
         "plan_batch_p50": p(batch, "p50"),
         "plan_batch_mean": p(batch, "mean"),
         "plan_batch_max": p(batch, "max"),
+        "plan_per_problem_s": _per_problem(p(plan, "p50"), p(batch, "mean")),
         "rejected_total": m.get("rejected_total"),
+        "deadlock_resolutions": m.get("deadlock_resolutions"),
     }
 
 
+def _per_problem(tick_s: float | None, batch_mean: float | None) -> float | None:
+    """The planning time per problem in the live fleet: the tick's p50 over its mean batch."""
+    return tick_s / batch_mean if tick_s is not None and batch_mean else None
+
+
 def free_flow_ratios(scenario: Scenario, tasks: list[Task], spec: RunSpec) -> list[float]:
-    """Each finished task's time ÷ its free-flow time (the module docstring); tasks whose free-flow path
-    the exact planner cannot find (a start inside an inflated obstacle) are left out."""
+    """Each finished task's time ÷ its free-flow time (the module docstring), round the hidden pallets
+    too; tasks whose free-flow path the exact planner cannot find (a start inside an inflated obstacle)
+    are left out."""
     from edge_server.planning import PlanningWorld, PlanProblem, make_planner
 
     planner = make_planner("visibility")
@@ -302,7 +344,10 @@ def free_flow_ratios(scenario: Scenario, tasks: list[Task], spec: RunSpec) -> li
         if t.goal_xy is None or t.duration_s is None or t.duration_s <= 0:
             continue
         radius = radii.get(t.robot_id, DEFAULT_ROBOT_RADIUS_M)
-        world = worlds.setdefault(radius, PlanningWorld(scenario.grid, robot_radius_m=radius))
+        world = worlds.setdefault(
+            radius,
+            PlanningWorld(scenario.grid, robot_radius_m=radius, extra_obstacles=scenario.hidden_obstacles),
+        )
         (res,) = planner.plan(world, [PlanProblem(t.start_xy, t.goal_xy)])
         if not res.ok:
             continue

@@ -13,7 +13,7 @@ from benchmarks.throughput_watch import SHARES
 COLUMNS = [
     ("scenario", "scenario", "{}"),
     ("robots", "N", "{:d}"),
-    ("planner", "planner", "{}"),
+    ("coordination", "coordination", "{}"),
     ("tasks", "tasks", "{:d}"),
     ("tasks_per_robot_hour", "tasks/robot-h", "{:.1f}"),
     ("free_flow_ratio", "time ÷ free-flow p50", "{:.2f}"),
@@ -26,6 +26,8 @@ COLUMNS = [
     ("longest_deadlock_s", "longest s", "{:.0f}"),
     ("goal_to_route_p99_s", "goal→route p99 s", "{:.3f}"),
     ("sighting_to_route_p99_s", "sighting→route p99 s", "{:.3f}"),
+    ("sighting_to_route_count", "sightings timed", "{:d}"),
+    ("plan_per_problem_s", "plan s/problem", "{:.3f}"),
     ("plan_tick_p50_s", "plan tick p50 s", "{:.2f}"),
     ("plan_tick_p99_s", "p99 s", "{:.2f}"),
     ("plan_batch_mean", "batch mean", "{:.1f}"),
@@ -38,6 +40,11 @@ def _cell(value: Any, fmt: str) -> str:
     return "-" if value is None else fmt.format(value)
 
 
+def label(row: dict[str, Any]) -> str:
+    """How a run coordinated its robots: its planner, and whether the edge resolved deadlocks."""
+    return str(row.get("coordination") or row["planner"])
+
+
 def table(rows: list[dict[str, Any]]) -> list[str]:
     head = "| " + " | ".join(title for _, title, _ in COLUMNS) + " |"
     rule = "|" + "|".join("---" if fmt == "{}" else "---:" for _, _, fmt in COLUMNS) + "|"
@@ -47,21 +54,21 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
 
 def shares_table(rows: list[dict[str, Any]]) -> list[str]:
     lines = [
-        "| scenario | N | planner | " + " | ".join(SHARES) + " |",
+        "| scenario | N | coordination | " + " | ".join(SHARES) + " |",
         "|---|---:|---|" + "---:|" * len(SHARES),
     ]
     for r in rows:
         shares = r.get("time_shares") or {}
         cells = [_cell(shares.get(k), "{:.0%}") for k in SHARES]
-        lines.append(f"| {r['scenario']} | {r['robots']} | {r['planner']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {r['scenario']} | {r['robots']} | {label(r)} | " + " | ".join(cells) + " |")
     return lines
 
 
 def ab_lines(rows: list[dict[str, Any]]) -> list[str]:
-    """Per scenario and fleet size, each planner's throughput against the first planner's."""
-    planners = list(dict.fromkeys(r["planner"] for r in rows))
+    """Per scenario and fleet size, each coordination's throughput against the first one's."""
+    planners = list(dict.fromkeys(label(r) for r in rows))
     if len(planners) < 2:
-        return ["(one planner in this sweep: no A/B)"]
+        return ["(one coordination in this sweep: no A/B)"]
     base = planners[0]
     lines = [
         "| scenario | N | "
@@ -73,7 +80,7 @@ def ab_lines(rows: list[dict[str, Any]]) -> list[str]:
     ]
     groups = dict.fromkeys((r["scenario"], r["robots"]) for r in rows)
     for scenario, n in groups:
-        by = {r["planner"]: r for r in rows if r["scenario"] == scenario and r["robots"] == n}
+        by = {label(r): r for r in rows if r["scenario"] == scenario and r["robots"] == n}
         tph = [by.get(p, {}).get("tasks_per_robot_hour") for p in planners]
         b = tph[0]
         ratios = [None if (t is None or not b) else t / b for t in tph[1:]]
@@ -94,7 +101,7 @@ def markdown(doc: dict[str, Any]) -> str:
             "# Throughput at density",
             "",
             f"`{cfg['command']}` on {cfg['host']}. Written by the command; "
-            "the discussion of what the figures mean is in [fleet-notes.md](fleet-notes.md).",
+            "the discussion of what the figures mean is in [throughput-notes.md](throughput-notes.md).",
             "",
             "Each run: a router, the edge with its task generator (every robot alternates pick-ups and "
             "drop-offs), and N robots in robot processes on 127.0.0.1, in real time, measured from the "
@@ -106,7 +113,7 @@ def markdown(doc: dict[str, Any]) -> str:
             "",
             "![throughput against N](throughput.png)",
             "",
-            "## Planners A/B (same sweep, same host)",
+            "## Coordination A/B (same sweep, same host)",
             "",
             *ab_lines(rows),
             "",
@@ -131,9 +138,14 @@ def markdown(doc: dict[str, Any]) -> str:
             f"{cfg['turn_rate_radps']:g} rad/s; the ratio is the task's time over it.",
             "- **time shares**: moving (tracking, recovering, approaching), holding, avoiding, waiting for "
             "a route (idle, arrived), from each robot's mode.",
-            "- **goal→route**, **sighting→route**: the stamp of the goal or sighting that caused a route to "
-            "the robot's receipt of it (the edge's metrics); **plan tick**, **batch**: the edge's planning "
-            "ticks and the robots planned in each.",
+            "- **goal→route**, **sighting→route**: the stamp of the goal, or of the sighting whose map "
+            "change blocked a route, to the route's arrival at the observer, which hears the routes "
+            "through the same router as the robots; only causes after the measurement began count "
+            "(**sightings timed**: how many). **plan tick**, **batch**: the edge's planning ticks and the "
+            "robots planned in each; **plan s/problem**: the tick's p50 time over its mean batch.",
+            "- **coordination**: the edge's planner; *no resolution* when the edge left robots blocked "
+            "by others to the planner (`edge --no-deadlock-resolution`), else it gave them a detour or "
+            "made one yield (edge_server.deadlock).",
             "",
         ]
     )
@@ -147,14 +159,14 @@ def plot(doc: dict[str, Any], out: Path) -> None:
 
     rows = doc["runs"]
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-    planners = list(dict.fromkeys(r["planner"] for r in rows))
+    planners = list(dict.fromkeys(label(r) for r in rows))
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5 * len(scenarios), 3.6), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios, strict=True):
         for planner in planners:
             pts = sorted(
                 (r["robots"], r["tasks_per_robot_hour"] or 0.0)
                 for r in rows
-                if r["scenario"] == scenario and r["planner"] == planner
+                if r["scenario"] == scenario and label(r) == planner
             )
             ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=planner)
         ax.set(title=scenario, xlabel="robots", ylabel="tasks per robot-hour")
@@ -165,7 +177,7 @@ def plot(doc: dict[str, Any], out: Path) -> None:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.2))
-    labels = [f"{r['scenario']} N={r['robots']} {r['planner']}" for r in rows]
+    labels = [f"{r['scenario']} N={r['robots']} {label(r)}" for r in rows]
     left = [0.0] * len(rows)
     for share in SHARES:
         vals = [((r.get("time_shares") or {}).get(share) or 0.0) for r in rows]

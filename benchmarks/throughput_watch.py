@@ -15,11 +15,14 @@ Pure logic, fed by the observer's FleetMonitor (`on_message`) and sampled on its
   `goals_reached` counts it; its goal's position is the last waypoint of a route for it. Its free-flow
   time (computed after the run, `free_flow_s`) is the exact shortest path from where the task started at
   the nominal speed, plus the turns at the nominal turn rate.
-- **Latency.** The first route for a goal that carries a cause stamp answers the goal: its arrival here
-  (where the robots' routes arrive too, through the same router) less the goal's stamp is a goal→route
-  latency; a later route for the same goal with a stamp not seen before answers a sighting (a map change
-  blocked the route). Only the first route with a given stamp counts (one planned again on a newer map
-  answers the same cause); refined and re-sent routes carry no stamp.
+- **Latency.** A route's cause stamp says what it answers. The stamp of a sighting some robot sent (the
+  observer hears every robot's sightings, and keeps their stamps for `stamps_s`) marks a route that
+  answers a map change: its arrival here (where the robots' routes arrive too, through the same router)
+  less that stamp is a sighting→route latency. Else the first route for a goal that carries a stamp
+  answers the goal (goal→route); a later one answers a replan the edge decided from a pose (the robot
+  was blocked or off its route: replan→route, from that pose's stamp). Only the first route with a
+  given stamp counts (one planned again on a newer map answers the same cause); refined and re-sent
+  routes carry no stamp.
 - **Deadlocks.** A robot with an unreached goal that stays within `deadlock_m` of where it was
   `deadlock_s` ago is in a deadlock, from that moment `deadlock_s` back until it moves `deadlock_m` from
   there or its goal changes; each episode counts once, with its length (one still open at the end
@@ -35,7 +38,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from shared.messages import Message, Pose, Route, Status
+from shared.messages import Message, Pose, Route, Sightings, Status
 
 S_NS = 1_000_000_000
 MODE_GROUPS: dict[str, str] = {
@@ -48,6 +51,8 @@ MODE_GROUPS: dict[str, str] = {
     "arrived": "waiting",
 }
 SHARES = ("moving", "holding", "avoiding", "waiting")
+_SITES = 40  # the longest deadlocks the summary describes (where, towards what, next to whom)
+_MAX_STAMPS = 200_000  # sighting stamps kept at most, whatever their clocks say
 _FRESH_NS = 500_000_000  # a pose older than this at a sample is not carried forward
 
 
@@ -75,6 +80,7 @@ class _Stall:
     xy: tuple[float, float]
     since_ns: int
     open_since_ns: int = 0
+    nearest: tuple[str, float] | None = None  # the closest other robot and gap when the deadlock began
 
 
 @dataclass
@@ -92,6 +98,7 @@ class WatchConfig:
     rearm_m: float = 0.05
     deadlock_m: float = 0.5
     deadlock_s: float = 30.0
+    stamps_s: float = 30.0  # sighting stamps are kept this long to tell the routes they cause
 
 
 @dataclass
@@ -109,9 +116,12 @@ class ThroughputWatch:
     near_misses: int = 0
     collisions: int = 0
     deadlocks_s: list[float] = field(default_factory=list)
+    deadlock_sites: list[dict[str, Any]] = field(default_factory=list)
     max_lateral_dev_m: float = 0.0
     goal_latency_s: list[float] = field(default_factory=list)
     sighting_latency_s: list[float] = field(default_factory=list)
+    replan_latency_s: list[float] = field(default_factory=list)
+    _sighting_stamps: dict[int, None] = field(default_factory=dict)  # oldest first
     _causes_seen: set[tuple[str, int]] = field(default_factory=set)
     _near: set[tuple[str, str]] = field(default_factory=set)
     _touching: set[tuple[str, str]] = field(default_factory=set)
@@ -134,6 +144,8 @@ class ThroughputWatch:
                 self._on_status(msg)
             case Route() if msg.goal_id and msg.waypoints:
                 self._on_route(msg, getattr(sample, "received_ns", None))
+            case Sightings():
+                self._on_sightings(msg)
             case _:
                 pass
 
@@ -148,7 +160,20 @@ class ThroughputWatch:
         self._causes_seen.add(cause)
         if self._measuring and received_ns is not None and route.cause_stamp_ns >= self._start_ns:
             latency_s = (received_ns - route.cause_stamp_ns) / S_NS
-            (self.goal_latency_s if first else self.sighting_latency_s).append(latency_s)
+            if route.cause_stamp_ns in self._sighting_stamps:
+                self.sighting_latency_s.append(latency_s)
+            else:
+                (self.goal_latency_s if first else self.replan_latency_s).append(latency_s)
+
+    def _on_sightings(self, msg: Sightings) -> None:
+        stamps = self._sighting_stamps
+        stamps[msg.stamp_ns] = None
+        horizon = msg.stamp_ns - int(self.cfg.stamps_s * S_NS)
+        while stamps:  # by arrival: a stamp out of order stays a little longer
+            oldest = next(iter(stamps))
+            if oldest >= horizon and len(stamps) <= _MAX_STAMPS:
+                break
+            del stamps[oldest]
 
     def _robot(self, rid: str) -> _Robot:
         return self.robots.setdefault(rid, _Robot())
@@ -235,10 +260,38 @@ class ThroughputWatch:
             r.stall = _Stall((p.x_m, p.y_m), now_ns)
         elif not st.open_since_ns and now_ns - st.since_ns >= self.cfg.deadlock_s * S_NS:
             st.open_since_ns = st.since_ns
+            st.nearest = self._nearest(rid, p)
+
+    def _nearest(self, rid: str, p: Pose) -> tuple[str, float] | None:
+        """The other robot closest to `p` and the gap between their discs."""
+        best: tuple[str, float] | None = None
+        own = self.radii.get(rid, self.default_radius_m)
+        for other, r in self.robots.items():
+            if other == rid or r.pose is None:
+                continue
+            gap = math.dist((p.x_m, p.y_m), (r.pose.x_m, r.pose.y_m)) - own
+            gap -= self.radii.get(other, self.default_radius_m)
+            if best is None or gap < best[1]:
+                best = (other, gap)
+        return best
 
     def _close_stall(self, r: _Robot, now_ns: int) -> None:
-        if r.stall is not None and r.stall.open_since_ns:
-            self.deadlocks_s.append((now_ns - r.stall.open_since_ns) / S_NS)
+        st = r.stall
+        if st is not None and st.open_since_ns:
+            length_s = (now_ns - st.open_since_ns) / S_NS
+            self.deadlocks_s.append(length_s)
+            task = r.task
+            goal = None if task is None else self.goal_xy.get((task.robot_id, task.goal_id))
+            self.deadlock_sites.append(
+                {
+                    "robot": None if task is None else task.robot_id,
+                    "length_s": round(length_s, 1),
+                    "xy": [round(v, 2) for v in st.xy],
+                    "goal_xy": None if goal is None else [round(v, 2) for v in goal],
+                    "nearest": None if st.nearest is None else [st.nearest[0], round(st.nearest[1], 3)],
+                    "mode": None if r.status is None else r.status.mode,
+                }
+            )
         r.stall = None
 
     def finish(self, now_ns: int) -> None:
@@ -260,10 +313,12 @@ class ThroughputWatch:
             "deadlocks": len(self.deadlocks_s),
             "longest_deadlock_s": max(self.deadlocks_s, default=0.0),
             "deadlocks_over_60s": sum(1 for d in self.deadlocks_s if d > 60.0),
+            "deadlock_sites": sorted(self.deadlock_sites, key=lambda d: -d["length_s"])[:_SITES],
             "time_shares": {k: (v / total if total > 0 else None) for k, v in self.mode_s.items()},
             "max_lateral_dev_m": self.max_lateral_dev_m,
             **_latency("goal_to_route", self.goal_latency_s),
             **_latency("sighting_to_route", self.sighting_latency_s),
+            **_latency("replan_to_route", self.replan_latency_s),
         }
 
 

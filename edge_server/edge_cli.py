@@ -25,7 +25,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_flag(p, help="scenario TOML (map, robots, stations)")
     add_fleet_flag(p, help="fleet name (the key namespace)")
     p.add_argument("--edge-id", default="edge-1")
-    p.add_argument("--planner", default="sa", help="planner name (default sa)")
+    p.add_argument(
+        "--planner",
+        default="tiered",
+        help="planner name (default tiered: the exact shortest path, sa where it conflicts with others)",
+    )
     p.add_argument("--plan-period-s", type=float, default=0.5)
     p.add_argument("--plan-iterations", type=int, default=100)
     p.add_argument(
@@ -40,6 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--no-fast-goals",
         action="store_true",
         help="a new goal waits for the planning tick (default: a quick route at once, refined by the tick)",
+    )
+    p.add_argument(
+        "--no-deadlock-resolution",
+        action="store_true",
+        help="leave robots blocked by others to the planner (default: a detour, or one yields by priority)",
     )
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: until signalled)")
     p.add_argument(
@@ -96,6 +105,7 @@ def edge_config(args: argparse.Namespace) -> EdgeConfig:
     from dataclasses import replace
 
     from edge_server.config import EdgeConfig, PlanningConfig
+    from edge_server.deadlock import DeadlockConfig
     from edge_server.routes import RouteConfig
 
     planning = PlanningConfig(
@@ -117,6 +127,7 @@ def edge_config(args: argparse.Namespace) -> EdgeConfig:
         routes=replace(RouteConfig(), lease_s=args.lease_s),
         state_path=args.state,
         standby=args.standby,
+        deadlock=DeadlockConfig(enabled=not args.no_deadlock_resolution),
     )
 
 

@@ -40,11 +40,13 @@ def _fleet_processes() -> list[str]:
 def test_a_small_sweep_writes_every_figure_and_leaves_no_process(tmp_path: Path) -> None:
     before = set(_fleet_processes())
     out_json = tmp_path / "t.json"
-    argv = ["bench", "throughput", "--robots", "3", "--duration-min", "1.0", "--planners", "visibility,sa"]
+    argv = ["bench", "throughput", "--robots", "3", "--duration-min", "1.0"]
+    argv += ["--planners", "visibility,tiered"]
     argv += ["--scenarios", str(ROOT / "scenarios" / "warehouse-small.toml"), "--processes", "1"]
+    argv += ["--pallets", "1"]
     assert main([*argv, "--json", str(out_json), "--out", str(tmp_path), "--quiet"]) == 0
     doc = json.loads(out_json.read_text())
-    assert [r["planner"] for r in doc["runs"]] == ["visibility", "sa"]
+    assert [r["planner"] for r in doc["runs"]] == ["visibility", "tiered"]
     for run in doc["runs"]:
         missing = [k for k in KEYS if k not in run]
         assert not missing, missing
@@ -54,9 +56,10 @@ def test_a_small_sweep_writes_every_figure_and_leaves_no_process(tmp_path: Path)
         assert run["edge_goal_to_route_count"] >= 3  # every robot got a route for a goal, and said so
         assert sum(v for v in run["time_shares"].values()) == pytest.approx(1.0)
         assert run["plan_ticks"] > 0
+        assert run["pallets"] == 1 and run["deadlock_resolution"] is True
     assert sum(r["tasks"] for r in doc["runs"]) > 0  # the small hall's stations are a few metres apart
     text = (tmp_path / "throughput.md").read_text()
-    assert "| warehouse-small | 3 |" in text and "sa ÷ visibility" in text
+    assert "| warehouse-small | 3 |" in text and "tiered ÷ visibility" in text
     assert (tmp_path / "throughput.png").stat().st_size > 0
     assert (tmp_path / "throughput-shares.png").stat().st_size > 0
     assert set(_fleet_processes()) <= before
