@@ -5,22 +5,25 @@ front of each other and stay there: each one's avoidance and safety distance hol
 (which plans through the other robots) sends it the same route again. The edge sees this as a robot
 marked blocked (`RobotPlan.check_progress`: under `RouteConfig.blocked_progress_m` in `blocked_s`).
 Before the planning tick plans such a robot again, `DeadlockResolver.resolve` looks at the robots that
-hold it (their discs within `reach_m` of its own) and, lowest priority first:
+hold it (their discs within `reach_m` of its own). Only one robot of a deadlock acts: the robot gives
+way to a stuck holder standing on its goal (that one must leave first), and to stuck holders with
+priority over it; to any stuck holder once it has waited `force_s` (the weaker ones found no way out);
+and it may go round a holder that is not stuck (a robot it cannot wait for). A robot with priority over
+every stuck holder waits for them. One that gives way, lowest priority first:
 
 1. **Detour.** It plans the robot to its goal with every holder standing where it is (a disc grown by
    the safety distance), by the quick "repair" planner. A route exists when the deadlock has another
    way round: out of the aisle's other end, through the next aisle. It is sent as planned, not refined
    (the planner would route it through the holders again).
-2. **Yield.** Else (the holder stands on its goal, or seals the only way), if a holder that is itself
-   stuck has priority, the robot backs off to a refuge: the nearest cell it can reach, past the
-   holders, whose centre is clear of that holder's next `lookahead_m` of route by both radii, the safety
-   distance and `clear_m`. Its route ends with a stub that is never released, so it holds at the
-   refuge (it does not arrive), for `hold_s`; then it is planned again. The holder drives past.
+2. **Yield.** Else it backs off to a refuge: the nearest cell it can reach, past the holders, whose
+   centre is clear of the next `lookahead_m` of route of the robot it yields to by both radii, the
+   safety distance and `clear_m`. Its route ends with a stub that is never released, so it holds at the
+   refuge (it does not arrive) until that robot has passed the way it backed off along (at most
+   `hold_s`); then it is planned again.
 
 Priority goes to the older goal (first come, first served; a robot's priority rises the longer it
-waits, so no robot yields for ever), then to the smaller id. A robot whose goal lies under a stuck
-holder yields whatever its priority: the holder must leave first. Robots given a way out in a pass hold
-no one else in it. With no holder near, or no way out, the robot is left to the planning tick.
+waits, so no robot yields for ever), then to the smaller id. Robots given a way out in a pass hold no
+one else in it. With no holder near, or no way out, the robot is left to the planning tick.
 """
 
 from __future__ import annotations
@@ -71,6 +74,7 @@ class DeadlockConfig:
     clear_m: float = 0.2  # a refuge's extra clearance from that route
     refuge_reach_m: float = 30.0  # a refuge is at most this far (along the grid)
     stuck_s: float = 3.0  # a holder that has not moved for this long is stuck too
+    force_s: float = 20.0  # a robot stuck this long gives way even to weaker holders (they found none)
     hold_s: float = 60.0  # a yielding robot holds at most this long, then is planned again
 
 
@@ -133,14 +137,38 @@ class DeadlockResolver:
             holders = [o for o in self._holders(rid, where) if o not in moved]
             if not holders:
                 continue  # nothing near holds it: the planning tick plans it again
+            gives_way = self._gives_way_to(rid, holders, where, now)
+            if not gives_way:
+                continue  # it has priority over every holder, and they are stuck: they give way
             decision = self._detour(rid, holders, where, world, version) or self._yield(
-                rid, holders, where, world, version, now
+                rid, gives_way, holders, where, world, version, now
             )
             if decision is None:
                 continue
             moved.add(rid)
             decisions.append(decision)
         return decisions
+
+    def _gives_way_to(
+        self, rid: str, holders: list[str], where: dict[str, tuple[float, float]], now: int
+    ) -> list[str]:
+        """The holders `rid` gives way to, the one it yields to first: a stuck holder standing on its
+        goal, then the stuck holders with priority over it; all stuck holders once it has waited
+        `force_s` (the weaker ones found no way out); empty when it has priority over every stuck
+        holder. A holder that is not stuck is one it cannot wait for: that only allows a detour."""
+        plan = self._state.plans[rid]
+        assert plan.goal is not None
+        goal = (plan.goal.x_m, plan.goal.y_m)
+        stuck = [o for o in holders if self._stuck(o, now)]
+        over = [o for o in stuck if _under(goal, where[o], self._radii(o) + self.cfg.safety_m)]
+        mine = self.priority(rid)
+        stronger = [o for o in stuck if o not in over and self.priority(o) < mine]
+        out = over + sorted(stronger, key=self.priority)
+        if not out and plan.stalled_s(now) >= self.cfg.force_s:
+            out = sorted(stuck, key=self.priority)
+        if not out and len(stuck) < len(holders):
+            return [""]  # only a detour round a holder that is not stuck
+        return out
 
     def _release(self, now: int) -> None:
         """End the holds of the yielding robots whose priority robot has passed: no part of its next
@@ -222,25 +250,17 @@ class DeadlockResolver:
     def _yield(
         self,
         rid: str,
+        gives_way: list[str],
         holders: list[str],
         where: dict[str, tuple[float, float]],
         world: PlanningWorld,
         version: int,
         now: int,
     ) -> RouteDecision | None:
-        plans = self._state.plans
-        plan = plans[rid]
-        assert plan.goal is not None
-        goal = (plan.goal.x_m, plan.goal.y_m)
-        stuck = [o for o in holders if self._stuck(o, now)]
-        if not stuck:
-            return None
-        mine = self.priority(rid)
-        over = [o for o in stuck if _under(goal, where[o], self._radii(o) + self.cfg.safety_m)]
-        over += sorted((o for o in stuck if self.priority(o) < mine and o not in over), key=self.priority)
-        if not over:
-            return None  # it has priority over every stuck holder: they yield to it
-        to = over[0]
+        plan = self._state.plans[rid]
+        to = gives_way[0]
+        if not to:
+            return None  # no stuck holder to yield to
         around = self._world_with(world, holders, where)
         here = where[rid]
         if not around.point_free(here):

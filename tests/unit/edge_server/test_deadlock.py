@@ -13,17 +13,18 @@ from edge_server.deadlock import DeadlockConfig, distance_to_polyline, nearest_r
 from edge_server.planning import PlanningWorld
 from edge_server.routes import RELEASE_STUB_M, RobotPlan, RouteConfig, RouteDecision
 from edge_server.server import PlanningConfig
-from shared.maps.scenario import load_scenario
+from shared.maps.scenario import Scenario, load_scenario
 from shared.messages import Goal, Pose
 from tests.support.memfleet import MemFleet
 from tests.support.paths import DATA
 
 AISLE = load_scenario(DATA / "aisle.toml")
+TWO_AISLES = load_scenario(DATA / "two-aisles.toml")
 
 
-def _fleet(enabled: bool) -> MemFleet:
+def _fleet(enabled: bool, scenario: Scenario = AISLE) -> MemFleet:
     return MemFleet(
-        AISLE,
+        scenario,
         tasks=False,
         planning=PlanningConfig(planner="visibility"),
         deadlock=DeadlockConfig(enabled=enabled),
@@ -58,6 +59,20 @@ def test_head_on_in_an_aisle_one_robot_backs_out_and_both_arrive(resolving: MemF
     assert [(r.robot_id, r.kind, r.to_robot) for r in resolver.resolved] == [("b", "yield", "a")]
     assert resolver.counts["released"] == 1
     assert closest >= 0.3  # the safety distance held throughout, also while b backed out
+
+
+def test_with_another_way_round_only_the_robot_without_priority_takes_it() -> None:
+    fleet = _fleet(True, TWO_AISLES)
+    try:
+        closest = _drive(fleet, 150.0)
+        a, b = fleet.agents["a"], fleet.agents["b"]
+        assert a.goals_reached == 1 and b.goals_reached == 1
+        resolver = fleet.edge.parts.deadlocks
+        # one detour, b's through the other aisle: had both turned back they would meet again there
+        assert [(r.robot_id, r.kind) for r in resolver.resolved] == [("b", "detour")]
+        assert closest >= 0.3
+    finally:
+        fleet.close()
 
 
 def test_without_resolution_the_aisle_stays_deadlocked() -> None:
