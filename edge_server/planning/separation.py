@@ -46,13 +46,15 @@ class TimedPath:
         if not self.speed_mps > 0 or not self.radius_m >= 0 or not np.isfinite(self.start_s):
             raise ValueError("a TimedPath needs speed_mps > 0, radius_m >= 0 and a finite start_s")
         object.__setattr__(self, "waypoints", w)
+        seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
+        knots = np.asarray(self.start_s + np.concatenate([[0.0], np.cumsum(seg)]) / self.speed_mps, float)
+        knots.setflags(write=False)
+        object.__setattr__(self, "_knots", knots)
 
     def knot_times_s(self) -> FloatArray:
-        """(P,) the time at which the robot reaches each waypoint."""
-        seg = np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
-        return np.asarray(
-            self.start_s + np.concatenate([[0.0], np.cumsum(seg)]) / self.speed_mps, dtype=np.float64
-        )
+        """(P,) the time at which the robot reaches each waypoint (computed once: read-only)."""
+        knots: FloatArray = self._knots  # type: ignore[attr-defined]
+        return knots
 
     def position_at(self, times_s: npt.ArrayLike) -> FloatArray:
         """(..., 2) where the robot is at each time of `times_s` (...,)."""
@@ -144,14 +146,32 @@ def conflicts(
     """How many time steps of `step_s`, while this robot drives `path` (P, 2) at `speed_mps` from now and
     until the last of the routes in `avoid` ends, find it closer to another robot than that route's
     radius_m."""
+    close = _close_steps(path, avoid, speed_mps=speed_mps, step_s=step_s)
+    return int(np.count_nonzero(close.any(axis=0))) if close.size else 0
+
+
+def conflicting_routes(
+    path: npt.ArrayLike, avoid: Sequence[TimedPath], *, speed_mps: float, step_s: float = 0.1
+) -> list[int]:
+    """The indices of the routes in `avoid` that this robot, driving `path` at `speed_mps`, comes closer
+    to than their radius_m at some time step (`conflicts`'s steps)."""
+    close = _close_steps(path, avoid, speed_mps=speed_mps, step_s=step_s)
+    return np.flatnonzero(close.any(axis=1)).tolist() if close.size else []
+
+
+def _close_steps(
+    path: npt.ArrayLike, avoid: Sequence[TimedPath], *, speed_mps: float, step_s: float
+) -> npt.NDArray[np.bool_]:
+    """(R, T) whether this robot is closer to route r than its radius at time step t."""
     w = np.asarray(path, dtype=float).reshape(-1, 2)
     if not avoid or len(w) == 0:
-        return 0
+        return np.zeros((0, 0), dtype=bool)
     own = TimedPath(w, speed_mps=speed_mps, radius_m=0.0)
     end = max([float(own.knot_times_s()[-1])] + [float(tp.knot_times_s()[-1]) for tp in avoid])
     t = np.arange(0.0, end + step_s, step_s)
     me = own.position_at(t)
-    close = np.zeros(len(t), dtype=bool)
-    for tp in avoid:
-        close |= np.linalg.norm(me - tp.position_at(t), axis=1) < tp.radius_m
-    return int(np.count_nonzero(close))
+    close = np.empty((len(avoid), len(t)), dtype=bool)
+    for k, tp in enumerate(avoid):
+        d = tp.position_at(t) - me
+        close[k] = d[:, 0] ** 2 + d[:, 1] ** 2 < tp.radius_m**2
+    return close

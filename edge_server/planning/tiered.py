@@ -1,23 +1,24 @@
 """`tiered`, the live fleet's planner: the exact shortest path first, the method's annealing only where
-that path comes too close to another robot in time.
+that path comes too close to another robot in time, within a small budget.
 
 Every problem of a batch is solved by the fast planner (`visibility`, the exact visibility-graph
-optimum). A path that keeps its separation from the other robots' routes in time (no `conflicts` with
-the problem's `avoid` routes, at its speed) is final: annealing it could only lengthen it. The problems
-whose shortest path conflicts are solved again together, as one batch, by the refining planner (`sa`,
-with the time-aware separation energy) within what is left of the budget; each keeps the candidate with
-the fewest conflicting time steps, then the shorter one. A refinement that fails, runs out of budget or
-conflicts more keeps the shortest path: the fast answer is never lost.
-
-Measured on the live fleet (docs/benchmarks/throughput.md): in a batch most robots' shortest paths
-conflict with no one, so a tick costs about the fast planner's time per problem and `sa` works only
-where the joint terms matter.
+optimum) for a robot `clearance_m` larger than it is (on the robot's own size where that finds no
+path): a shortest path grazes the corners it turns round, and a robot that grazes a shelf sees it in
+its avoidance range and slows down. A path that keeps its separation from the other robots' routes in
+time (no `conflicts` with the problem's `avoid` routes, at its speed) is final: annealing it could
+only lengthen it. Of the problems whose path conflicts, the `max_refined` that meet the fewest routes
+are solved again together, as one batch, by the refining planner (`sa`, with the time-aware separation
+energy), each against the routes its path meets only (the separation term costs per route), within
+`refine_budget_s` and what is left of the tick's budget; each keeps the candidate with the fewest
+conflicting time steps against all the routes, then the shorter one. A refinement that fails, runs
+out of budget or conflicts more keeps the fast path: the fast answer is never lost.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any, ClassVar
 
 from edge_server.planning.base import (
@@ -27,7 +28,7 @@ from edge_server.planning.base import (
     make_planner,
     register,
 )
-from edge_server.planning.separation import conflicts
+from edge_server.planning.separation import conflicting_routes, conflicts
 from edge_server.planning.world import PlanningWorld
 
 
@@ -38,11 +39,50 @@ class TieredPlanner:
 
     name: ClassVar[str] = "tiered"
 
-    def __init__(self, fast: str = "visibility", refine: str = "sa", **refine_options: Any) -> None:
+    def __init__(
+        self,
+        fast: str = "visibility",
+        refine: str = "sa",
+        *,
+        clearance_m: float = 0.15,
+        max_refined: int = 4,
+        refine_budget_s: float = 0.3,
+        **refine_options: Any,
+    ) -> None:
         if fast == "tiered" or refine == "tiered":
             raise ValueError("the tiered planner cannot tier itself")
         self.fast = make_planner(fast)
         self.refine = make_planner(refine, **refine_options)
+        self.clearance_m = clearance_m
+        self.max_refined = max_refined
+        self.refine_budget_s = refine_budget_s
+        self._clear_world: tuple[PlanningWorld, PlanningWorld] | None = None  # (world, with clearance)
+
+    def with_clearance(self, world: PlanningWorld) -> PlanningWorld:
+        """`world` for a robot `clearance_m` larger (built once per world: the latest is kept)."""
+        if self.clearance_m <= 0:
+            return world
+        if self._clear_world is None or self._clear_world[0] is not world:
+            wider = PlanningWorld(
+                world.grid,
+                robot_radius_m=world.robot_radius_m + self.clearance_m,
+                extra_obstacles=world.extra_obstacles,
+            )
+            self._clear_world = (world, wider)
+        return self._clear_world[1]
+
+    def _fast(
+        self, world: PlanningWorld, problems: Sequence[PlanProblem], budget: PlanBudget, seed: int
+    ) -> list[PlanResult]:
+        """The fast planner's paths on the world with clearance, and on `world` itself for the problems
+        that have none there (a start or goal near a wall, a passage only the robot itself fits)."""
+        first = self.fast.plan(self.with_clearance(world), problems, budget=budget, seed=seed)
+        again = [i for i, r in enumerate(first) if not r.ok]
+        if again and self.clearance_m > 0:
+            plain = self.fast.plan(world, [problems[i] for i in again], budget=budget, seed=seed)
+            for i, r in zip(again, plain, strict=True):
+                first[i] = r
+        return first
 
     def plan(
         self,
@@ -54,29 +94,42 @@ class TieredPlanner:
     ) -> list[PlanResult]:
         budget = budget or PlanBudget()
         t0 = time.perf_counter()
-        first = self.fast.plan(world, problems, budget=budget, seed=seed)
+        first = self._fast(world, problems, budget, seed)
         near = [
-            conflicts(r.waypoints, p.avoid, speed_mps=p.speed_mps) if r.ok and p.avoid else 0
+            conflicting_routes(r.waypoints, p.avoid, speed_mps=p.speed_mps) if r.ok and p.avoid else []
             for p, r in zip(problems, first, strict=True)
         ]
+        steps = [
+            conflicts(r.waypoints, p.avoid, speed_mps=p.speed_mps) if n else 0
+            for p, r, n in zip(problems, first, near, strict=True)
+        ]
         fast_s = time.perf_counter() - t0
-        todo = [i for i, n in enumerate(near) if n > 0]
-        out = [_tagged(r, self.fast.name, near[i]) for i, r in enumerate(first)]
+        # the fewest conflicting routes first: those the annealing can most likely keep apart from
+        todo = sorted((i for i, n in enumerate(near) if n), key=lambda i: (len(near[i]), i))
+        todo = sorted(todo[: self.max_refined])
+        out = [_tagged(r, self.fast.name, steps[i]) for i, r in enumerate(first)]
         if todo and not budget.cancelled():
-            left = None if budget.time_budget_s is None else max(0.0, budget.time_budget_s - fast_s)
+            left = self.refine_budget_s
+            if budget.time_budget_s is not None:
+                left = max(0.0, min(left, budget.time_budget_s - fast_s))
             sub = PlanBudget(
                 max_iterations=budget.max_iterations,
                 time_budget_s=left,
                 cancel=budget.cancel,
                 give_way=budget.give_way,
             )
-            refined = self.refine.plan(world, [problems[i] for i in todo], budget=sub, seed=seed)
+            # each refined problem keeps apart from the routes its shortest path meets only: the
+            # separation energy costs per route, and the others are kept apart by the path already
+            sub_problems = [
+                replace(problems[i], avoid=tuple(problems[i].avoid[k] for k in near[i])) for i in todo
+            ]
+            refined = self.refine.plan(world, sub_problems, budget=sub, seed=seed)
             for i, res in zip(todo, refined, strict=True):
                 if not res.ok:
                     continue
                 p = problems[i]
                 n = conflicts(res.waypoints, p.avoid, speed_mps=p.speed_mps)
-                if (n, res.length_m) < (near[i], first[i].length_m):
+                if (n, res.length_m) < (steps[i], first[i].length_m):
                     out[i] = _tagged(res, self.refine.name, n)
         batch_s = time.perf_counter() - t0
         for r in out:

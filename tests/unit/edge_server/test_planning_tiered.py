@@ -55,3 +55,23 @@ def test_a_refinement_with_no_time_keeps_the_shortest_path() -> None:
 def test_it_cannot_tier_itself() -> None:
     with pytest.raises(ValueError, match="tier itself"):
         make_planner("tiered", refine="tiered")
+
+
+def test_the_fast_path_keeps_its_clearance_from_corners_where_it_can() -> None:
+    room = np.zeros((8, 12), dtype=np.int8)
+    room[2:6, 5:7] = 100  # a 2 x 4 box in the way
+    world = PlanningWorld(OccupancyGrid(room), robot_radius_m=0.25)
+    problem = PlanProblem((1.0, 4.0), (11.0, 4.0))
+    exact = make_planner("visibility").plan(world, [problem])[0]
+    got = make_planner("tiered", clearance_m=0.2).plan(world, [problem])[0]
+    assert got.ok and world.path_valid(got.waypoints)
+    # the exact path grazes the box's corners at the radius; the tiered one keeps 0.2 m more
+    assert not PlanningWorld(OccupancyGrid(room), robot_radius_m=0.44).path_valid(exact.waypoints)
+    assert PlanningWorld(OccupancyGrid(room), robot_radius_m=0.44).path_valid(got.waypoints)
+    assert exact.length_m < got.length_m < 1.05 * exact.length_m
+    # a passage only the robot itself fits: the plain world's path, not none
+    corridor = np.ones((5, 12), dtype=np.int8) * 100
+    corridor[2, 1:11] = 0  # one cell (1 m) wide
+    narrow = PlanningWorld(OccupancyGrid(corridor), robot_radius_m=0.25)
+    squeeze = make_planner("tiered", clearance_m=0.3).plan(narrow, [PlanProblem((1.5, 2.5), (10.5, 2.5))])[0]
+    assert squeeze.ok and narrow.path_valid(squeeze.waypoints)
