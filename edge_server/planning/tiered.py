@@ -56,32 +56,44 @@ class TieredPlanner:
         self.clearance_m = clearance_m
         self.max_refined = max_refined
         self.refine_budget_s = refine_budget_s
+        self._grid = make_planner("repair")
+        self._clear_base: tuple[PlanningWorld, PlanningWorld] | None = None  # (base map, with clearance)
         self._clear_world: tuple[PlanningWorld, PlanningWorld] | None = None  # (world, with clearance)
 
     def with_clearance(self, world: PlanningWorld) -> PlanningWorld:
-        """`world` for a robot `clearance_m` larger (built once per world: the latest is kept)."""
+        """`world` for a robot `clearance_m` larger. What depends on the grid alone is built once per
+        base map (`PlanningWorld.with_obstacles`); a new map version adds only its discovered
+        obstacles."""
         if self.clearance_m <= 0:
             return world
-        if self._clear_world is None or self._clear_world[0] is not world:
-            wider = PlanningWorld(
-                world.grid,
-                robot_radius_m=world.robot_radius_m + self.clearance_m,
-                extra_obstacles=world.extra_obstacles,
-            )
-            self._clear_world = (world, wider)
-        return self._clear_world[1]
+        if self._clear_world is not None and self._clear_world[0] is world:
+            return self._clear_world[1]
+        base = world.base or world
+        if self._clear_base is None or self._clear_base[0] is not base:
+            wide_base = PlanningWorld(base.grid, robot_radius_m=base.robot_radius_m + self.clearance_m)
+            self._clear_base = (base, wide_base)
+        wide = self._clear_base[1]
+        if world.extra_obstacles:
+            wide = wide.with_obstacles(world.extra_obstacles)
+        self._clear_world = (world, wide)
+        return wide
 
     def _fast(
         self, world: PlanningWorld, problems: Sequence[PlanProblem], budget: PlanBudget, seed: int
     ) -> list[PlanResult]:
-        """The fast planner's paths on the world with clearance, and on `world` itself for the problems
-        that have none there (a start or goal near a wall, a passage only the robot itself fits)."""
+        """The fast planner's paths on the world with clearance; on `world` itself for the problems
+        that have none there (a start or goal near a wall, a passage only the robot itself fits); and
+        the quick grid route ("repair") for those the fast planner still fails (out of its budget on a
+        loaded host)."""
         first = self.fast.plan(self.with_clearance(world), problems, budget=budget, seed=seed)
-        again = [i for i, r in enumerate(first) if not r.ok]
-        if again and self.clearance_m > 0:
-            plain = self.fast.plan(world, [problems[i] for i in again], budget=budget, seed=seed)
-            for i, r in zip(again, plain, strict=True):
-                first[i] = r
+        for planner, where in ((self.fast, world), (self._grid, world)):
+            again = [i for i, r in enumerate(first) if not r.ok]
+            if not again or budget.cancelled() or (planner is self.fast and self.clearance_m <= 0):
+                continue
+            found = planner.plan(where, [problems[i] for i in again], budget=budget, seed=seed)
+            for i, r in zip(again, found, strict=True):
+                if r.ok or planner is self.fast:
+                    first[i] = r
         return first
 
     def plan(

@@ -8,6 +8,7 @@ import pytest
 
 from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, make_planner
 from edge_server.planning.separation import TimedPath, conflicts
+from edge_server.planning.tiered import TieredPlanner
 from shared.maps.grid import OccupancyGrid
 
 # robot 1 drives (1, 6) -> (11, 6) at 0.5 m/s: it is at the crossing (6, 6) at t = 10 s
@@ -75,3 +76,23 @@ def test_the_fast_path_keeps_its_clearance_from_corners_where_it_can() -> None:
     narrow = PlanningWorld(OccupancyGrid(corridor), robot_radius_m=0.25)
     squeeze = make_planner("tiered", clearance_m=0.3).plan(narrow, [PlanProblem((1.5, 2.5), (10.5, 2.5))])[0]
     assert squeeze.ok and narrow.path_valid(squeeze.waypoints)
+
+
+def test_a_new_map_version_shares_the_clearance_tables_of_its_base_map() -> None:
+    from shared.geometry import Circle
+
+    tiered = make_planner("tiered")
+    assert isinstance(tiered, TieredPlanner)
+    v1 = OPEN.with_obstacles([Circle(6.0, 6.0, 0.5)])
+    v2 = OPEN.with_obstacles([Circle(6.0, 6.0, 0.5), Circle(3.0, 3.0, 0.5)])
+    w1, w2 = tiered.with_clearance(v1), tiered.with_clearance(v2)
+    assert w1.base is w2.base and w1.base is not None and w1.base.grid is OPEN.grid
+    assert w2.robot_radius_m == pytest.approx(OPEN.robot_radius_m + tiered.clearance_m)
+    assert tiered.with_clearance(v2) is w2  # the same world again: the same answer
+    got = tiered.plan(v2, [PlanProblem((1.0, 6.0), (11.0, 6.0))])[0]
+    assert got.ok and v2.path_valid(got.waypoints)
+    from edge_server.deadlock import distance_to_polyline
+
+    # round the new circle with the clearance: its radius, the robot's (0 here) and 0.15 m
+    gap = float(distance_to_polyline(np.array([[6.0, 6.0]]), got.waypoints)[0])
+    assert gap >= 0.5 + tiered.clearance_m - 1e-6
