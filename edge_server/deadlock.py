@@ -394,12 +394,4 @@ def distance_to_polyline(points: FloatArray, line: FloatArray) -> FloatArray:
     return out
 
 
-__all__ = [
-    "CountsResolutions",
-    "DeadlockConfig",
-    "DeadlockResolver",
-    "Resolution",
-    "WorldSource",
-    "distance_to_polyline",
-    "nearest_refuge",
-]
+__all__ = ["CountsResolutions", "DeadlockConfig", "DeadlockResolver", "Resolution", "WorldSource"]

@@ -18,6 +18,9 @@ class FusionConfig:
     max_logodds: float = 3.5
     occupied_logodds: float = 1.5
     """L at or above which a cell counts as occupied (two hits with the defaults)."""
+    release_logodds: float = 0.75
+    """L below which an occupied cell stops counting (hysteresis: a cell near the threshold, seen now and
+    then from afar, does not flip with every sighting and make a new map version each time)."""
     decay_logodds_per_s: float = 0.2
     """Linear decay of |L| towards 0; 0 turns decay off."""
     max_ray_length_m: float = 10.0
@@ -37,6 +40,11 @@ class FusionConfig:
                 "need min_logodds < 0 < occupied_logodds <= max_logodds, got "
                 f"{self.min_logodds}, {self.occupied_logodds}, {self.max_logodds}"
             )
+        if not 0 < self.release_logodds <= self.occupied_logodds:
+            raise ValueError(
+                f"need 0 < release_logodds <= occupied_logodds, got {self.release_logodds}, "
+                f"{self.occupied_logodds}"
+            )
         if not (math.isfinite(self.decay_logodds_per_s) and self.decay_logodds_per_s >= 0):
             raise ValueError(f"decay_logodds_per_s must be >= 0, got {self.decay_logodds_per_s}")
         if not (math.isfinite(self.max_ray_length_m) and self.max_ray_length_m > 0):
@@ -45,10 +53,10 @@ class FusionConfig:
             raise ValueError(f"tile_cells must be >= 1, got {self.tile_cells}")
 
     def seconds_to_clear(self) -> float:
-        """Seconds of decay that take a saturated, unconfirmed cell below the occupied threshold."""
+        """Seconds of decay that take a saturated, unconfirmed cell below the release threshold."""
         if self.decay_logodds_per_s == 0:
             return math.inf
-        return (self.max_logodds - self.occupied_logodds) / self.decay_logodds_per_s
+        return (self.max_logodds - self.release_logodds) / self.decay_logodds_per_s
 
 
 __all__ = ["FusionConfig"]

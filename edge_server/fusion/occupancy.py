@@ -6,11 +6,13 @@ to the free end); within one scan a cell counts once, and a hit beats a miss. L 
 [`min_logodds`, `max_logodds`]. `update(now_ns)` first moves every L towards 0 by `decay_logodds_per_s`
 times the time elapsed (linear decay), so evidence that no robot confirms again fades: an obstacle
 seen to saturation and then never again stops counting after
-(max_logodds - occupied_logodds) / decay_logodds_per_s seconds, and one that robots see again is kept
+(max_logodds - release_logodds) / decay_logodds_per_s seconds, and one that robots see again is kept
 because fresh hits outweigh the decay.
 
-Discovered obstacles. A cell is a discovered obstacle when L >= `occupied_logodds` and the base map says
-free there. Base-map obstacles are the prior: they stay obstacles whatever robots report, and unknown
+Discovered obstacles. A cell becomes a discovered obstacle when L >= `occupied_logodds` and the base map
+says free there, and stays one until L falls below `release_logodds` (hysteresis: at 50 robots, cells at
+a pallet's edge that L crosses both ways made a new map version several times a second). Base-map
+obstacles are the prior: they stay obstacles whatever robots report, and unknown
 base cells stay unknown (the planner treats them as blocked); neither takes any evidence, so their L
 stays 0. The set of discovered cells is versioned: `version` starts at 1 and grows by one on every
 `update` that changes the set, and that `update` returns the change (`MapChange`: its version, the area
@@ -152,7 +154,9 @@ class FusedMap:
             step = np.float32(rate * dt_s)
             lo = self._logodds
             np.copyto(lo, np.sign(lo) * np.maximum(np.abs(lo) - step, 0.0).astype(np.float32))
-        discovered = (self._logodds >= self.config.occupied_logodds) & self._base_free
+        lo, cfg = self._logodds, self.config
+        kept = self._discovered & (lo >= cfg.release_logodds)  # hysteresis: it stays till L falls below
+        discovered = ((lo >= cfg.occupied_logodds) | kept) & self._base_free
         flipped = discovered != self._discovered
         change = self._apply(discovered, flipped) if flipped.any() else None
         self._pending_stamp.fill(-1)

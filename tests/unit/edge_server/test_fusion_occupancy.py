@@ -101,7 +101,7 @@ def test_unconfirmed_evidence_decays_and_clears_after_the_configured_time() -> N
         fm.integrate(simulated_scan((3.0, 5.5), stamp_ns=k), received_ns=0)
     assert fm.update(0)
     clear_s = cfg.seconds_to_clear()
-    assert clear_s == pytest.approx(4.0)
+    assert clear_s == pytest.approx((3.5 - 0.75) / 0.5)  # from saturation down to the release level
     assert not fm.update(int((clear_s - 0.1) * S_NS))
     assert fm.discovered_mask().any()
     change = fm.update(int((clear_s + 0.1) * S_NS))
@@ -109,6 +109,27 @@ def test_unconfirmed_evidence_decays_and_clears_after_the_configured_time() -> N
     assert change.cause_ns == 0  # decay, not a sighting, made this change
     fm.update(100 * S_NS)
     assert np.all(fm.logodds() == 0)  # all evidence, free space too, decays to "unknown"
+
+
+def test_a_cell_near_the_threshold_does_not_flip_with_every_sighting() -> None:
+    cfg = FusionConfig(decay_logodds_per_s=0.2)
+    fm = FusedMap(_grid(), cfg)
+    versions = []
+    for k in range(60):  # a hit every 3 s: L climbs over 1.5, decays 0.6, climbs back...
+        if k % 3 == 0:
+            fm.integrate(simulated_scan((3.0, 5.5), stamp_ns=k * S_NS), received_ns=k * S_NS)
+        fm.update(k * S_NS)
+        versions.append(fm.version)
+    assert fm.discovered_mask()[20:24, 20].all()
+    # the cells were discovered once and stayed: one version for the crate, not one per hit and decay
+    assert versions[-1] - versions[5] <= 1
+    no_release = FusedMap(_grid(), FusionConfig(decay_logodds_per_s=0.2, release_logodds=1.5))
+    flips = 0
+    for k in range(60):
+        if k % 3 == 0:
+            no_release.integrate(simulated_scan((3.0, 5.5), stamp_ns=k * S_NS), received_ns=k * S_NS)
+        flips += no_release.update(k * S_NS) is not None
+    assert flips >= 3  # without hysteresis the same hits make a version each time L crosses 1.5
 
 
 def test_confirmed_evidence_survives_decay() -> None:
