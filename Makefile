@@ -52,7 +52,7 @@ bench: $(VENV)/.dev
 	$(VENV)/bin/edgefleet bench control --json docs/benchmarks/control.json
 	$(VENV)/bin/edgefleet bench tick --json docs/benchmarks/tick.json
 	$(VENV)/bin/edgefleet bench fleet --robots 10,25,50,100 --duration 60 --pose-rate-hz 10 --out docs/benchmarks
-	$(VENV)/bin/edgefleet bench throughput --robots 10,25 --duration-min 3 --json docs/benchmarks/throughput.json --out docs/benchmarks
+	$(VENV)/bin/edgefleet bench throughput --robots 10,25 --duration-min 2 --json docs/benchmarks/throughput.json --out docs/benchmarks
 	$(VENV)/bin/edgefleet bench callbacks --json docs/benchmarks/callbacks.json
 	$(VENV)/bin/edgefleet bench history --json docs/benchmarks/history.json
 	$(VENV)/bin/edgefleet sim --path straight --seeds 10 --json docs/benchmarks/tracking-straight.json --plot docs/benchmarks/tracking-straight.png

@@ -245,7 +245,7 @@ class DeadlockResolver:
         self._done(Resolution(rid, "detour"))
         plan.take_request()
         log.info("%s is blocked by %s: detour of %.1f m", rid, ",".join(holders), res.length_m)
-        return RouteDecision(rid, _from(here, res.waypoints), version)
+        return RouteDecision(rid, _from(here, res.waypoints), version, resolution=True)
 
     def _yield(
         self,
@@ -283,7 +283,7 @@ class DeadlockResolver:
         plan.request(ReplanReason.RETRY)  # planned again when the hold ends
         self._done(Resolution(rid, "yield", to))
         log.info("%s yields to %s: %.1f m to a refuge at (%.1f, %.1f)", rid, to, res.length_m, *refuge)
-        return RouteDecision(rid, path, version, hold_s=self.cfg.hold_s)
+        return RouteDecision(rid, path, version, hold_s=self.cfg.hold_s, resolution=True)
 
     def _stuck(self, rid: str, now: int) -> bool:
         """Whether a robot has an unreached goal, does not hold where it was told to, and has not moved

@@ -261,6 +261,8 @@ class Replanner:
                 continue
             if plan.goal is None or plan.goal.goal_id != self._tick_goals[i]:
                 continue  # the goal changed while this was planned: the new one is pending
+            if plan.resolved_ns >= started:
+                continue  # a way out of a deadlock came since: this route leads back into it
             if version != self._fusion.version:
                 # planned on an older map: send it only if it is still valid, else plan again
                 current = self._fusion.planning_world(self._radii.default_m)

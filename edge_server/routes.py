@@ -155,7 +155,9 @@ class RouteDecision:
     map `map_version`, answering the request stamped `cause_ns` (0: none). `cause`: what caused it, when
     its latency is measured ("sighting" or "goal": counted, and the robot's receipt awaited; `route_cause`);
     `repair`: a quick repair, which the planner refines next; `hold_s`: the robot holds at the route's
-    second-last waypoint this long (the last is a stub, `RELEASE_STUB_M`), then is planned again."""
+    second-last waypoint this long (the last is a stub, `RELEASE_STUB_M`), then is planned again;
+    `resolution`: a way out of a deadlock (edge_server.deadlock), which no planning tick that started
+    before it may replace."""
 
     robot_id: str
     waypoints: FloatArray
@@ -164,6 +166,7 @@ class RouteDecision:
     cause: RouteCause = ""
     repair: bool = False
     hold_s: float = 0.0
+    resolution: bool = False
 
     @property
     def sighting(self) -> bool:
@@ -193,6 +196,7 @@ class RobotPlan:
     still_since_ns: int = 0  # since when it has stayed near the mark (0: no mark); a request keeps it
     held: bool = False  # the current route is held (edge_server.deadlock's yield): its stub is never released
     hold_until_ns: int = 0  # ... and the robot holds on it until then (it is planned again after)
+    resolved_ns: int = 0  # when its current route came from a deadlock resolution (0: it did not)
     # route seq -> its measured cause, for routes awaiting the robot's receipt (oldest first, at most
     # AWAITED_RECEIPTS)
     awaited_receipts: dict[int, RouteCause] = field(default_factory=dict)
@@ -230,6 +234,7 @@ class RobotPlan:
         self.route_map_version = decision.map_version
         self.progress_mark = None
         self.held = decision.hold_s > 0
+        self.resolved_ns = now_ns if decision.resolution else 0
         self.hold_until_ns = now_ns + int(decision.hold_s * 1e9) if self.held else 0
         if decision.repair:
             self.pending, self.pending_cause_ns = ReplanReason.REFINE, 0

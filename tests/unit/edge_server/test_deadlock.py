@@ -11,7 +11,7 @@ import pytest
 
 from edge_server.deadlock import DeadlockConfig, distance_to_polyline, nearest_refuge, with_stub
 from edge_server.planning import PlanningWorld
-from edge_server.routes import RELEASE_STUB_M, RobotPlan, RouteConfig, RouteDecision
+from edge_server.routes import RELEASE_STUB_M, ReplanReason, RobotPlan, RouteConfig, RouteDecision
 from edge_server.server import PlanningConfig
 from shared.maps.scenario import Scenario, load_scenario
 from shared.messages import Goal, Pose
@@ -126,3 +126,20 @@ def test_distance_to_a_polyline() -> None:
     np.testing.assert_allclose(
         distance_to_polyline(pts, line[:1]), [math.sqrt(5), math.sqrt(29), 5.0, math.sqrt(32)]
     )
+
+
+@pytest.mark.parametrize("resolved", [False, True])
+def test_a_tick_that_started_before_a_way_out_does_not_replace_it(
+    resolving: MemFleet, resolved: bool
+) -> None:
+    resolving.step(3.0)
+    edge, now = resolving.edge, resolving.now
+    b = resolving.agents["b"]
+    edge.plans["b"].request(ReplanReason.REFINE)
+    edge.parts.replanner.start(now)  # a planning tick with b in it...
+    back = np.array([[b.robot.x, b.robot.y], [b.robot.x + 1.0, b.robot.y]])
+    # ... and, while it plans, a route for b: a way out of a deadlock, or any other route
+    edge.parts.sender.apply([RouteDecision("b", back, edge.fusion.version, resolution=resolved)], now + 1)
+    edge.wait_planning(30.0)
+    routes_for_b = [d for d in edge.parts.replanner.collect(now + 2) if d.robot_id == "b"]
+    assert (routes_for_b == []) == resolved
