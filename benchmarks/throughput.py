@@ -311,8 +311,13 @@ def _edge_stats(m: dict[str, Any]) -> dict[str, Any]:
     return {  # the edge's own figures cover its whole run, start-up included (`edge_` prefix)
         "edge_goal_to_route_p99_s": p(goal, "p99"),
         "edge_goal_to_route_count": p(goal, "count") or 0,
-        "edge_sighting_to_route_p99_s": p(sighting, "p99"),
-        "edge_sighting_to_route_count": p(sighting, "count") or 0,
+        # sighting→route: only the edge tells a sighting's route from a pose-caused replan (the stamps
+        # alike); its robots report each such route's cause stamp to receipt, the pallets' discoveries
+        # during start-up included
+        "sighting_to_route_p50_s": p(sighting, "p50"),
+        "sighting_to_route_p99_s": p(sighting, "p99"),
+        "sighting_to_route_max_s": p(sighting, "max"),
+        "sighting_to_route_count": p(sighting, "count") or 0,
         "plan_tick_p50_s": p(plan, "p50"),
         "plan_tick_p99_s": p(plan, "p99"),
         "plan_ticks": p(plan, "count") or 0,

@@ -138,11 +138,13 @@ def markdown(doc: dict[str, Any]) -> str:
             f"{cfg['turn_rate_radps']:g} rad/s; the ratio is the task's time over it.",
             "- **time shares**: moving (tracking, recovering, approaching), holding, avoiding, waiting for "
             "a route (idle, arrived), from each robot's mode.",
-            "- **goal→route**, **sighting→route**: the stamp of the goal, or of the sighting whose map "
-            "change blocked a route, to the route's arrival at the observer, which hears the routes "
-            "through the same router as the robots; only causes after the measurement began count "
-            "(**sightings timed**: how many). **plan tick**, **batch**: the edge's planning ticks and the "
-            "robots planned in each; **plan s/problem**: the tick's p50 time over its mean batch.",
+            "- **goal→route**: a goal's stamp to the first route for it arriving at the observer, which "
+            "hears the routes through the same router as the robots; only goals issued after the "
+            "measurement began count. **sighting→route**: the stamp of the sighting whose map change "
+            "blocked a route to the robot's receipt of the new route, as the robots report it to the edge "
+            "(whole run; only the edge tells such a route from a replan it made on a pose); **sightings "
+            "timed**: how many. **plan tick**, **batch**: the edge's planning ticks and the robots "
+            "planned in each; **plan s/problem**: the tick's p50 time over its mean batch.",
             "- **coordination**: the edge's planner; *no resolution* when the edge left robots blocked "
             "by others to the planner (`edge --no-deadlock-resolution`), else it gave them a detour or "
             "made one yield (edge_server.deadlock).",

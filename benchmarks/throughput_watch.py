@@ -15,14 +15,15 @@ Pure logic, fed by the observer's FleetMonitor (`on_message`) and sampled on its
   `goals_reached` counts it; its goal's position is the last waypoint of a route for it. Its free-flow
   time (computed after the run, `free_flow_s`) is the exact shortest path from where the task started at
   the nominal speed, plus the turns at the nominal turn rate.
-- **Latency.** A route's cause stamp says what it answers. The stamp of a sighting some robot sent (the
-  observer hears every robot's sightings, and keeps their stamps for `stamps_s`) marks a route that
-  answers a map change: its arrival here (where the robots' routes arrive too, through the same router)
-  less that stamp is a sighting→route latency. Else the first route for a goal that carries a stamp
-  answers the goal (goal→route); a later one answers a replan the edge decided from a pose (the robot
-  was blocked or off its route: replan→route, from that pose's stamp). Only the first route with a
-  given stamp counts (one planned again on a newer map answers the same cause); refined and re-sent
-  routes carry no stamp.
+- **Latency.** The first route for a goal that carries a cause stamp answers the goal: its arrival here
+  (where the robots' routes arrive too, through the same router) less the goal's stamp is a goal→route
+  latency. A later route for the same goal with a stamp not seen before answers a replan: a map change
+  (stamped with the sighting that made it) or a pose the edge found blocked or off its route (stamped
+  with that pose). The two are not told apart here: a robot stamps its pose and its sightings of one
+  tick alike, and the robots of one process share their ticks. The edge knows each route's cause;
+  sighting→route comes from its metrics (benchmarks.throughput). Only the first route with a given
+  stamp counts (one planned again on a newer map answers the same cause); refined and re-sent routes
+  carry no stamp.
 - **Deadlocks.** A robot with an unreached goal that stays within `deadlock_m` of where it was
   `deadlock_s` ago is in a deadlock, from that moment `deadlock_s` back until it moves `deadlock_m` from
   there or its goal changes; each episode counts once, with its length (one still open at the end
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from shared.messages import Message, Pose, Route, Sightings, Status
+from shared.messages import Message, Pose, Route, Status
 
 S_NS = 1_000_000_000
 MODE_GROUPS: dict[str, str] = {
@@ -52,7 +53,6 @@ MODE_GROUPS: dict[str, str] = {
 }
 SHARES = ("moving", "holding", "avoiding", "waiting")
 _SITES = 40  # the longest deadlocks the summary describes (where, towards what, next to whom)
-_MAX_STAMPS = 200_000  # sighting stamps kept at most, whatever their clocks say
 _FRESH_NS = 500_000_000  # a pose older than this at a sample is not carried forward
 
 
@@ -98,7 +98,6 @@ class WatchConfig:
     rearm_m: float = 0.05
     deadlock_m: float = 0.5
     deadlock_s: float = 30.0
-    stamps_s: float = 30.0  # sighting stamps are kept this long to tell the routes they cause
 
 
 @dataclass
@@ -119,9 +118,7 @@ class ThroughputWatch:
     deadlock_sites: list[dict[str, Any]] = field(default_factory=list)
     max_lateral_dev_m: float = 0.0
     goal_latency_s: list[float] = field(default_factory=list)
-    sighting_latency_s: list[float] = field(default_factory=list)
     replan_latency_s: list[float] = field(default_factory=list)
-    _sighting_stamps: dict[int, None] = field(default_factory=dict)  # oldest first
     _causes_seen: set[tuple[str, int]] = field(default_factory=set)
     _near: set[tuple[str, str]] = field(default_factory=set)
     _touching: set[tuple[str, str]] = field(default_factory=set)
@@ -144,8 +141,6 @@ class ThroughputWatch:
                 self._on_status(msg)
             case Route() if msg.goal_id and msg.waypoints:
                 self._on_route(msg, getattr(sample, "received_ns", None))
-            case Sightings():
-                self._on_sightings(msg)
             case _:
                 pass
 
@@ -160,20 +155,7 @@ class ThroughputWatch:
         self._causes_seen.add(cause)
         if self._measuring and received_ns is not None and route.cause_stamp_ns >= self._start_ns:
             latency_s = (received_ns - route.cause_stamp_ns) / S_NS
-            if route.cause_stamp_ns in self._sighting_stamps:
-                self.sighting_latency_s.append(latency_s)
-            else:
-                (self.goal_latency_s if first else self.replan_latency_s).append(latency_s)
-
-    def _on_sightings(self, msg: Sightings) -> None:
-        stamps = self._sighting_stamps
-        stamps[msg.stamp_ns] = None
-        horizon = msg.stamp_ns - int(self.cfg.stamps_s * S_NS)
-        while stamps:  # by arrival: a stamp out of order stays a little longer
-            oldest = next(iter(stamps))
-            if oldest >= horizon and len(stamps) <= _MAX_STAMPS:
-                break
-            del stamps[oldest]
+            (self.goal_latency_s if first else self.replan_latency_s).append(latency_s)
 
     def _robot(self, rid: str) -> _Robot:
         return self.robots.setdefault(rid, _Robot())
@@ -317,7 +299,6 @@ class ThroughputWatch:
             "time_shares": {k: (v / total if total > 0 else None) for k, v in self.mode_s.items()},
             "max_lateral_dev_m": self.max_lateral_dev_m,
             **_latency("goal_to_route", self.goal_latency_s),
-            **_latency("sighting_to_route", self.sighting_latency_s),
             **_latency("replan_to_route", self.replan_latency_s),
         }
 

@@ -13,7 +13,7 @@ from benchmarks.throughput_report import markdown
 from benchmarks.throughput_watch import Task, ThroughputWatch, WatchConfig, turn_angles_rad
 from edgefleet.cli import main
 from shared.maps.scenario import load_scenario
-from shared.messages import Pose, Route, Sightings, Status
+from shared.messages import Pose, Route, Status
 from shared.transport import Received
 from tests.support.paths import ROOT
 
@@ -210,45 +210,46 @@ def test_unknown_planners_and_bad_scenarios_are_refused_before_anything_starts(
         main(["bench", "throughput", "--robots", "0"])
 
 
-def test_a_route_answers_a_sighting_by_its_stamp_else_a_goal_or_else_a_replan() -> None:
+def test_the_first_stamped_route_for_a_goal_answers_it_and_a_later_stamped_one_a_replan() -> None:
     w = _watch()
     w.on_message(_route(1, "a-g1", cause_ns=T0), Received("k", b"", T0 + 20_000_000))
     w.on_message(_route(2, "a-g1", cause_ns=0), Received("k", b"", T0 + S))  # the tick's refinement
-    w.on_message(_sightings("b", T0 + 2 * S))  # another robot's sighting...
     w.on_message(_route(3, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 2 * S + 40_000_000))
     w.on_message(_route(4, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 3 * S))  # same cause
     w.on_message(_route(5, "a-g2", cause_ns=0), Received("k", b"", T0 + 3 * S))  # not measured
-    # a route stamped with a pose of the robot (the edge found it blocked) is a replan, not a sighting
-    w.on_message(_route(6, "a-g2", cause_ns=T0 + 4 * S), Received("k", b"", T0 + 4 * S + 300_000_000))
-    w.on_message(_sightings("a", T0 + 5 * S))  # a sighting can also answer the first route for a goal
-    w.on_message(_route(7, "a-g3", cause_ns=T0 + 5 * S), Received("k", b"", T0 + 5 * S + 50_000_000))
     s = w.summary()
     assert (s["goal_to_route_count"], s["goal_to_route_p50_s"]) == (1, pytest.approx(0.02))
-    assert s["sighting_to_route_count"] == 2
-    assert s["sighting_to_route_p50_s"] == pytest.approx(0.045)
-    assert (s["replan_to_route_count"], s["replan_to_route_max_s"]) == (1, pytest.approx(0.3))
+    assert (s["replan_to_route_count"], s["replan_to_route_max_s"]) == (1, pytest.approx(0.04))
+    assert "sighting_to_route_p99_s" not in s  # the edge's metrics tell sightings apart (its rows)
     early = ThroughputWatch({"a": 0.25})  # before the measurement starts: its goal is known, not timed
     early.on_message(_route(1, "a-g1", cause_ns=T0), Received("k", b"", T0 + S))
     early.start(T0 + S // 2)
     early.on_message(_route(2, "a-g2", cause_ns=T0), Received("k", b"", T0 + S))  # caused before the start
-    early.on_message(_sightings("a", T0 + 2 * S))
     early.on_message(_route(3, "a-g1", cause_ns=T0 + 2 * S), Received("k", b"", T0 + 3 * S))
     assert early.summary()["goal_to_route_count"] == 0
-    assert early.summary()["sighting_to_route_count"] == 1
-
-
-def test_sighting_stamps_are_kept_for_a_while_only() -> None:
-    w = _watch()
-    for k in range(100):
-        w.on_message(_sightings("a", T0 + k * S))
-    assert min(w._sighting_stamps) >= T0 + 69 * S  # 30 s back from the newest
-    w.on_message(_route(1, "a-g1", cause_ns=T0 + 5 * S), Received("k", b"", T0 + 100 * S))
-    assert w.summary()["sighting_to_route_count"] == 0  # too old to be told from a goal's stamp
-
-
-def _sightings(robot: str, stamp_ns: int) -> Sightings:
-    return Sightings(robot, 1, stamp_ns, 0.0, 0.0, hits=[(1.0, 1.0)])
+    assert early.summary()["replan_to_route_count"] == 1
 
 
 def _route(seq: int, goal: str, *, cause_ns: int) -> Route:
     return Route("a", seq, T0, 0, [(0.0, 0.0), (4.0, 0.0)], 2, 3.0, goal_id=goal, cause_stamp_ns=cause_ns)
+
+
+def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_edge() -> None:
+    from benchmarks.throughput import _edge_stats
+
+    stats = {"count": 40, "p50": 0.05, "p99": 0.09, "max": 0.2}
+    metrics = {
+        "sighting_to_route_s": {"robot": stats, "edge": {"count": 40, "p99": 0.08}},
+        "goal_to_route_s": {"robot": {"count": 9, "p99": 0.3}},
+        "plan_time_s": {"count": 10, "p50": 0.4, "p99": 0.9},
+        "plan_batch": {"p50": 2, "mean": 4.0, "max": 9},
+        "deadlock_resolutions": {"detour": 3, "yield": 1, "released": 1},
+    }
+    row = _edge_stats(metrics)
+    assert (row["sighting_to_route_p99_s"], row["sighting_to_route_count"]) == (0.09, 40)
+    assert row["sighting_to_route_max_s"] == 0.2 and row["edge_goal_to_route_p99_s"] == 0.3
+    assert row["plan_per_problem_s"] == pytest.approx(0.1)
+    assert row["deadlock_resolutions"] == {"detour": 3, "yield": 1, "released": 1}
+    assert (
+        _edge_stats({})["sighting_to_route_p99_s"] is None and _edge_stats({})["plan_per_problem_s"] is None
+    )
