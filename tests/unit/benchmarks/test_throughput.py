@@ -208,6 +208,33 @@ def test_unknown_planners_and_bad_scenarios_are_refused_before_anything_starts(
     assert "bad.toml" in caplog.text
     with pytest.raises(SystemExit):
         main(["bench", "throughput", "--robots", "0"])
+    with pytest.raises(SystemExit):
+        main(["bench", "throughput", "--resolution", "maybe"])
+    assert main(["bench", "throughput", "--pallets", "-1"]) == 2
+    assert "--pallets must be 0 or more" in caplog.text
+    small = str(SMALL)
+    assert main(["bench", "throughput", "--scenarios", small, "--pallets", "500"]) == 2
+    assert "no room for pallet" in caplog.text
+
+
+def test_a_run_without_resolution_is_labelled_so_in_the_a_b() -> None:
+    from benchmarks.throughput import coordination
+
+    on = RunSpec(SMALL, 1, "visibility", 60.0, 1, 0, 0.3, 0.5, 1.0)
+    off = RunSpec(SMALL, 1, "visibility", 60.0, 1, 0, 0.3, 0.5, 1.0, resolution=False)
+    assert (coordination(on), coordination(off)) == ("visibility", "visibility (no resolution)")
+    cfg = {
+        "command": "c",
+        "host": "h",
+        "safety_m": 0.3,
+        "cruise_speed_mps": 0.5,
+        "turn_rate_radps": 1.0,
+        "deadlock": {"progress_m": 0.5, "window_s": 30.0},
+    }
+    rows = [{**_row("visibility", 25, 16.0), "coordination": coordination(on)}]
+    rows.append({**_row("visibility", 25, 8.0), "coordination": coordination(off)})
+    text = markdown({"config": cfg, "runs": rows})
+    assert "| hall | 25 | 16.0 | 8.0 | 0.50 |" in text
 
 
 def test_the_first_stamped_route_for_a_goal_answers_it_and_a_later_stamped_one_a_replan() -> None:
