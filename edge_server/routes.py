@@ -388,17 +388,5 @@ class RobotPlan:
         )
 
 
-__all__ = [
-    "AWAITED_RECEIPTS",
-    "RELEASE_STUB_M",
-    "Polyline",
-    "ReplanReason",
-    "RobotPlan",
-    "RouteCause",
-    "RouteConfig",
-    "RouteDecision",
-    "polyline_project",
-    "remaining_route",
-    "route_cause",
-    "split_at",
-]
+__all__ = ["AWAITED_RECEIPTS", "RELEASE_STUB_M", "Polyline", "ReplanReason", "RobotPlan", "RouteCause"]
+__all__ += ["RouteConfig", "RouteDecision", "polyline_project", "remaining_route", "route_cause", "split_at"]
