@@ -215,10 +215,14 @@ def run_one(spec: RunSpec, *, quiet: bool = True) -> dict[str, Any]:
         if transport is not None:
             transport.close()
         codes = children.stop()
+    # a process that died during the run failed it (`_poll`); one that only failed to stop cleanly
+    # (killed after its grace, or an error code at exit) leaves a whole measurement: kept, and said
     bad = {name: c for name, c in codes.items() if c not in (0, None)}
     if bad:
-        raise RuntimeError(f"processes exited with {bad} (logs: {children.log_dir})")
-    return _row(spec, scenario, watch, metrics, elapsed_s)
+        log.warning("processes did not stop cleanly: %s (logs: %s)", bad, children.log_dir)
+    row = _row(spec, scenario, watch, metrics, elapsed_s)
+    row["shutdown_exit_codes"] = bad
+    return row
 
 
 def _robot_ids(scenario: Scenario, n: int) -> list[str]:

@@ -57,6 +57,7 @@ def test_a_small_sweep_writes_every_figure_and_leaves_no_process(tmp_path: Path)
         assert sum(v for v in run["time_shares"].values()) == pytest.approx(1.0)
         assert run["plan_ticks"] > 0
         assert run["pallets"] == 1 and run["deadlock_resolution"] is True
+        assert isinstance(run["shutdown_exit_codes"], dict)  # a process that had to be killed is named
     assert sum(r["tasks"] for r in doc["runs"]) > 0  # the small hall's stations are a few metres apart
     text = (tmp_path / "throughput.md").read_text()
     assert "| warehouse-small | 3 |" in text and "tiered ÷ visibility" in text
