@@ -113,13 +113,7 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="robot processes, each with N/K of the robots (default: one per CPU, at most N)",
     )
-    p.add_argument(
-        "--others-from",
-        choices=["edge", "poses"],
-        default="edge",
-        help="where each robot takes the other robots' positions from: the edge's fleet view, one message "
-        "per period (default), or every robot's pose key (N² pose deliveries)",
-    )
+    _others_from_flag(p)
     p.add_argument(
         "--sensor-beams",
         type=_positive_int,
@@ -128,20 +122,7 @@ def _fleet_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_robot_nice_flag(p)
     add_planner_nice_flag(p, help="the edge's planner process nice (default 10, the edge's own default)")
-    add_net_priority_flag(
-        p,
-        default=NET_PRIORITY,
-        help=f"`--net-priority` of the router, the edge and the robot processes: their Zenoh network "
-        f"threads under SCHED_FIFO at this priority (default {NET_PRIORITY}; 0: normal priority; needs "
-        "CAP_SYS_NICE, else each process warns and keeps normal priority). This benchmark's own "
-        "subscriber keeps normal priority",
-    )
-    add_loop_priority_flag(
-        p,
-        default=LOOP_PRIORITY,
-        help=f"`--loop-priority` of the robot processes: their control loops under SCHED_FIFO at this "
-        f"priority, below --net-priority (default {LOOP_PRIORITY}; 0: normal priority)",
-    )
+    _priority_flags(p)
     add_scenario_flag(p, default=LARGE_WAREHOUSE)
     p.add_argument("--out", type=Path, default=root / "docs" / "benchmarks", help="where to write the report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -232,6 +213,35 @@ def _on_off_list(text: str) -> list[bool]:
     return list(dict.fromkeys(w == "on" for w in words))
 
 
+def _others_from_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--others-from",
+        choices=["edge", "poses"],
+        default="edge",
+        help="where each robot takes the other robots' positions from: the edge's fleet view, one message "
+        "per period (default), or every robot's pose key (N² pose deliveries)",
+    )
+
+
+def _priority_flags(p: argparse.ArgumentParser) -> None:
+    """--net-priority and --loop-priority: how a fleet benchmark shares the host's cores."""
+    add_net_priority_flag(
+        p,
+        default=NET_PRIORITY,
+        help=f"`--net-priority` of the router, the edge and the robot processes: their Zenoh network "
+        f"threads under SCHED_FIFO at this priority (default {NET_PRIORITY}; 0: normal priority; needs "
+        "CAP_SYS_NICE, else each process warns and keeps normal priority). This benchmark's own "
+        "subscriber keeps normal priority",
+    )
+    add_loop_priority_flag(
+        p,
+        default=LOOP_PRIORITY,
+        help=f"`--loop-priority` of the robot processes: their control loops under SCHED_FIFO at this "
+        f"priority, below --net-priority, process k of K starting its rounds k/K of a period into each "
+        f"(default {LOOP_PRIORITY}; 0: normal priority)",
+    )
+
+
 def _throughput_arguments(p: argparse.ArgumentParser) -> None:
     narrow = LARGE_WAREHOUSE.with_name("warehouse-narrow.toml")
     p.add_argument("--robots", type=_int_list, default=[10, 25, 50], help="fleet sizes (default 10,25,50)")
@@ -279,6 +289,8 @@ def _throughput_arguments(p: argparse.ArgumentParser) -> None:
         help="the edge resolves deadlocks: on, off, or on,off to compare (default on)",
     )
     p.add_argument("--seed", type=int, default=0, help="the edge's task seed (default 0)")
+    _others_from_flag(p)
+    _priority_flags(p)
     p.add_argument("--json", type=Path, metavar="FILE", help="write the runs to FILE as JSON")
     p.add_argument("--out", type=Path, default=None, help="write throughput.md and its plots to this folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -29,9 +29,12 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks.cli import LOOP_PRIORITY, NET_PRIORITY
 from benchmarks.throughput_pallets import pallet_positions, pallet_scenario
+from benchmarks.throughput_row import edge_stats, one_line
 from benchmarks.throughput_watch import Task, ThroughputWatch, WatchConfig, turn_angles_rad
 from edgefleet.procs import Children, free_port, wait_for_port
+from shared.flags import loop_priority_problem
 from shared.maps.scenario import DEFAULT_ROBOT_RADIUS_M, Scenario, load_scenario
 
 log = logging.getLogger(__name__)
@@ -57,6 +60,9 @@ class RunSpec:
     turn_rate_radps: float
     resolution: bool = True  # the edge resolves deadlocks (edge_server.deadlock)
     pallets: int = 0  # hidden pallets the robots discover (benchmarks.throughput_pallets)
+    others_from: str = "edge"  # the robots' --others-from
+    net_priority: int = 0  # every process's --net-priority (0: normal)
+    loop_priority: int = 0  # the robots' --loop-priority (0: normal), their loops phased k/K
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
     unknown = [p for p in args.planners if p not in planner_names()]
     if unknown:
         log.error("--planners: unknown %s (known: %s)", ", ".join(unknown), ", ".join(planner_names()))
+        return 2
+    problem = loop_priority_problem(args.loop_priority, args.net_priority)
+    if problem:
+        log.error("%s", problem)
         return 2
     if args.pallets < 0:
         log.error("--pallets must be 0 or more, got %d", args.pallets)
@@ -93,6 +103,9 @@ def run(args: argparse.Namespace) -> int:
             turn_rate_radps=args.turn_rate,
             resolution=resolution,
             pallets=args.pallets,
+            others_from=args.others_from,
+            net_priority=args.net_priority,
+            loop_priority=args.loop_priority,
         )
         for path in args.scenarios
         for n in args.robots
@@ -153,6 +166,9 @@ def _config(args: argparse.Namespace) -> dict[str, Any]:
             *([f"--processes {args.processes}"] if args.processes else []),
             f"--pallets {args.pallets}",
             *([f"--seed {args.seed}"] if args.seed else []),
+            *([f"--others-from {args.others_from}"] if args.others_from != "edge" else []),
+            *([f"--net-priority {args.net_priority}"] if args.net_priority != NET_PRIORITY else []),
+            *([f"--loop-priority {args.loop_priority}"] if args.loop_priority != LOOP_PRIORITY else []),
         ]
     )
     return {
@@ -162,6 +178,7 @@ def _config(args: argparse.Namespace) -> dict[str, Any]:
         "cruise_speed_mps": args.cruise_speed,
         "turn_rate_radps": args.turn_rate,
         "pallets": args.pallets,
+        "host_tuning": {k: getattr(args, k) for k in ("others_from", "net_priority", "loop_priority")},
         "deadlock": {"progress_m": WatchConfig.deadlock_m, "window_s": WatchConfig.deadlock_s},
     }
 
@@ -241,16 +258,21 @@ def _start(spec: RunSpec, floor: Path, scenario: Scenario, children: Children) -
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    children.start("router", ["router", "--listen", endpoint])
+    net = ["--net-priority", str(spec.net_priority)] if spec.net_priority else []
+    children.start("router", ["router", "--listen", endpoint, *net])
     if not wait_for_port(port, 15):
         raise RuntimeError(f"the router did not listen on {endpoint} (logs: {children.log_dir})")
-    conn = ["--connect", endpoint, "--fleet", FLEET, "--scenario", str(floor)]
+    conn = ["--connect", endpoint, "--fleet", FLEET, "--scenario", str(floor), *net]
     edge = ["edge", *conn, "--planner", spec.planner, "--seed", str(spec.seed)]
     if not spec.resolution:
         edge.append("--no-deadlock-resolution")
     children.start("edge", [*edge, "--metrics-json", str(children.log_dir / "edge-metrics.json")])
-    for k, group in enumerate(robot_groups(scenario, spec.robots, spec.processes)):
-        children.start(f"robot-{k}", ["robot", *conn, *group])
+    groups = robot_groups(scenario, spec.robots, spec.processes)
+    for k, group in enumerate(groups):
+        tuning = ["--others-from", spec.others_from]
+        if spec.loop_priority:  # the processes' loops take turns: k starts its rounds k/K into each period
+            tuning += ["--loop-priority", str(spec.loop_priority), "--loop-phase", f"{k / len(groups):.4f}"]
+        children.start(f"robot-{k}", ["robot", *conn, *group, *tuning])
     return endpoint
 
 
@@ -281,7 +303,7 @@ def _row(
     s = watch.summary()
     ratios = free_flow_ratios(scenario, watch.tasks, spec)
     hours = spec.robots * elapsed_s / 3600.0
-    stats = _edge_stats(metrics)
+    stats = edge_stats(metrics)
     return {
         "scenario": scenario.name,
         "pallets": spec.pallets,
@@ -303,40 +325,6 @@ def _row(
 def coordination(spec: RunSpec) -> str:
     """The run's label in the A/B: its planner, marked when the edge did not resolve deadlocks."""
     return spec.planner if spec.resolution else f"{spec.planner} (no resolution)"
-
-
-def _edge_stats(m: dict[str, Any]) -> dict[str, Any]:
-    def p(block: Any, q: str) -> float | None:
-        return block.get(q) if isinstance(block, dict) else None
-
-    goal = (m.get("goal_to_route_s") or {}).get("robot")
-    sighting = (m.get("sighting_to_route_s") or {}).get("robot")
-    plan, batch = m.get("plan_time_s"), m.get("plan_batch")
-    return {  # the edge's own figures cover its whole run, start-up included (`edge_` prefix)
-        "edge_goal_to_route_p99_s": p(goal, "p99"),
-        "edge_goal_to_route_count": p(goal, "count") or 0,
-        # sighting→route: only the edge tells a sighting's route from a pose-caused replan (the stamps
-        # alike); its robots report each such route's cause stamp to receipt, the pallets' discoveries
-        # during start-up included
-        "sighting_to_route_p50_s": p(sighting, "p50"),
-        "sighting_to_route_p99_s": p(sighting, "p99"),
-        "sighting_to_route_max_s": p(sighting, "max"),
-        "sighting_to_route_count": p(sighting, "count") or 0,
-        "plan_tick_p50_s": p(plan, "p50"),
-        "plan_tick_p99_s": p(plan, "p99"),
-        "plan_ticks": p(plan, "count") or 0,
-        "plan_batch_p50": p(batch, "p50"),
-        "plan_batch_mean": p(batch, "mean"),
-        "plan_batch_max": p(batch, "max"),
-        "plan_per_problem_s": _per_problem(p(plan, "p50"), p(batch, "mean")),
-        "rejected_total": m.get("rejected_total"),
-        "deadlock_resolutions": m.get("deadlock_resolutions"),
-    }
-
-
-def _per_problem(tick_s: float | None, batch_mean: float | None) -> float | None:
-    """The planning time per problem in the live fleet: the tick's p50 over its mean batch."""
-    return tick_s / batch_mean if tick_s is not None and batch_mean else None
 
 
 def free_flow_ratios(scenario: Scenario, tasks: list[Task], spec: RunSpec) -> list[float]:
@@ -367,17 +355,4 @@ def free_flow_ratios(scenario: Scenario, tasks: list[Task], spec: RunSpec) -> li
     return out
 
 
-def one_line(row: dict[str, Any]) -> str:
-    def f(v: Any, fmt: str) -> str:
-        return "-" if v is None else format(v, fmt)
-
-    return (
-        f"{row['scenario']} N={row['robots']} {row['planner']}: {row['tasks']} tasks, "
-        f"{f(row['tasks_per_robot_hour'], '.1f')} /robot-h, free-flow x{f(row['free_flow_ratio'], '.2f')}, "
-        f"min gap {f(row['min_gap_m'], '.3f')} m, near misses {row['near_misses']}, collisions "
-        f"{row['collisions']}, deadlocks {row['deadlocks']} (longest {row['longest_deadlock_s']:.0f} s), "
-        f"goal->route p99 {f(row['goal_to_route_p99_s'], '.3f')} s, lateral {f(row['max_lateral_dev_m'], '.3f')} m"
-    )
-
-
-__all__ = ["RunSpec", "free_flow_ratios", "one_line", "run", "run_one"]
+__all__ = ["RunSpec", "free_flow_ratios", "run", "run_one"]

@@ -58,6 +58,12 @@ def test_a_small_sweep_writes_every_figure_and_leaves_no_process(tmp_path: Path)
         assert run["plan_ticks"] > 0
         assert run["pallets"] == 1 and run["deadlock_resolution"] is True
         assert isinstance(run["shutdown_exit_codes"], dict)  # a process that had to be killed is named
+        # the host's cores shared as in bench fleet: the fleet view, real-time network threads and loops
+        assert {k: run["spec"][k] for k in ("others_from", "net_priority", "loop_priority")} == {
+            "others_from": "edge",
+            "net_priority": 10,
+            "loop_priority": 5,
+        }
     assert sum(r["tasks"] for r in doc["runs"]) > 0  # the small hall's stations are a few metres apart
     text = (tmp_path / "throughput.md").read_text()
     assert "| warehouse-small | 3 |" in text and "tiered ÷ visibility" in text

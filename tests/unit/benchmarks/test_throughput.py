@@ -262,7 +262,7 @@ def _route(seq: int, goal: str, *, cause_ns: int) -> Route:
 
 
 def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_edge() -> None:
-    from benchmarks.throughput import _edge_stats
+    from benchmarks.throughput_row import edge_stats
 
     stats = {"count": 40, "p50": 0.05, "p99": 0.09, "max": 0.2}
     metrics = {
@@ -272,11 +272,9 @@ def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_
         "plan_batch": {"p50": 2, "mean": 4.0, "max": 9},
         "deadlock_resolutions": {"detour": 3, "yield": 1, "released": 1},
     }
-    row = _edge_stats(metrics)
+    row = edge_stats(metrics)
     assert (row["sighting_to_route_p99_s"], row["sighting_to_route_count"]) == (0.09, 40)
     assert row["sighting_to_route_max_s"] == 0.2 and row["edge_goal_to_route_p99_s"] == 0.3
     assert row["plan_per_problem_s"] == pytest.approx(0.1)
     assert row["deadlock_resolutions"] == {"detour": 3, "yield": 1, "released": 1}
-    assert (
-        _edge_stats({})["sighting_to_route_p99_s"] is None and _edge_stats({})["plan_per_problem_s"] is None
-    )
+    assert edge_stats({})["sighting_to_route_p99_s"] is None and edge_stats({})["plan_per_problem_s"] is None
