@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -38,9 +39,11 @@ import numpy as np
 import numpy.typing as npt
 
 from edge_server.fleet_state import FleetState, Radii
-from edge_server.planning import PlanningWorld, PlanProblem, make_planner
+from edge_server.planning import PlanningWorld, PlanProblem
+from edge_server.planning.lanes import lane_planner
 from edge_server.routes import RELEASE_STUB_M, ReplanReason, RouteDecision, remaining_route
 from shared.geometry import Circle
+from shared.maps.lanes import Lane
 
 
 class CountsResolutions(Protocol):
@@ -98,13 +101,14 @@ class DeadlockResolver:
         radii: Radii,
         metrics: CountsResolutions | None = None,
         cfg: DeadlockConfig | None = None,
+        lanes: Sequence[Lane] = (),
     ) -> None:
         self._state = state
         self._metrics = metrics
         self._fusion = fusion
         self._radii = radii
         self.cfg = cfg or DeadlockConfig()
-        self._repair = make_planner("repair")
+        self._repair = lane_planner("repair", lanes)  # the scenario's one-way lanes kept
         self.resolved: list[Resolution] = []  # the latest first, at most 100 (for the reports)
         self.counts: dict[str, int] = {"detour": 0, "yield": 0, "released": 0}
         # yielding robot -> (the robot it yields to, the way it backed off along)
@@ -214,15 +218,7 @@ class DeadlockResolver:
         """`world` with each holder standing where it is, its disc grown by the safety distance (a robot
         of the planned radius keeps that far from it)."""
         # 0.9 of the distance: the blocked robot keeps the full distance now, and must stay outside
-        discs = [Circle(*where[o], self._radii(o) + 0.9 * self.cfg.safety_m) for o in holders]
-        base = world.base or world
-        out = PlanningWorld(
-            base.grid,
-            robot_radius_m=world.robot_radius_m,
-            extra_obstacles=world.extra_obstacles + tuple(discs),
-        )
-        out.base = base
-        return out
+        return world.plus([Circle(*where[o], self._radii(o) + 0.9 * self.cfg.safety_m) for o in holders])
 
     def _detour(
         self,

@@ -18,8 +18,10 @@ from collections.abc import Iterator, Sequence
 
 from edge_server.config import PlanningConfig
 from edge_server.planner_worker import GIVE_WAY_MAX_S, PlannerWorker
-from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
+from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult
+from edge_server.planning.lanes import lane_planner
 from shared.maps.grid import OccupancyGrid
+from shared.maps.lanes import Lane
 
 Tick = concurrent.futures.Future[list[PlanResult]]
 
@@ -27,15 +29,19 @@ Tick = concurrent.futures.Future[list[PlanResult]]
 class PlannerRunner:
     """Runs the planning ticks of `cfg.planner` on `grid` (the module docstring)."""
 
-    def __init__(self, cfg: PlanningConfig, grid: OccupancyGrid, *, seed: int) -> None:
+    def __init__(
+        self, cfg: PlanningConfig, grid: OccupancyGrid, *, seed: int, lanes: Sequence[Lane] = ()
+    ) -> None:
         self._cfg = cfg
         self._seed = seed
-        self.planner = make_planner(cfg.planner)
+        self.planner = lane_planner(cfg.planner, lanes)
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="planner")
         self._clear = threading.Event()  # set: the planner may run; cleared while the loop repairs
         self._clear.set()
         self.worker = (
-            PlannerWorker(cfg.planner, grid, nice=cfg.nice, threads=cfg.threads) if cfg.process else None
+            PlannerWorker(cfg.planner, grid, nice=cfg.nice, threads=cfg.threads, lanes=lanes)
+            if cfg.process
+            else None
         )
         self.inflight: Tick | None = None
         """The planning tick in flight, if any."""

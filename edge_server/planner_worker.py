@@ -26,9 +26,11 @@ from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING, Any
 
-from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult, make_planner
+from edge_server.planning import PlanBudget, PlanningWorld, PlanProblem, PlanResult
+from edge_server.planning.lanes import lane_planner
 from shared.geometry import Obstacle
 from shared.maps.grid import OccupancyGrid
+from shared.maps.lanes import Lane
 
 if TYPE_CHECKING:
     from multiprocessing.synchronize import Event
@@ -41,7 +43,9 @@ GIVE_WAY_MAX_S = 0.5  # the planner never waits longer than this at one step (th
 _state: dict[str, Any] = {}
 
 
-def _init(planner: str, grid: OccupancyGrid, clear: Event, nice: int, threads: int) -> None:
+def _init(
+    planner: str, grid: OccupancyGrid, clear: Event, nice: int, threads: int, lanes: tuple[Lane, ...]
+) -> None:
     # Ctrl-C reaches the terminal's whole process group: the edge stops its worker itself (`shutdown`),
     # and a worker interrupted mid-read would only print a KeyboardInterrupt traceback into the edge's log.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -51,7 +55,7 @@ def _init(planner: str, grid: OccupancyGrid, clear: Event, nice: int, threads: i
         import torch
 
         torch.set_num_threads(threads)
-    _state.update(planner=make_planner(planner), grid=grid, clear=clear, bases={}, derived=None)
+    _state.update(planner=lane_planner(planner, lanes), grid=grid, clear=clear, bases={}, derived=None)
 
 
 def _give_way() -> float:
@@ -100,12 +104,21 @@ def _ready() -> int:
 
 
 class PlannerWorker:
-    """One worker process planning on `grid` with the planner named `planner`; `submit` returns a future
+    """One worker process planning on `grid` with the planner named `planner` (kept to `lanes`, the
+    scenario's one-way lanes: edge_server.planning.lanes); `submit` returns a future
     of a tick's results. `hold()` / `release()` make the planner wait between its steps (`give_way`)."""
 
-    def __init__(self, planner: str, grid: OccupancyGrid, *, nice: int = 10, threads: int = 0) -> None:
+    def __init__(
+        self,
+        planner: str,
+        grid: OccupancyGrid,
+        *,
+        nice: int = 10,
+        threads: int = 0,
+        lanes: Sequence[Lane] = (),
+    ) -> None:
         self._ctx = multiprocessing.get_context("spawn")  # never fork a process with network threads
-        self._args = (planner, grid, nice, threads)
+        self._args = (planner, grid, nice, threads, tuple(lanes))
         self._clear = self._ctx.Event()
         self._clear.set()
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
@@ -113,12 +126,12 @@ class PlannerWorker:
         self.pid: concurrent.futures.Future[int] = self._start()
 
     def _start(self) -> concurrent.futures.Future[int]:
-        planner, grid, nice, threads = self._args
+        planner, grid, nice, threads, lanes = self._args
         self._pool = concurrent.futures.ProcessPoolExecutor(
             1,
             mp_context=self._ctx,
             initializer=_init,
-            initargs=(planner, grid, self._clear, nice, threads),
+            initargs=(planner, grid, self._clear, nice, threads, lanes),
         )
         self.started += 1
         return self._pool.submit(_ready)  # starts the process now: the first tick finds it warm

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -21,9 +22,11 @@ from edge_server.config import PlanningConfig
 from edge_server.fleet_state import FleetState, Radii
 from edge_server.fusion import MapChange
 from edge_server.planner_runner import PlannerRunner
-from edge_server.planning import PlanningWorld, PlanProblem, make_planner
+from edge_server.planning import PlanningWorld, PlanProblem
+from edge_server.planning.lanes import lane_planner
 from edge_server.planning.separation import TimedPath
 from edge_server.routes import ReplanReason, RouteConfig, RouteDecision, route_cause
+from shared.maps.lanes import Lane
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +62,7 @@ class Replanner:
         cfg: PlanningConfig,
         routes: RouteConfig,
         radii: Radii,
+        lanes: Sequence[Lane] = (),
     ) -> None:
         self._state = state
         self._fusion = fusion
@@ -67,7 +71,7 @@ class Replanner:
         self._cfg = cfg
         self._routes = routes
         self._radii = radii
-        self._repairer = make_planner("repair")
+        self._repairer = lane_planner("repair", lanes)
         # the tick in flight: its robots, where each stood, its request and goal; its map version, start
         self._tick_ids: list[str] = []
         self._tick_starts: list[tuple[float, float]] = []

@@ -122,7 +122,7 @@ def build(b: Basics) -> EdgeParts:
         b.state, evidence=evidence, ledger=sightings, fusion=fusion, rejects=metrics, view=b.view
     )
     ingest = _ingest(b, inboxes, plan_book, evidence, intake, metrics, guard, bounds_for)
-    runner = PlannerRunner(cfg.planning, scenario.grid, seed=cfg.seed)
+    runner = PlannerRunner(cfg.planning, scenario.grid, seed=cfg.seed, lanes=scenario.lanes)
     replanner = Replanner(
         b.state,
         fusion=fusion,
@@ -131,6 +131,7 @@ def build(b: Basics) -> EdgeParts:
         cfg=cfg.planning,
         routes=cfg.routes,
         radii=b.radii,
+        lanes=scenario.lanes,
     )
     sender = _sender(b, metrics, fusion)
     outputs = _outputs(b, metrics, sightings, fusion)
@@ -147,7 +148,9 @@ def build(b: Basics) -> EdgeParts:
     )
     durable = _durable(b, fusion, sightings, tasks)
     repair = SightingRepair(sightings, b.transport, b.keys, inboxes.sightings)
-    deadlocks = DeadlockResolver(b.state, fusion=fusion, radii=b.radii, metrics=metrics, cfg=cfg.deadlock)
+    deadlocks = DeadlockResolver(
+        b.state, fusion=fusion, radii=b.radii, metrics=metrics, cfg=cfg.deadlock, lanes=scenario.lanes
+    )
     return EdgeParts(
         b, fusion, metrics, sightings, evidence, tasks, plan_book, guard, bounds_for, inboxes, ingest, repair,
         runner, replanner, sender, outputs, roles, peers, durable, deadlocks,

@@ -63,6 +63,20 @@ class PlanningWorld:
         world.base = self
         return world
 
+    def plus(self, more: Sequence[Obstacle]) -> PlanningWorld:
+        """This world with `more` obstacles besides its own (itself when there are none), sharing the
+        base map's tables as `with_obstacles` does."""
+        if not more:
+            return self
+        base = self.base
+        if base is None:
+            base = (
+                self
+                if not self.extra_obstacles
+                else PlanningWorld(self.grid, robot_radius_m=self.robot_radius_m)
+            )
+        return base.with_obstacles((*self.extra_obstacles, *more))
+
     # ---- derived views -------------------------------------------------------------------------
     @functools.cached_property
     def rects_m(self) -> FloatArray:

@@ -2,6 +2,7 @@
 
 from shared.maps.errors import MapFormatError
 from shared.maps.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from shared.maps.lanes import Lane
 from shared.maps.loader import MAP_SUFFIXES, load_map
 from shared.maps.movingai import (
     BLOCKED_CHARS,
@@ -28,6 +29,7 @@ __all__ = [
     "OCCUPIED",
     "ROBOT_ID_PATTERN",
     "UNKNOWN",
+    "Lane",
     "MapFormatError",
     "OccupancyGrid",
     "ScenProblem",

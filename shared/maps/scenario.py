@@ -21,6 +21,11 @@ docs/design.md, "Grid geometry"):
     kind = "circle"                # or "polygon" with vertices = [[x, y], ...], or "box" with min, max
     center = [10.0, 5.0]
     radius_m = 0.4
+    [[lanes]]                      # one-way: routes cross the box along direction only (shared.maps.lanes)
+    name = "door-east"
+    min = [29.0, 19.0]
+    max = [31.0, 20.0]
+    direction = [1.0, 0.0]
 
 Decoding is strict (msgspec, forbid_unknown_fields): a typo is an error, reported with its line.
 """
@@ -40,6 +45,7 @@ import numpy as np
 from shared.geometry import Circle, ConvexPolygon, Obstacle
 from shared.maps.errors import MapFormatError
 from shared.maps.grid import OccupancyGrid
+from shared.maps.lanes import Lane
 from shared.maps.movingai import load_movingai_map, occupancy_from_rows
 from shared.maps.ros import load_ros_map
 from shared.maps.tomlcheck import Checker, FieldPath, TomlLines, read_toml, schema_error
@@ -89,6 +95,13 @@ class _BoxSpec(_Spec, tag="box", tag_field="kind"):
     max: tuple[float, float]
 
 
+class _LaneSpec(_Spec):
+    name: str
+    min: tuple[float, float]
+    max: tuple[float, float]
+    direction: tuple[float, float]
+
+
 class _ScenarioSpec(_Spec):
     name: str
     map: _MapSpec
@@ -96,6 +109,7 @@ class _ScenarioSpec(_Spec):
     robots: list[_RobotSpec] = []
     stations: list[_StationSpec] = []
     hidden_obstacles: list[_CircleSpec | _PolygonSpec | _BoxSpec] = []
+    lanes: list[_LaneSpec] = []
 
 
 @dataclass(frozen=True)
@@ -127,6 +141,7 @@ class Scenario:
     hidden_obstacles: tuple[Obstacle, ...]
     path: Path
     description: str = ""
+    lanes: tuple[Lane, ...] = ()  # one-way lanes: traffic rules for the edge's routes (shared.maps.lanes)
 
     def robot(self, robot_id: str) -> ScenarioRobot:
         """The robot with this id (KeyError if none)."""
@@ -192,6 +207,18 @@ def _obstacle(checker: Checker, k: int, spec: _CircleSpec | _PolygonSpec | _BoxS
             raise
         raise checker.fail(field, str(exc)) from exc
     raise AssertionError(f"unhandled obstacle spec {spec!r}")
+
+
+def _lanes(checker: Checker, specs: list[_LaneSpec]) -> tuple[Lane, ...]:
+    lanes: list[Lane] = []
+    for k, spec in enumerate(specs):
+        if any(lane.name == spec.name for lane in lanes):
+            raise checker.fail(("lanes", k, "name"), f"duplicate lane name {spec.name!r}")
+        try:
+            lanes.append(Lane(spec.name, (*spec.min, *spec.max), spec.direction))
+        except ValueError as exc:
+            raise checker.fail(("lanes", k), str(exc)) from exc
+    return tuple(lanes)
 
 
 def _check_point(
@@ -296,4 +323,5 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         hidden_obstacles=hidden,
         path=p,
         description=spec.description,
+        lanes=_lanes(checker, spec.lanes),
     )

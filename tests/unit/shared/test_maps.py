@@ -75,7 +75,7 @@ def check(exc: pytest.ExceptionInfo[MapFormatError], path: Path, line: int | Non
 
 
 def test_public_api_is_all() -> None:
-    modules = {"errors", "grid", "loader", "movingai", "ros", "scenario", "tomlcheck"}
+    modules = {"errors", "grid", "lanes", "loader", "movingai", "ros", "scenario", "tomlcheck"}
     public = {n for n in dir(shared.maps) if not n.startswith("_")} - modules
     assert public == set(shared.maps.__all__)
 
@@ -471,6 +471,47 @@ def test_bad_scenarios(tmp_path: Path, old: str, new: str, marker: str, match: s
     with pytest.raises(MapFormatError, match=match) as exc:
         load_scenario(path)
     check(exc, path, line_of(text, needle, int(nth or 1)))
+
+
+LANES = """
+[[lanes]]
+name = "east"
+min = [1.0, 1.0]
+max = [2.0, 1.5]
+direction = [2.0, 0.0]
+
+[[lanes]]
+name = "west"
+min = [1.0, 1.5]
+max = [2.0, 2.0]
+direction = [-1.0, 0.0]
+"""
+
+
+def test_scenario_lanes(tmp_path: Path) -> None:
+    sc = load_scenario(write(tmp_path / "s.toml", SCENARIO + LANES))
+    east, west = sc.lanes
+    assert (east.name, east.box, east.direction) == ("east", (1.0, 1.0, 2.0, 1.5), (1.0, 0.0))
+    assert west.direction == (-1.0, 0.0)
+    assert load_scenario(write(tmp_path / "none.toml", SCENARIO)).lanes == ()
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "marker", "match"),
+    [
+        ('name = "west"', 'name = "east"', 'name = "east"#2', r"lanes\[1\].name: duplicate lane name 'east'"),
+        ("direction = [-1.0, 0.0]", "direction = [0.0, 0.0]", "[[lanes]]#2", "direction must not be zero"),
+        ("max = [2.0, 2.0]", "max = [0.5, 2.0]", "[[lanes]]#2", "must exceed min"),
+        ("direction = [2.0, 0.0]", "", "[[lanes]]#1", "missing required field `direction`"),
+    ],
+)
+def test_bad_lanes(tmp_path: Path, old: str, new: str, marker: str, match: str) -> None:
+    text = SCENARIO + LANES.replace(old, new, 1)
+    needle, _, nth = marker.partition("#")
+    path = write(tmp_path / "bad.toml", text)
+    with pytest.raises(MapFormatError, match=match) as exc:
+        load_scenario(path)
+    check(exc, path, line_of(text, needle, int(nth)))
 
 
 def test_scenario_missing_map_file(tmp_path: Path) -> None:
