@@ -238,7 +238,7 @@ def _priority_flags(p: argparse.ArgumentParser) -> None:
         default=LOOP_PRIORITY,
         help=f"`--loop-priority` of the robot processes: their control loops under SCHED_FIFO at this "
         f"priority, below --net-priority, process k of K starting its rounds k/K of a period into each "
-        f"(default {LOOP_PRIORITY}; 0: normal priority)",
+        f"(default {LOOP_PRIORITY}; 0: normal priority; bench throughput runs the edge's loop one below)",
     )
 
 

@@ -264,6 +264,8 @@ def _start(spec: RunSpec, floor: Path, scenario: Scenario, children: Children) -
         raise RuntimeError(f"the router did not listen on {endpoint} (logs: {children.log_dir})")
     conn = ["--connect", endpoint, "--fleet", FLEET, "--scenario", str(floor), *net]
     edge = ["edge", *conn, "--planner", spec.planner, "--seed", str(spec.seed)]
+    if spec.loop_priority > 1:  # the edge's loop next, below the robots' (each robot has its own computer)
+        edge += ["--loop-priority", str(spec.loop_priority - 1)]
     if not spec.resolution:
         edge.append("--no-deadlock-resolution")
     children.start("edge", [*edge, "--metrics-json", str(children.log_dir / "edge-metrics.json")])

@@ -57,6 +57,7 @@ class EdgeConfig:
     planning: PlanningConfig = field(default_factory=PlanningConfig)
     periods: LoopPeriods = field(default_factory=LoopPeriods)
     tasks: bool = True  # hand out pick-up/drop-off goals when robots reach theirs
+    loop_priority: int = 0  # the loop thread under SCHED_FIFO at this priority (0: normal)
     fleet_max_age_s: float = 1.0  # a robot whose last pose is older than this is left out of FleetView
     routes: RouteConfig = field(default_factory=RouteConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)

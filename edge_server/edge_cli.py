@@ -11,7 +11,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from shared.bounds import DEFAULT_MAX_LEASE_S
-from shared.flags import add_fleet_flag, add_planner_nice_flag, add_scenario_flag, load_scenario_arg
+from shared.flags import (
+    add_fleet_flag,
+    add_loop_priority_flag,
+    add_planner_nice_flag,
+    add_scenario_flag,
+    load_scenario_arg,
+    loop_priority_problem,
+)
 from shared.transport.flags import add_connection_flags
 
 if TYPE_CHECKING:
@@ -70,6 +77,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "edge's own process",
     )
     add_planner_nice_flag(p, help="how much the planner process lowers its CPU priority (default 10)")
+    add_loop_priority_flag(
+        p,
+        default=0,
+        help="run the edge's loop (ingest, fusion, the repair of the routes a sighting blocks, quick routes "
+        "for new goals) under SCHED_FIFO at this priority, below --net-priority, so it does not wait "
+        "behind the host's other work (needs CAP_SYS_NICE; default 0: normal priority)",
+    )
     p.add_argument(
         "--state",
         type=Path,
@@ -128,6 +142,7 @@ def edge_config(args: argparse.Namespace) -> EdgeConfig:
         state_path=args.state,
         standby=args.standby,
         deadlock=DeadlockConfig(enabled=not args.no_deadlock_resolution),
+        loop_priority=args.loop_priority,
     )
 
 
@@ -142,6 +157,10 @@ def run(args: argparse.Namespace) -> int:
             DEFAULT_MAX_LEASE_S,
             args.lease_s,
         )
+        return 2
+    problem = loop_priority_problem(args.loop_priority, args.net_priority)
+    if problem:
+        log.error("%s", problem)
         return 2
     scenario = load_scenario_arg(args.scenario, log=log)
     if scenario is None:

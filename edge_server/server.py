@@ -42,6 +42,7 @@ from edge_server.routes import RobotPlan
 from edge_server.wiring import Basics, EdgeParts, build
 from shared.bounds import Bounds
 from shared.codec import encode
+from shared.host import raise_thread_priority
 from shared.maps.scenario import Scenario
 from shared.messages import FleetView
 from shared.transport import Handle, Publisher, Transport
@@ -136,6 +137,8 @@ class EdgeServer:
         self.deactivate()
 
     def _run(self) -> None:
+        if self.cfg.loop_priority:  # a sighting's repair does not wait behind the host's other work
+            raise_thread_priority(self.cfg.loop_priority, "the edge's loop", log=log)
         wake = self.parts.inboxes.wake
         while not self._stop.is_set():
             t0 = time.perf_counter()

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from robot_agent.agent import RobotAgent
+from shared.host import raise_thread_priority
 from shared.maps.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -93,26 +94,6 @@ def starts_by_id(scenario: Scenario, ids: Sequence[str]) -> dict[str, tuple[floa
 REALTIME_IDLE_SHARE = 0.1  # of each period, the least a loop under SCHED_FIFO sleeps
 
 
-def raise_thread_priority(priority: int, what: str) -> bool:
-    """Put the calling thread under SCHED_FIFO at `priority` (1-99); False, with a warning naming `what`,
-    where that is not allowed (no CAP_SYS_NICE or RLIMIT_RTPRIO, not Linux): it keeps running at its
-    priority."""
-    if not 1 <= priority <= 99:
-        raise ValueError(f"real-time priority must be in [1, 99], got {priority}")
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as err:  # PermissionError; AttributeError: no sched_* (not Linux)
-        log.warning(
-            "cannot run %s under SCHED_FIFO %d (%s; needs CAP_SYS_NICE): it keeps normal priority",
-            what,
-            priority,
-            err,
-        )
-        return False
-    log.info("%s at SCHED_FIFO priority %d", what, priority)
-    return True
-
-
 def tick_safely(agent: RobotAgent, now_ns: int) -> None:
     """`agent.tick(now_ns)`; an exception in it is logged and the agent holds from then on
     (`RobotAgent.fail`), so the other agents of the process keep running."""
@@ -160,7 +141,7 @@ def run_loop(
         raise ValueError(f"loop phase must be in [0, 1), got {phase}")
     period_s = 1.0 / rate_hz
     start = _first_round(period_s, phase, stop)
-    raised = priority > 0 and raise_thread_priority(priority, "the control loop")
+    raised = priority > 0 and raise_thread_priority(priority, "the control loop", log=log)
     log.info("control loop: %d robot(s) at %g Hz", len(agents), rate_hz)  # its first round now
     deadline = start + duration_s if duration_s > 0 else math.inf
     schedule = _Schedule(period_s, phase, next_tick=start, next_overrun_log=start)

@@ -88,6 +88,26 @@ def prioritize_network_threads(priority: int) -> int:
     return raised
 
 
+def raise_thread_priority(priority: int, what: str, *, log: logging.Logger = log) -> bool:
+    """Put the calling thread under SCHED_FIFO at `priority` (1-99); False, with a warning naming `what`,
+    where that is not allowed (no CAP_SYS_NICE or RLIMIT_RTPRIO, not Linux): it keeps running at its
+    priority. Logged on `log` (the caller's)."""
+    if not 1 <= priority <= 99:
+        raise ValueError(f"real-time priority must be in [1, 99], got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:  # PermissionError; AttributeError: no sched_* (not Linux)
+        log.warning(
+            "cannot run %s under SCHED_FIFO %d (%s; needs CAP_SYS_NICE): it keeps normal priority",
+            what,
+            priority,
+            err,
+        )
+        return False
+    log.info("%s at SCHED_FIFO priority %d", what, priority)
+    return True
+
+
 def prompt_callbacks(interval_s: float = GIL_SWITCH_INTERVAL_S) -> None:
     """Shorten CPython's GIL switch interval (default 5 ms) for a process that receives over Zenoh.
 
@@ -193,6 +213,7 @@ __all__ = [
     "interrupt_on_signals",
     "prioritize_network_threads",
     "prompt_callbacks",
+    "raise_thread_priority",
     "stop_on_signals",
     "watch_pauses",
 ]

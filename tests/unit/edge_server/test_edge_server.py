@@ -414,3 +414,54 @@ def test_a_sighting_wakes_the_loop_before_its_period_ends() -> None:
         edge.stop()
         token.close()
         probe.close()
+
+
+def _may_raise_priority() -> bool:
+    import os
+    import threading
+
+    ok: list[bool] = []
+
+    def probe() -> None:  # a thread of its own: the test's thread keeps its policy
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            ok.append(True)
+        except (OSError, AttributeError):
+            ok.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join(5.0)
+    return bool(ok and ok[0])
+
+
+def test_the_loop_runs_at_its_real_time_priority(caplog: pytest.LogCaptureFixture) -> None:
+    import os
+
+    bus = MemoryBus()
+    server = EdgeServer(bus.transport(), load_scenario(DATA / "crossing.toml"), EdgeConfig(loop_priority=3))
+    with caplog.at_level("INFO", logger="edge_server.server"):
+        server.start()
+        try:
+            deadline = time.monotonic() + 10.0
+            while "the edge's loop" not in caplog.text and time.monotonic() < deadline:
+                time.sleep(0.01)
+            thread = server._thread
+            assert thread is not None and thread.native_id is not None
+            if _may_raise_priority():
+                assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO
+                assert os.sched_getparam(thread.native_id).sched_priority == 3
+                assert "the edge's loop at SCHED_FIFO priority 3" in caplog.text
+            else:  # no CAP_SYS_NICE: said, and it serves at normal priority
+                assert "cannot run the edge's loop under SCHED_FIFO 3" in caplog.text
+        finally:
+            server.stop()
+
+
+def test_an_edge_loop_priority_at_or_above_the_network_threads_is_refused(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    from edgefleet.cli import main
+
+    assert main(["edge", "--loop-priority", "10", "--net-priority", "10"]) == 2
+    assert "--loop-priority (10) must be below --net-priority (10)" in caplog.text
