@@ -108,8 +108,12 @@ class Replanner:
         ends: list[np.ndarray] = []
         for rid, plan in self._state.plans.items():
             rec = self._state.registry.peek(rid)
-            if plan.waypoints is None or rec is None or rec.pose is None or plan.goal_reached_ns:
+            line = plan.polyline()
+            if line is None or rec is None or rec.pose is None or plan.goal_reached_ns:
                 continue
+            bx0, by0, bx1, by1 = line.bounds
+            if bx0 > x1 or bx1 < x0 or by0 > y1 or by1 < y0:
+                continue  # the whole route's box misses the area (most routes): none of its rest can meet it
             rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
             if len(rest) < 2:
                 continue

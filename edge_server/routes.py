@@ -93,6 +93,8 @@ class Polyline:
         self._seg_len2 = np.maximum(np.einsum("ij,ij->i", self._d, self._d), 1e-18)
         self._seg_len = np.sqrt(self._seg_len2)
         self._cum = np.concatenate([[0.0], np.cumsum(self._seg_len)])
+        lo, hi = w.min(axis=0), w.max(axis=0)
+        self.bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))  # x0, y0, x1, y1
 
     def project(self, xy: tuple[float, float]) -> tuple[float, float, int]:
         """(distance to the polyline, arc length of the nearest point, index of its segment)."""
