@@ -109,6 +109,7 @@ class DeadlockResolver:
         self._radii = radii
         self.cfg = cfg or DeadlockConfig()
         self._repair = lane_planner("repair", lanes)  # the scenario's one-way lanes kept
+        self._lanes = tuple(lanes)  # no refuge in one: a robot holding there would block the lane
         self.resolved: list[Resolution] = []  # the latest first, at most 100 (for the reports)
         self.counts: dict[str, int] = {"detour": 0, "yield": 0, "released": 0}
         # yielding robot -> (the robot it yields to, the way it backed off along)
@@ -215,9 +216,8 @@ class DeadlockResolver:
     def _world_with(
         self, world: PlanningWorld, holders: list[str], where: dict[str, tuple[float, float]]
     ) -> PlanningWorld:
-        """`world` with each holder standing where it is, its disc grown by the safety distance (a robot
-        of the planned radius keeps that far from it)."""
-        # 0.9 of the distance: the blocked robot keeps the full distance now, and must stay outside
+        """`world` with each holder standing where it is, its disc grown by 0.9 of the safety distance (the
+        blocked robot, of the planned radius, keeps the full distance now, and must stay outside)."""
         return world.plus([Circle(*where[o], self._radii(o) + 0.9 * self.cfg.safety_m) for o in holders])
 
     def _detour(
@@ -263,7 +263,9 @@ class DeadlockResolver:
             return None
         route = self._route_of(to, where[to])
         clear = self._radii(rid) + self._radii(to) + self.cfg.safety_m + self.cfg.clear_m
-        refuge = nearest_refuge(around, here, route, clear, self.cfg.refuge_reach_m)
+        r = self._radii(rid)
+        keep_out = [(x0 - r, y0 - r, x1 + r, y1 + r) for x0, y0, x1, y1 in (ln.box for ln in self._lanes)]
+        refuge = nearest_refuge(around, here, route, clear, self.cfg.refuge_reach_m, keep_out=keep_out)
         if refuge is None:
             log.info("%s is blocked by %s and yields to %s, but has no refuge", rid, ",".join(holders), to)
             return None
@@ -337,10 +339,12 @@ def nearest_refuge(
     route: FloatArray,
     clear_m: float,
     reach_m: float,
+    *,
+    keep_out: Sequence[tuple[float, float, float, float]] = (),
 ) -> tuple[float, float] | None:
-    """The centre of the cell nearest `here` along the grid (8-connected, through cells a graph search
-    may use on `world`) whose centre is at least `clear_m` from the polyline `route` (P, 2), within
-    `reach_m` of grid path; None when no such cell is reachable."""
+    """The centre of the cell nearest `here` along the grid (through cells a graph search may use on
+    `world`) at least `clear_m` from the polyline `route` (P, 2), outside every `keep_out` box [x0, y0,
+    x1, y1], within `reach_m` of grid path; None when no such cell is reachable."""
     free = ~world.search_blocked
     h, w = free.shape
     col, row = world.cell_of(here)
@@ -348,6 +352,9 @@ def nearest_refuge(
         return None
     centres = world.cell_centres()
     far = distance_to_polyline(centres.reshape(-1, 2), route).reshape(h, w) >= clear_m
+    for x0, y0, x1, y1 in keep_out:
+        cx, cy = centres[..., 0], centres[..., 1]
+        far &= ~((cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1))
     res = world.resolution_m
     dist = {(row, col): 0.0}
     todo: deque[tuple[int, int]] = deque([(row, col)])

@@ -117,6 +117,12 @@ def test_the_refuge_is_the_nearest_cell_clear_of_the_route() -> None:
     short = np.array([[2.5, 4.0], [14.0, 4.0]])
     here = nearest_refuge(world, (16.0, 4.0), short, clear_m=1.0, reach_m=30.0)
     assert here is not None and math.dist(here, (16.0, 4.0)) < world.resolution_m
+    # never in a lane (a robot holding there would block it): the nearest cell outside the box instead
+    lane = (14.0, 3.0, 18.0, 5.0)
+    out = nearest_refuge(world, (16.0, 4.0), short, clear_m=1.0, reach_m=30.0, keep_out=[lane])
+    assert out is not None and world.point_free(out)
+    assert not (lane[0] <= out[0] <= lane[2] and lane[1] <= out[1] <= lane[3])
+    assert 1.5 < math.dist(out, (16.0, 4.0)) < 3.0
 
 
 def test_distance_to_a_polyline() -> None:
