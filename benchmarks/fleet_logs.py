@@ -8,6 +8,7 @@ import time
 
 TICKS_RE = re.compile(r"stopping (\d+) robot\(s\) after (\d+) ticks")
 PUBLISHED_RE = re.compile(r" ([A-Za-z0-9_-]+): published (\d+) poses$", re.M)
+LOOP_RE = re.compile(r"control loop: (\d+) rounds, ([0-9.]+) ms CPU per robot tick, (\d+) overruns")
 
 
 def published_counts(robot_logs: list[str], ids: list[str]) -> dict[str, int]:
@@ -36,6 +37,17 @@ def pose_rate_hz(robot_log: str) -> float | None:
     return min(counts) / run_s if counts and run_s else None
 
 
+def loop_summary(robot_log: str) -> dict[str, float] | None:
+    """The control loop's closing summary in one robot process's log: {"rounds", "cpu_ms_per_tick",
+    "overruns"} (rounds that ended after their period), or None when it logged none (it did not stop
+    cleanly, or had no robot)."""
+    m = LOOP_RE.findall(robot_log)
+    if not m:
+        return None
+    rounds, cpu_ms, overruns = m[-1]
+    return {"rounds": int(rounds), "cpu_ms_per_tick": float(cpu_ms), "overruns": int(overruns)}
+
+
 def robot_run_s(text: str) -> float | None:
     """Seconds the robot process's control loop ran: from its 'control loop: N robot(s) at' line (before
     that line existed: its last 'started at' line, the last agent made) to its 'stopping' line."""
@@ -53,4 +65,13 @@ def robot_run_s(text: str) -> float | None:
     return seconds(stops[-1]) - seconds(starts[-1])
 
 
-__all__ = ["PUBLISHED_RE", "TICKS_RE", "pose_rate_hz", "published_counts", "robot_run_s", "tick_rate_hz"]
+__all__ = [
+    "LOOP_RE",
+    "PUBLISHED_RE",
+    "TICKS_RE",
+    "loop_summary",
+    "pose_rate_hz",
+    "published_counts",
+    "robot_run_s",
+    "tick_rate_hz",
+]

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from benchmarks.cli import LOOP_PRIORITY, NET_PRIORITY
 from benchmarks.throughput_pallets import pallet_positions, pallet_scenario
-from benchmarks.throughput_row import edge_stats, one_line
+from benchmarks.throughput_row import control_loops, edge_stats, one_line
 from benchmarks.throughput_watch import Task, ThroughputWatch, WatchConfig, turn_angles_rad
 from edgefleet.procs import Children, free_port, wait_for_port
 from shared.flags import loop_priority_problem
@@ -239,6 +239,7 @@ def run_one(spec: RunSpec, *, quiet: bool = True) -> dict[str, Any]:
         log.warning("processes did not stop cleanly: %s (logs: %s)", bad, children.log_dir)
     row = _row(spec, scenario, watch, metrics, elapsed_s)
     row["shutdown_exit_codes"] = bad
+    row["control_loops"] = control_loops(children.log_dir)
     return row
 
 

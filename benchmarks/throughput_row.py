@@ -3,7 +3,10 @@ run's summary line."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
+
+from benchmarks.fleet_logs import loop_summary
 
 
 def edge_stats(m: dict[str, Any]) -> dict[str, Any]:
@@ -55,4 +58,10 @@ def one_line(row: dict[str, Any]) -> str:
     )
 
 
-__all__ = ["edge_stats", "one_line", "per_problem"]
+def control_loops(log_dir: Path) -> dict[str, dict[str, float] | None]:
+    """Each robot process's control-loop summary (`loop_summary`), by its log's name: how late the
+    simulated robots ticked on this host."""
+    return {p.stem: loop_summary(p.read_text(errors="replace")) for p in sorted(log_dir.glob("robot-*.log"))}
+
+
+__all__ = ["control_loops", "edge_stats", "one_line", "per_problem"]

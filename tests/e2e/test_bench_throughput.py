@@ -58,6 +58,8 @@ def test_a_small_sweep_writes_every_figure_and_leaves_no_process(tmp_path: Path)
         assert run["plan_ticks"] > 0
         assert run["pallets"] == 1 and run["deadlock_resolution"] is True
         assert isinstance(run["shutdown_exit_codes"], dict)  # a process that had to be killed is named
+        loops = run["control_loops"]  # the one robot process's loop, from its log
+        assert list(loops) == ["robot-0"] and loops["robot-0"]["rounds"] > 1000
         # the host's cores shared as in bench fleet: the fleet view, real-time network threads and loops
         assert {k: run["spec"][k] for k in ("others_from", "net_priority", "loop_priority")} == {
             "others_from": "edge",

@@ -5,6 +5,7 @@ report, and the refusals of bad arguments."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -278,3 +279,22 @@ def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_
     assert row["plan_per_problem_s"] == pytest.approx(0.1)
     assert row["deadlock_resolutions"] == {"detour": 3, "yield": 1, "released": 1}
     assert edge_stats({})["sighting_to_route_p99_s"] is None and edge_stats({})["plan_per_problem_s"] is None
+
+
+def test_each_robot_process_s_control_loop_summary_is_read_from_its_log(tmp_path: Path) -> None:
+    from benchmarks.fleet_logs import loop_summary
+    from benchmarks.throughput_row import control_loops
+
+    line = (
+        "2026-12-25 05:15:16,423 INFO robot_agent.fleet: control loop: 11940 rounds, "
+        "0.836 ms CPU per robot tick, 265 overruns\n"
+    )
+    (tmp_path / "robot-0.log").write_text("2026-12-25 05:05:00,000 INFO x: started\n" + line)
+    (tmp_path / "robot-1.log").write_text("killed before its summary\n")
+    (tmp_path / "edge.log").write_text(line)  # not a robot process
+    assert control_loops(tmp_path) == {
+        "robot-0": {"rounds": 11940, "cpu_ms_per_tick": 0.836, "overruns": 265},
+        "robot-1": None,
+    }
+    last = loop_summary(line + line.replace("265 overruns", "3 overruns"))
+    assert last is not None and last["overruns"] == 3  # the last summary counts
