@@ -352,8 +352,8 @@ def nearest_refuge(
         return None
     centres = world.cell_centres()
     far = distance_to_polyline(centres.reshape(-1, 2), route).reshape(h, w) >= clear_m
+    cx, cy = centres[..., 0], centres[..., 1]
     for x0, y0, x1, y1 in keep_out:
-        cx, cy = centres[..., 0], centres[..., 1]
         far &= ~((cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1))
     res = world.resolution_m
     dist = {(row, col): 0.0}

@@ -10,6 +10,7 @@ map frame; waypoints are (P, 2) arrays.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -93,8 +94,12 @@ class Polyline:
         self._seg_len2 = np.maximum(np.einsum("ij,ij->i", self._d, self._d), 1e-18)
         self._seg_len = np.sqrt(self._seg_len2)
         self._cum = np.concatenate([[0.0], np.cumsum(self._seg_len)])
-        lo, hi = w.min(axis=0), w.max(axis=0)
-        self.bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))  # x0, y0, x1, y1
+
+    @functools.cached_property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1): the box of the waypoints (made when first asked for)."""
+        lo, hi = self.waypoints.min(axis=0), self.waypoints.max(axis=0)
+        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
 
     def project(self, xy: tuple[float, float]) -> tuple[float, float, int]:
         """(distance to the polyline, arc length of the nearest point, index of its segment)."""

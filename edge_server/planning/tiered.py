@@ -31,6 +31,8 @@ from edge_server.planning.base import (
 from edge_server.planning.separation import conflicting_routes, conflicts
 from edge_server.planning.world import PlanningWorld
 
+KEPT_WORLDS = 4  # clearance worlds kept (`TieredPlanner.with_clearance`)
+
 
 @register("tiered")
 class TieredPlanner:
@@ -58,7 +60,9 @@ class TieredPlanner:
         self.refine_budget_s = refine_budget_s
         self._grid = make_planner("repair")
         self._clear_base: tuple[PlanningWorld, PlanningWorld] | None = None  # (base map, with clearance)
-        self._clear_world: tuple[PlanningWorld, PlanningWorld] | None = None  # (world, with clearance)
+        # (world, with clearance), the newest last: a tick kept to one-way lanes plans on a variant of
+        # its world per lane group (edge_server.planning.lanes), so a few are kept, not only the last
+        self._clear_worlds: list[tuple[PlanningWorld, PlanningWorld]] = []
 
     def with_clearance(self, world: PlanningWorld) -> PlanningWorld:
         """`world` for a robot `clearance_m` larger. What depends on the grid alone is built once per
@@ -66,8 +70,9 @@ class TieredPlanner:
         obstacles."""
         if self.clearance_m <= 0:
             return world
-        if self._clear_world is not None and self._clear_world[0] is world:
-            return self._clear_world[1]
+        for seen, wide in self._clear_worlds:
+            if seen is world:
+                return wide
         base = world.base or world
         if self._clear_base is None or self._clear_base[0] is not base:
             wide_base = PlanningWorld(base.grid, robot_radius_m=base.robot_radius_m + self.clearance_m)
@@ -75,7 +80,7 @@ class TieredPlanner:
         wide = self._clear_base[1]
         if world.extra_obstacles:
             wide = wide.with_obstacles(world.extra_obstacles)
-        self._clear_world = (world, wide)
+        self._clear_worlds = [*self._clear_worlds[-(KEPT_WORLDS - 1) :], (world, wide)]
         return wide
 
     def _fast(

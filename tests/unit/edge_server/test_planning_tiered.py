@@ -89,6 +89,7 @@ def test_a_new_map_version_shares_the_clearance_tables_of_its_base_map() -> None
     assert w1.base is w2.base and w1.base is not None and w1.base.grid is OPEN.grid
     assert w2.robot_radius_m == pytest.approx(OPEN.robot_radius_m + tiered.clearance_m)
     assert tiered.with_clearance(v2) is w2  # the same world again: the same answer
+    assert tiered.with_clearance(v1) is w1  # and a world planned on just before (a lane group's)
     got = tiered.plan(v2, [PlanProblem((1.0, 6.0), (11.0, 6.0))])[0]
     assert got.ok and v2.path_valid(got.waypoints)
     from edge_server.deadlock import distance_to_polyline
