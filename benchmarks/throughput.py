@@ -208,7 +208,11 @@ def run_one(spec: RunSpec, *, quiet: bool = True) -> dict[str, Any]:
         endpoint = _start(spec, floor, scenario, children)
         transport = open_transport(ConnectionConfig(mode="client", connect=(endpoint,)))
         monitor = FleetMonitor(transport, FLEET, scenario, ids)
-        watch = ThroughputWatch(_radii(scenario, ids), cfg=WatchConfig(safety_m=spec.safety_m))
+        watch = ThroughputWatch(
+            _radii(scenario, ids),
+            cfg=WatchConfig(safety_m=spec.safety_m),
+            parking=tuple(s.position for s in scenario.parking),
+        )
         monitor.add_listener(watch.on_message)
         _wait_seen(monitor, watch, children, spec.robots)
         watch.start(time.time_ns())

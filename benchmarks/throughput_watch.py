@@ -14,7 +14,8 @@ Pure logic, fed by the observer's FleetMonitor (`on_message`) and sampled on its
 - **Tasks.** A task starts with the first status that names a new goal and ends with the status whose
   `goals_reached` counts it; its goal's position is the last waypoint of a route for it. Its free-flow
   time (computed after the run, `free_flow_s`) is the exact shortest path from where the task started at
-  the nominal speed, plus the turns at the nominal turn rate.
+  the nominal speed, plus the turns at the nominal turn rate. A leg to a parking spot (where a robot
+  waits for a free station) is no task: it counts in `parking_legs`.
 - **Latency.** The first route for a goal that carries a cause stamp answers the goal: its arrival here
   (where the robots' routes arrive too, through the same router) less the goal's stamp is a goal→route
   latency. A later route for the same goal with a stamp not seen before answers a replan: a map change
@@ -107,8 +108,10 @@ class ThroughputWatch:
     radii: dict[str, float]
     default_radius_m: float = 0.25
     cfg: WatchConfig = field(default_factory=WatchConfig)
+    parking: tuple[tuple[float, float], ...] = ()  # spots where robots wait: a leg to one is no task
     robots: dict[str, _Robot] = field(default_factory=dict)
     tasks: list[Task] = field(default_factory=list)
+    parking_legs: int = 0
     goal_xy: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)
     closest_gaps_m: list[float] = field(default_factory=list)
     mode_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(SHARES, 0.0))
@@ -157,6 +160,12 @@ class ThroughputWatch:
             latency_s = (received_ns - route.cause_stamp_ns) / S_NS
             (self.goal_latency_s if first else self.replan_latency_s).append(latency_s)
 
+    def _parks(self, goal_xy: tuple[float, float] | None) -> bool:
+        """Whether the goal is a parking spot (to 1 cm)."""
+        if goal_xy is None:
+            return False
+        return any(abs(goal_xy[0] - x) + abs(goal_xy[1] - y) < 0.01 for x, y in self.parking)
+
     def _robot(self, rid: str) -> _Robot:
         return self.robots.setdefault(rid, _Robot())
 
@@ -170,7 +179,9 @@ class ThroughputWatch:
         if reached_one and r.task is not None and r.task.end_ns is None:
             r.task.end_ns = s.stamp_ns
             r.task.goal_xy = self.goal_xy.get((s.robot_id, r.task.goal_id))
-            if self._measuring:
+            if self._measuring and self._parks(r.task.goal_xy):
+                self.parking_legs += 1
+            elif self._measuring:
                 self.tasks.append(r.task)
         if s.goal_id and (r.task is None or r.task.goal_id != s.goal_id) and r.pose is not None:
             p = r.pose
@@ -287,6 +298,7 @@ class ThroughputWatch:
         total = sum(self.mode_s.values())
         return {
             "tasks": len(self.tasks),
+            "parking_legs": self.parking_legs,
             "min_gap_m": float(gaps.min()) if gaps.size else None,
             "p1_gap_m": float(np.percentile(gaps, 1)) if gaps.size else None,
             "gap_samples": int(gaps.size),

@@ -48,7 +48,9 @@ class PlanBook:
             plan = plans[robot_id] = RobotPlan(robot_id, self._radii(robot_id))
             robot = self._robots.get(robot_id)
             if self._tasks_on and (self._tasks.stations or (robot is not None and robot.goal is not None)):
-                plan.set_goal(self._tasks.first_goal(robot or robot_id, self._clock_ns()))
+                goal = self._tasks.first_goal(robot or robot_id, self._clock_ns(), self._where(robot_id))
+                if goal is not None:  # else it waits for a free station where it stands
+                    plan.set_goal(goal)
             elif robot is not None and robot.goal is not None:
                 plan.set_goal(Goal(robot_id, f"{robot_id}-g0", self._clock_ns(), *robot.goal))
         return plan
@@ -77,13 +79,32 @@ class PlanBook:
         return keep
 
     def hand_out_tasks(self, now: int, dwell_s: float) -> None:
-        """Hand the next task's goal to every alive robot that has dwelt at its goal `dwell_s`."""
+        """Hand the next task's goal to every alive robot that has dwelt at its goal `dwell_s` or waits
+        for a free station, those that have waited longest first."""
         if not (self._tasks_on and self._tasks.stations):
             return
         alive = set(self._state.registry.alive_ids())
-        for rid, plan in self._state.plans.items():
-            if rid in alive and plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9:
-                plan.set_goal(self._tasks.next_goal(rid, now))
+        tasks = self._tasks
+        due = [
+            (tasks.waiting_since(rid) or now, rid)
+            for rid, plan in self._state.plans.items()
+            if rid in alive
+            and (
+                tasks.waiting_since(rid) is not None
+                or (plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9)
+            )
+        ]
+        for _since, rid in sorted(due):
+            goal = tasks.next_goal(rid, now, self._where(rid))
+            if goal is not None:
+                self._state.plans[rid].set_goal(goal)
+
+    def _where(self, robot_id: str) -> tuple[float, float] | None:
+        """The robot's latest position the registry holds (None: none)."""
+        rec = self._state.registry.peek(robot_id)
+        if rec is None or rec.pose is None:
+            return None
+        return (rec.pose.x_m, rec.pose.y_m)
 
     def adopt_goals(self) -> None:
         """Make the task generator continue after every plan's goal (a standby taking over: the goals

@@ -19,6 +19,7 @@ from edge_server.intake import SightingIntake, SightingRepair
 from edge_server.ledger import SightingLedger
 from edge_server.metrics import EdgeMetrics
 from edge_server.outputs import EdgeOutputs
+from edge_server.parking import SpotDistances
 from edge_server.peers import Peers
 from edge_server.plan_book import PlanBook
 from edge_server.planner_runner import PlannerRunner
@@ -113,7 +114,13 @@ def build(b: Basics) -> EdgeParts:
     metrics = EdgeMetrics()
     sightings = SightingLedger(max_robots=metrics.max_robots, clock=b.clock_ns)  # on the edge's clock
     evidence = EvidenceGate(cfg.trust)
-    tasks = TaskGenerator(scenario.stations, seed=cfg.seed, robots=scenario.robots)
+    tasks = TaskGenerator(
+        scenario.stations,
+        seed=cfg.seed,
+        robots=scenario.robots,
+        parking=scenario.parking,
+        distance=SpotDistances(scenario.grid, scenario.parking) if scenario.parking else None,
+    )
     plan_book = PlanBook(
         b.state, robots=scenario.robots, tasks=tasks, tasks_on=cfg.tasks, radii=b.radii, clock_ns=b.clock_ns
     )

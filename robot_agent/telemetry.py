@@ -6,12 +6,18 @@ through one `Telemetry`; the caller gives the robot mode, so a failed robot repo
 
 from __future__ import annotations
 
+import logging
+
 from robot_agent.body import Body
 from robot_agent.config import AgentConfig
 from robot_agent.link import FleetLink
 from robot_agent.pilot import PilotCommand
 from robot_agent.route import RouteBook
 from shared.messages import Pose, RobotMode, Status
+
+log = logging.getLogger(__name__)
+
+LOG_LATERAL_M = 0.025  # a new largest lateral deviation from this on is logged (where, how fast)
 
 # a mode change goes out at once, but no more often than this
 MIN_STATUS_GAP_NS = 100_000_000
@@ -110,8 +116,23 @@ class Telemetry:
             self._avoiding_since_ns = None
         elif self._avoiding_since_ns is None:
             self._avoiding_since_ns = now_ns
-        if cmd.lateral_dev_m is not None:
-            self.max_lateral_dev_m = max(self.max_lateral_dev_m, abs(cmd.lateral_dev_m))
+        if cmd.lateral_dev_m is not None and abs(cmd.lateral_dev_m) > self.max_lateral_dev_m:
+            self.max_lateral_dev_m = abs(cmd.lateral_dev_m)
+            if self.max_lateral_dev_m >= LOG_LATERAL_M:  # where the worst deviations happen, to find why
+                x, y, theta = self._body.pose
+                log.info(
+                    "%s: lateral deviation %.1f cm, the largest yet, at (%.2f, %.2f, %.2f rad), v %.2f m/s, "
+                    "w %.2f rad/s, %.2f m along its path (segment %d)",
+                    self.robot_id,
+                    self.max_lateral_dev_m * 100,
+                    x,
+                    y,
+                    theta,
+                    cmd.v_mps,
+                    cmd.w_radps,
+                    cmd.s_m,
+                    cmd.segment,
+                )
 
     def blocked(self, now_ns: int) -> bool:
         """Whether the behaviours have been going round something for `blocked_after_s` without a break

@@ -26,6 +26,11 @@ docs/design.md, "Grid geometry"):
     min = [29.0, 19.0]
     max = [31.0, 20.0]
     direction = [1.0, 0.0]
+    [[parking]]                    # a row of parking spots: robots wait here when no station is free
+    name = "park-south"            # spots park-south-1 .. park-south-<count>
+    first = [2.0, 1.25]
+    last = [28.0, 1.25]            # optional when count = 1
+    count = 22                     # evenly spaced, at least PARKING_SPACING_M apart
 
 Decoding is strict (msgspec, forbid_unknown_fields): a typo is an error, reported with its line.
 """
@@ -57,6 +62,9 @@ ROBOT_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 Zenoh key expressions)."""
 
 DEFAULT_ROBOT_RADIUS_M = 0.25
+PARKING_SPACING_M = 2 * DEFAULT_ROBOT_RADIUS_M + 0.3
+"""The least distance between two parking spots: two robots of the default radius parked side by side
+keep the default safety gap (0.3 m) between their discs."""
 
 
 class _Spec(msgspec.Struct, forbid_unknown_fields=True):
@@ -102,6 +110,13 @@ class _LaneSpec(_Spec):
     direction: tuple[float, float]
 
 
+class _ParkingSpec(_Spec):
+    name: str
+    first: tuple[float, float]
+    count: int = 1
+    last: tuple[float, float] | None = None
+
+
 class _ScenarioSpec(_Spec):
     name: str
     map: _MapSpec
@@ -110,6 +125,7 @@ class _ScenarioSpec(_Spec):
     stations: list[_StationSpec] = []
     hidden_obstacles: list[_CircleSpec | _PolygonSpec | _BoxSpec] = []
     lanes: list[_LaneSpec] = []
+    parking: list[_ParkingSpec] = []
 
 
 @dataclass(frozen=True)
@@ -142,6 +158,7 @@ class Scenario:
     path: Path
     description: str = ""
     lanes: tuple[Lane, ...] = ()  # one-way lanes: traffic rules for the edge's routes (shared.maps.lanes)
+    parking: tuple[Station, ...] = ()  # where robots wait for a free station (edge_server.tasks)
 
     def robot(self, robot_id: str) -> ScenarioRobot:
         """The robot with this id (KeyError if none)."""
@@ -292,13 +309,59 @@ def _stations(
     return stations
 
 
+def _parking(
+    checker: Checker,
+    specs: list[_ParkingSpec],
+    grid: OccupancyGrid,
+    hidden: tuple[Obstacle, ...],
+    stations: list[Station],
+) -> list[Station]:
+    """The scenario's parking spots, checked: rows of unique names, every spot free and at least
+    PARKING_SPACING_M from every other spot and station."""
+    spots: list[Station] = []
+    names = {s.name for s in stations}
+    for k, spec in enumerate(specs):
+        field: FieldPath = ("parking", k)
+        if not spec.name.strip():
+            raise checker.fail((*field, "name"), "must not be empty")
+        if spec.count < 1:
+            raise checker.fail((*field, "count"), f"must be at least 1, got {spec.count}")
+        if spec.last is None and spec.count > 1:
+            raise checker.fail((*field, "count"), f"a row of {spec.count} spots needs 'last'")
+        checker.finite((*field, "first"), spec.first)
+        last = spec.first if spec.last is None else spec.last
+        checker.finite((*field, "last"), last)
+        for i in range(spec.count):
+            t = i / (spec.count - 1) if spec.count > 1 else 0.0
+            xy = (
+                spec.first[0] + t * (last[0] - spec.first[0]),
+                spec.first[1] + t * (last[1] - spec.first[1]),
+            )
+            name = f"{spec.name}-{i + 1}"
+            if name in names:
+                raise checker.fail((*field, "name"), f"parking spot {name!r} repeats a station or spot name")
+            _check_point(checker, (*field, "first"), f"parking spot {name}", xy, grid, hidden)
+            for other in (*stations, *spots):
+                d = math.dist(xy, other.position)
+                if d < PARKING_SPACING_M:
+                    raise checker.fail(
+                        field,
+                        f"parking spot {name} at ({xy[0]:.2f}, {xy[1]:.2f}) is {d:.2f} m from {other.name}; "
+                        f"keep spots {PARKING_SPACING_M:.1f} m from every spot and station",
+                    )
+            names.add(name)
+            spots.append(Station(name, xy))
+    return spots
+
+
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Load and check a scenario TOML file (layout in the module docstring).
 
     Raises MapFormatError with the line for TOML syntax errors, schema errors (unknown or missing
     field, wrong type: the message names the field path) and semantic errors: an invalid or duplicate
-    robot id, a duplicate station name, a start, goal or station outside the map, in a blocked cell or
-    inside a hidden obstacle, a non-positive radius, an invalid hidden obstacle, a bad map.
+    robot id, a duplicate station name, a start, goal, station or parking spot outside the map, in a
+    blocked cell or inside a hidden obstacle, a non-positive radius, an invalid hidden obstacle, parking
+    spots too close together, a bad map.
     """
     p = Path(path)
     text, data = read_toml(p)
@@ -324,4 +387,5 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         path=p,
         description=spec.description,
         lanes=_lanes(checker, spec.lanes),
+        parking=tuple(_parking(checker, spec.parking, grid, hidden, stations)),
     )

@@ -102,6 +102,20 @@ def test_a_task_runs_from_the_status_naming_its_goal_to_the_one_counting_it() ->
     assert w.summary()["tasks"] == 1  # the next one has not ended
 
 
+def test_a_leg_to_a_parking_spot_is_no_task() -> None:
+    w = ThroughputWatch({"a": 0.25}, parking=((5.0, 6.0),))
+    w.start(0)
+    w.on_message(_pose("a", T0, 1.0, 2.0))
+    for k, goal in enumerate(((5.0, 6.0), (9.0, 2.0))):  # to the spot, then to a station
+        gid, t = f"a-g{k + 1}", T0 + 40 * k * S
+        w.on_message(_status("a", t, "tracking", goal=gid, reached=k))
+        w.on_message(Route("a", 1 + k, t, 0, [(1.0, 2.0), goal], 2, 3.0, goal_id=gid))
+        w.on_message(_status("a", t + 30 * S, "arrived", goal=gid, reached=k + 1))
+    (task,) = w.tasks
+    assert task.goal_xy == (9.0, 2.0)
+    assert (w.summary()["tasks"], w.summary()["parking_legs"]) == (1, 1)
+
+
 def test_a_task_reached_before_the_measurement_started_is_not_counted() -> None:
     w = ThroughputWatch({"a": 0.25})
     w.on_message(_pose("a", T0, 1.0))

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from edge_server.tasks import TaskGenerator
 from shared.maps.scenario import ScenarioRobot, Station
+from shared.messages import Goal
 
 STATIONS = (
     Station("shelf-a", (1.0, 1.0)),
@@ -143,3 +144,79 @@ def test_never_the_same_station_twice_in_a_row_for_any_call_order(seed: int, cal
         station = gen.target(robot)
         assert station is not None and station.name != last.get(robot)
         last[robot] = station.name
+
+
+# ---- exclusive stations with parking spots ----------------------------------------------------------
+SHELF, DOCK = Station("shelf-a", (1.0, 1.0)), Station("dock-1", (9.0, 1.0))
+SPOTS = (Station("park-1", (1.0, 5.0)), Station("park-2", (9.0, 5.0)))
+
+
+def _parked() -> TaskGenerator:
+    robots = [ScenarioRobot(r, (x, 0.0, 0.0)) for r, x in (("r1", 0.0), ("r2", 8.0), ("r3", 2.0))]
+    return TaskGenerator((SHELF, DOCK), seed=0, robots=robots, parking=SPOTS)
+
+
+def test_with_parking_a_taken_station_sends_the_robot_to_the_nearest_free_spot_to_wait() -> None:
+    gen = _parked()
+    g1 = gen.first_goal("r1", 0)
+    assert g1 is not None and gen.target("r1") == SHELF
+    g2 = gen.first_goal("r2", 10)  # the only shelf is taken: r2 parks, nearest its start (x 8)
+    assert g2 is not None and (g2.x_m, g2.y_m) == SPOTS[1].position and g2.goal_id == "r2-g1"
+    assert gen.parking_spot("r2") == SPOTS[1] and gen.target("r2") is None and gen.waiting_since("r2") == 10
+    g3 = gen.first_goal("r3", 20)  # nearest is park-1 (x 1) for its start at x 2
+    assert g3 is not None and (g3.x_m, g3.y_m) == SPOTS[0].position
+    assert gen.next_goal("r2", 30) is None  # still nothing free: it waits where it has been sent
+    assert gen.waiting_since("r2") == 10 and gen.current_goal_id("r2") == "r2-g1"
+    g = gen.next_goal("r1", 40)  # r1 leaves the shelf for the dock
+    assert g is not None and gen.target("r1") == DOCK
+    g = gen.next_goal("r2", 50)  # the shelf is free again: the waiting robot gets it, leaving its spot
+    assert g is not None and (g.x_m, g.y_m) == SHELF.position and g.goal_id == "r2-g2"
+    assert gen.parking_spot("r2") is None and gen.waiting_since("r2") is None and gen.target("r2") == SHELF
+    assert gen.next_goal("r3", 60) is None  # both stations taken now
+
+
+def test_with_parking_a_robot_that_finds_no_free_spot_stays_and_keeps_its_station() -> None:
+    gen = TaskGenerator((SHELF, DOCK), seed=0, parking=SPOTS[:1])
+    assert gen.next_goal("r1", 0) is not None  # r1: the shelf
+    assert gen.next_goal("r2", 0) is None  # nothing free, and where r2 stands is not known: no spot yet
+    assert gen.parking_spot("r2") is None and gen.waiting_since("r2") == 0
+    assert gen.next_goal("r2", 0, xy=(3.0, 3.0)) is not None  # now it is: the only spot
+    assert gen.parking_spot("r2") == SPOTS[0] and gen.waiting_since("r2") == 0
+    gen.next_goal("r1", 1)  # r1 to the dock
+    assert gen.next_goal("r3", 2) is not None and gen.target("r3") == SHELF
+    assert gen.next_goal("r3", 3) is None  # the dock is r1's and the spot r2's: r3 waits at the shelf
+    assert gen.target("r3") == SHELF and gen.parking_spot("r3") is None and gen.waiting_since("r3") == 3
+    assert gen.next_goal("r2", 4) is None  # the shelf is still r3's
+    gen.release("r3")
+    assert gen.waiting_since("r3") is None and gen.target("r3") is None
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.integers(0, 2**32), st.lists(st.sampled_from(["r1", "r2", "r3", "r4", "r5"]), min_size=1, max_size=80)
+)
+def test_with_parking_no_two_robots_ever_hold_one_station_or_spot(seed: int, calls: list[str]) -> None:
+    spots = tuple(Station(f"park-{k}", (float(k), 20.0)) for k in range(3))
+    gen = TaskGenerator(STATIONS, seed=seed, parking=spots)
+    for k, rid in enumerate(calls):
+        gen.next_goal(rid, k, xy=(float(k % 4), 0.0))
+        robots = {"r1", "r2", "r3", "r4", "r5"}
+        held = [gen.target(r) for r in robots] + [gen.parking_spot(r) for r in robots]
+        names = [s.name for s in held if s is not None]
+        assert len(names) == len(set(names)), names
+
+
+def test_waiting_robots_and_their_spots_survive_export_restore_and_adopt() -> None:
+    gen = _parked()
+    for k, rid in enumerate(("r1", "r2", "r3")):
+        gen.first_goal(rid, k)
+    copy = TaskGenerator((SHELF, DOCK), seed=0, parking=SPOTS)
+    copy.restore_state(gen.export_state())
+    for rid in ("r1", "r2", "r3"):
+        assert copy.parking_spot(rid) == gen.parking_spot(rid)
+        assert copy.waiting_since(rid) == gen.waiting_since(rid)
+    standby = TaskGenerator((SHELF, DOCK), seed=0, parking=SPOTS)
+    standby.adopt(Goal("r2", "r2-g7", 5, *SPOTS[1].position))
+    assert standby.parking_spot("r2") == SPOTS[1] and standby.waiting_since("r2") == 5
+    g = standby.next_goal("r2", 9)  # the shelf is free for this generator: r2 goes
+    assert g is not None and g.goal_id == "r2-g8" and standby.target("r2") == SHELF

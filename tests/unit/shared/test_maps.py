@@ -514,6 +514,49 @@ def test_bad_lanes(tmp_path: Path, old: str, new: str, marker: str, match: str) 
     check(exc, path, line_of(text, needle, int(nth)))
 
 
+PARKING = """
+[[parking]]
+name = "p"
+first = [0.75, 0.75]
+last = [2.25, 0.75]
+count = 2
+
+[[parking]]
+name = "q"
+first = [2.25, 1.75]
+"""
+
+
+def test_scenario_parking_rows(tmp_path: Path) -> None:
+    sc = load_scenario(write(tmp_path / "s.toml", SCENARIO + PARKING))
+    assert [(s.name, s.position) for s in sc.parking] == [
+        ("p-1", (0.75, 0.75)),
+        ("p-2", (2.25, 0.75)),
+        ("q-1", (2.25, 1.75)),
+    ]
+    assert load_scenario(write(tmp_path / "none.toml", SCENARIO)).parking == ()
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "marker", "match"),
+    [
+        ("count = 2", "count = 0", "count = 0", r"parking\[0\]\.count: must be at least 1, got 0"),
+        ("count = 2", "count = 3", "[[parking]]#1", r"parking spot p-2 at \(1.50, 0.75\) is 0.75 m from p-1"),
+        ("last = [2.25, 0.75]\n", "", "count = 2", "a row of 2 spots needs 'last'"),
+        ("first = [2.25, 1.75]", "first = [1.25, 1.25]", "first = [1.25", "parking spot q-1 .* blocked cell"),
+        ("first = [2.25, 1.75]", "first = [1.25, 1.75]", "[[parking]]#2", "is 0.50 m from s1"),
+        ('name = "q"', 'name = "p"', 'name = "p"#2', "parking spot 'p-1' repeats a station or spot name"),
+    ],
+)
+def test_bad_parking(tmp_path: Path, old: str, new: str, marker: str, match: str) -> None:
+    text = SCENARIO + PARKING.replace(old, new, 1)
+    needle, _, nth = marker.partition("#")
+    path = write(tmp_path / "bad.toml", text)
+    with pytest.raises(MapFormatError, match=match) as exc:
+        load_scenario(path)
+    check(exc, path, line_of(text, needle, int(nth or 1)))
+
+
 def test_scenario_missing_map_file(tmp_path: Path) -> None:
     path = write(tmp_path / "s.toml", 'name = "x"\n\n[map]\nfile = "nowhere.map"\n')
     with pytest.raises(MapFormatError, match="map file not found") as exc:
