@@ -81,6 +81,7 @@ class ReferencePath:
         self._points_list: list[list[float]] = pts.tolist()
         self._dir_list: list[list[float]] = self._seg_dir.tolist()
         self._length_m = float(self.s[-1])
+        self._ahead: dict[float, list[float]] = {}  # look-ahead distance -> `curvature_ahead` per segment
 
     @property
     def length_m(self) -> float:
@@ -104,6 +105,26 @@ class ReferencePath:
         s = np.minimum(np.maximum(np.asarray(s_m, dtype=np.float64).reshape(-1), 0.0), self._length_m)
         i = np.minimum(np.maximum(np.searchsorted(self.s, s, side="right") - 1, 0), len(self._seg_len) - 1)
         return np.asarray(self.points[i] + self._seg_dir[i] * (s - self.s[i])[:, None], dtype=np.float64)
+
+    def curvature_ahead(self, segment: int, ahead_m: float) -> float:
+        """The largest |curvature| (1/m) of the segments from `segment` on whose start lies within
+        `ahead_m` of its start (the bend a robot on `segment` reaches soon)."""
+        table = self._ahead.get(ahead_m)
+        if table is None:
+            table = self._ahead[ahead_m] = self._curvature_ahead(ahead_m)
+        return table[segment]
+
+    def _curvature_ahead(self, ahead_m: float) -> list[float]:
+        k = np.abs(self._seg_curv)
+        n = len(k)
+        starts = self.s[:-1]
+        end = np.searchsorted(starts, starts + ahead_m, side="right")  # segments [i, end) lie ahead
+        out = k.copy()
+        idx = np.arange(n)
+        for step in range(1, int(np.max(end - idx)) if n else 0):
+            ok = idx + step < end
+            out[ok] = np.maximum(out[ok], k[(idx + step)[ok]])
+        return [float(v) for v in out]
 
     def project(self, x: float, y: float, *, hint: int | None = None, window_m: float = 2.0) -> Projection:
         """Project (x, y) on the path: on every segment, or, given the last segment `hint`, on the

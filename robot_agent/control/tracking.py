@@ -35,6 +35,9 @@ class TrackerConfig:
     approach_gain: float = 1.0  # slow down within the last metres: v <= gain · remaining
     min_speed_mps: float = 0.05
     curvature_feedforward: bool = True  # ω_ff = κ·v, the path's own turn rate
+    # speed in bends: v ≤ max_turn_rate / κ for the sharpest bend within curve_lookahead_m (0: no limit)
+    max_turn_rate_radps: float = 1.0
+    curve_lookahead_m: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,10 @@ class PathTracker:
             self.mode = "tracking"
 
         v_ref = min(cfg.speed_mps, max(cfg.min_speed_mps, cfg.approach_gain * proj.remaining_m))
+        if cfg.max_turn_rate_radps > 0:
+            bend = self.path.curvature_ahead(proj.segment, cfg.curve_lookahead_m)
+            if bend * v_ref > cfg.max_turn_rate_radps:
+                v_ref = max(cfg.min_speed_mps, cfg.max_turn_rate_radps / bend)
         diff = 0.0
         if self.mode == "tracking":
             diff = self.fuzzy.decide(heading_dev, proj.lateral_dev_m)

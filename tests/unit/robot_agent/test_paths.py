@@ -105,3 +105,15 @@ def test_path_headings_wrap_as_the_scalar_wrap_angle_does() -> None:
     wrapped = _wrap_angles(a)
     expected = np.array([wrap_angle(float(v)) for v in a])
     assert np.array_equal(wrapped, expected) and np.array_equal(np.signbit(wrapped), np.signbit(expected))
+
+
+def test_curvature_ahead_is_the_sharpest_bend_within_the_distance() -> None:
+    path = ReferencePath([(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 1.0), (4.0, 1.0)])  # 45° at x 2 and 3
+    assert path.curvature_ahead(0, 0.5) == 0.0  # segment 1 starts 1 m on
+    assert path.curvature_ahead(0, 1.0) == pytest.approx(abs(path._seg_curv[1]))
+    assert path.curvature_ahead(1, 0.0) == pytest.approx(abs(path._seg_curv[1]))
+    assert path.curvature_ahead(3, 5.0) == pytest.approx(abs(path._seg_curv[3]))  # the last segment
+    assert max(path.curvature_ahead(i, 10.0) for i in range(4)) == pytest.approx(
+        np.max(np.abs(path._seg_curv))
+    )
+    assert path.curvature_ahead(1, 0.0) > 0.3  # a 45° turn spread over about a metre and a half

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from edgefleet.cli import main
-from robot_agent.control.tracking import PathTracker
+from robot_agent.control.tracking import PathTracker, TrackerConfig
 from robot_agent.kinematics import Perturbation
-from robot_agent.paths import s_curve, straight
+from robot_agent.paths import ReferencePath, s_curve, straight
+from robot_agent.pilot import densify
 from robot_agent.sim import SimConfig, metrics, run_once, summarize
 
 # the reference perturbations
@@ -47,6 +48,22 @@ def test_arrives_at_the_end() -> None:
     tracker = PathTracker(straight(1.0))
     cmd = tracker.step(0.98, 0.0, 0.0)
     assert cmd.mode == "arrived" and cmd.v_mps == 0.0
+
+
+def test_the_tracker_slows_down_for_a_bend_ahead_to_the_turn_rate_limit() -> None:
+    bend = ReferencePath(densify([(0.0, 0.0), (2.0, 0.0), (3.0, 0.6), (6.0, 0.6)], 0.1)[0])
+    kappa = max(bend.curvature_ahead(i, 0.3) for i in range(len(bend.points) - 1))
+    assert kappa > 2.0  # a 31° bend taken within one 0.1 m sample
+    limited = PathTracker(bend, config=TrackerConfig(max_turn_rate_radps=1.0, curve_lookahead_m=0.3))
+    free = PathTracker(bend, config=TrackerConfig(max_turn_rate_radps=0.0))
+    for tracker in (limited, free):
+        assert tracker.step(0.5, 0.0, 0.0).v_mps == pytest.approx(0.5)  # the bend is 1.5 m away
+    near = [(limited.step(x, 0.0, 0.0), free.step(x, 0.0, 0.0)) for x in (1.8, 1.9)]
+    for lim, unlimited in near:
+        assert lim.mode == unlimited.mode == "tracking"
+        assert lim.v_mps == pytest.approx(1.0 / kappa, rel=1e-6) and unlimited.v_mps == pytest.approx(0.5)
+    on_s_curve = PathTracker(s_curve())  # the S's curvature allows full speed: the limit changes nothing
+    assert on_s_curve.step(*s_curve().start_pose).v_mps == pytest.approx(0.5)
 
 
 def test_noise_free_tracking_is_tight() -> None:
