@@ -50,6 +50,11 @@ def _wrap_angles(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return np.asarray(np.where(w <= 0.0, w + 2.0 * math.pi, w) - math.pi, dtype=np.float64)
 
 
+SMOOTH_SEGMENT_M = 0.25
+"""Segments up to this long (a densified route's, a resampled path's) share their vertices' turns in
+`ReferencePath.heading_at`; longer ones keep their own heading."""
+
+
 class ReferencePath:
     """A polyline path. points: (N, 2) metres, consecutive duplicates removed."""
 
@@ -76,12 +81,21 @@ class ReferencePath:
             span = 0.5 * (self._seg_len[:-1] + self._seg_len[1:])
             vertex_k[1:-1] = dh / span
         self._seg_curv = 0.5 * (vertex_k[:-1] + vertex_k[1:])
+        # half of each vertex's turn belongs to each segment it joins: the heading the feed-forward
+        # turns the robot through, continuous across vertices (`heading_at`)
+        half_in = np.concatenate([[0.0], 0.5 * dh])
+        half_out = np.concatenate([0.5 * dh, [0.0]])
+        long = self._seg_len > SMOOTH_SEGMENT_M  # a long segment keeps its own heading
+        half_in[long], half_out[long] = 0.0, 0.0
+        self._half_in: list[float] = half_in.tolist()
+        self._half_out: list[float] = half_out.tolist()
+        self._heading_list: list[float] = self._seg_heading.tolist()
+        self._len_list: list[float] = self._seg_len.tolist()
         # the same numbers as Python lists: a lookup of one point is cheaper in plain Python than in numpy
         self._s_list: list[float] = self.s.tolist()
         self._points_list: list[list[float]] = pts.tolist()
         self._dir_list: list[list[float]] = self._seg_dir.tolist()
         self._length_m = float(self.s[-1])
-        self._ahead: dict[float, list[float]] = {}  # look-ahead distance -> `curvature_ahead` per segment
 
     @property
     def length_m(self) -> float:
@@ -106,25 +120,15 @@ class ReferencePath:
         i = np.minimum(np.maximum(np.searchsorted(self.s, s, side="right") - 1, 0), len(self._seg_len) - 1)
         return np.asarray(self.points[i] + self._seg_dir[i] * (s - self.s[i])[:, None], dtype=np.float64)
 
-    def curvature_ahead(self, segment: int, ahead_m: float) -> float:
-        """The largest |curvature| (1/m) of the segments from `segment` on whose start lies within
-        `ahead_m` of its start (the bend a robot on `segment` reaches soon)."""
-        table = self._ahead.get(ahead_m)
-        if table is None:
-            table = self._ahead[ahead_m] = self._curvature_ahead(ahead_m)
-        return table[segment]
-
-    def _curvature_ahead(self, ahead_m: float) -> list[float]:
-        k = np.abs(self._seg_curv)
-        n = len(k)
-        starts = self.s[:-1]
-        end = np.searchsorted(starts, starts + ahead_m, side="right")  # segments [i, end) lie ahead
-        out = k.copy()
-        idx = np.arange(n)
-        for step in range(1, int(np.max(end - idx)) if n else 0):
-            ok = idx + step < end
-            out[ok] = np.maximum(out[ok], k[(idx + step)[ok]])
-        return [float(v) for v in out]
+    def heading_at(self, segment: int, s_m: float) -> float:
+        """The heading of the bend-smoothed path at arc length `s_m` on `segment`: from halfway between
+        the previous segment's heading and its own at its start, linearly to halfway between its own
+        and the next one's at its end (segments up to SMOOTH_SEGMENT_M long; a longer one keeps its
+        own). A robot that turns at the segment's curvature (`Projection.curvature_1pm`) keeps this
+        heading; the polyline's own heading jumps at each vertex."""
+        t = (s_m - self._s_list[segment]) / self._len_list[segment]
+        t = min(max(t, 0.0), 1.0)
+        return self._heading_list[segment] - self._half_in[segment] * (1.0 - t) + self._half_out[segment] * t
 
     def project(self, x: float, y: float, *, hint: int | None = None, window_m: float = 2.0) -> Projection:
         """Project (x, y) on the path: on every segment, or, given the last segment `hint`, on the

@@ -35,9 +35,9 @@ class TrackerConfig:
     approach_gain: float = 1.0  # slow down within the last metres: v <= gain · remaining
     min_speed_mps: float = 0.05
     curvature_feedforward: bool = True  # ω_ff = κ·v, the path's own turn rate
-    # speed in bends: v ≤ max_turn_rate / κ for the sharpest bend within curve_lookahead_m (0: no limit)
-    max_turn_rate_radps: float = 1.0
-    curve_lookahead_m: float = 0.3
+    # the heading deviation against the heading the feed-forward turns through (ReferencePath.heading_at),
+    # not the polyline's, which jumps at each vertex while the feed-forward turns across it
+    smooth_bends: bool = True
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,10 @@ class PathTracker:
         cfg = self.config
         proj = self.path.project(x_m, y_m, hint=self._segment)
         self._segment = proj.segment
-        heading_dev = wrap_angle(heading_rad - proj.path_heading_rad)
+        path_heading = (
+            self.path.heading_at(proj.segment, proj.s_m) if cfg.smooth_bends else proj.path_heading_rad
+        )
+        heading_dev = wrap_angle(heading_rad - path_heading)
         if proj.remaining_m <= cfg.goal_tolerance_m or self.mode == "arrived":
             self.mode = "arrived"
             return TrackCommand(0.0, 0.0, "arrived", proj, heading_dev, 0.0, time.perf_counter_ns() - t0)
@@ -97,10 +100,6 @@ class PathTracker:
             self.mode = "tracking"
 
         v_ref = min(cfg.speed_mps, max(cfg.min_speed_mps, cfg.approach_gain * proj.remaining_m))
-        if cfg.max_turn_rate_radps > 0:
-            bend = self.path.curvature_ahead(proj.segment, cfg.curve_lookahead_m)
-            if bend * v_ref > cfg.max_turn_rate_radps:
-                v_ref = max(cfg.min_speed_mps, cfg.max_turn_rate_radps / bend)
         diff = 0.0
         if self.mode == "tracking":
             diff = self.fuzzy.decide(heading_dev, proj.lateral_dev_m)

@@ -107,13 +107,14 @@ def test_path_headings_wrap_as_the_scalar_wrap_angle_does() -> None:
     assert np.array_equal(wrapped, expected) and np.array_equal(np.signbit(wrapped), np.signbit(expected))
 
 
-def test_curvature_ahead_is_the_sharpest_bend_within_the_distance() -> None:
-    path = ReferencePath([(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 1.0), (4.0, 1.0)])  # 45° at x 2 and 3
-    assert path.curvature_ahead(0, 0.5) == 0.0  # segment 1 starts 1 m on
-    assert path.curvature_ahead(0, 1.0) == pytest.approx(abs(path._seg_curv[1]))
-    assert path.curvature_ahead(1, 0.0) == pytest.approx(abs(path._seg_curv[1]))
-    assert path.curvature_ahead(3, 5.0) == pytest.approx(abs(path._seg_curv[3]))  # the last segment
-    assert max(path.curvature_ahead(i, 10.0) for i in range(4)) == pytest.approx(
-        np.max(np.abs(path._seg_curv))
-    )
-    assert path.curvature_ahead(1, 0.0) > 0.3  # a 45° turn spread over about a metre and a half
+def test_the_bend_smoothed_heading_turns_through_each_vertex_continuously() -> None:
+    path = ReferencePath([(0.0, 0.0), (0.1, 0.0), (0.2, 0.1), (0.3, 0.1)])  # +45° at x 0.1, -45° at x 0.2
+    eighth = math.pi / 8
+    assert path.heading_at(0, 0.0) == pytest.approx(0.0)  # no vertex before the start
+    assert path.heading_at(0, 0.05) == pytest.approx(eighth / 2)
+    assert path.heading_at(0, path.s[1]) == pytest.approx(eighth) == path.heading_at(1, path.s[1])
+    assert path.heading_at(1, path.s[2]) == pytest.approx(eighth) == path.heading_at(2, path.s[2])
+    assert path.heading_at(2, path.s[3]) == pytest.approx(0.0)
+    assert path.heading_at(2, 99.0) == pytest.approx(0.0)  # clamped to the segment
+    long = ReferencePath([(0.0, 0.0), (1.0, 0.0), (2.0, 1.0)])  # segments over SMOOTH_SEGMENT_M
+    assert long.heading_at(0, 1.0) == 0.0 and long.heading_at(1, long.s[1]) == pytest.approx(math.pi / 4)

@@ -11,7 +11,7 @@ import pytest
 
 from edgefleet.cli import main
 from robot_agent.control.tracking import PathTracker, TrackerConfig
-from robot_agent.kinematics import Perturbation
+from robot_agent.kinematics import DiffDriveRobot, Perturbation
 from robot_agent.paths import ReferencePath, s_curve, straight
 from robot_agent.pilot import densify
 from robot_agent.sim import SimConfig, metrics, run_once, summarize
@@ -50,20 +50,29 @@ def test_arrives_at_the_end() -> None:
     assert cmd.mode == "arrived" and cmd.v_mps == 0.0
 
 
-def test_the_tracker_slows_down_for_a_bend_ahead_to_the_turn_rate_limit() -> None:
-    bend = ReferencePath(densify([(0.0, 0.0), (2.0, 0.0), (3.0, 0.6), (6.0, 0.6)], 0.1)[0])
-    kappa = max(bend.curvature_ahead(i, 0.3) for i in range(len(bend.points) - 1))
-    assert kappa > 2.0  # a 31° bend taken within one 0.1 m sample
-    limited = PathTracker(bend, config=TrackerConfig(max_turn_rate_radps=1.0, curve_lookahead_m=0.3))
-    free = PathTracker(bend, config=TrackerConfig(max_turn_rate_radps=0.0))
-    for tracker in (limited, free):
-        assert tracker.step(0.5, 0.0, 0.0).v_mps == pytest.approx(0.5)  # the bend is 1.5 m away
-    near = [(limited.step(x, 0.0, 0.0), free.step(x, 0.0, 0.0)) for x in (1.8, 1.9)]
-    for lim, unlimited in near:
-        assert lim.mode == unlimited.mode == "tracking"
-        assert lim.v_mps == pytest.approx(1.0 / kappa, rel=1e-6) and unlimited.v_mps == pytest.approx(0.5)
-    on_s_curve = PathTracker(s_curve())  # the S's curvature allows full speed: the limit changes nothing
-    assert on_s_curve.step(*s_curve().start_pose).v_mps == pytest.approx(0.5)
+def test_bends_are_tracked_against_the_heading_the_feed_forward_turns_through() -> None:
+    """A route's 31° and 45° bends, noise-free at 20 Hz: against the polyline's heading, which jumps at
+    each vertex while the feed-forward turns across it, the fuzzy controller fights the turn, the robot
+    overshoots past the vertex and leaves tracking at the 45° one; against the smoothed heading it stays
+    on the bends within 1.5 cm."""
+    route = [(0.0, 0.0), (2.0, 0.0), (3.0, 0.6), (5.0, 0.6), (6.0, -0.4), (9.0, -0.4)]
+    path = ReferencePath(densify(route, 0.1)[0])
+    worst, modes = {}, {}
+    for smooth in (False, True):
+        robot = DiffDriveRobot(x=0.0, y=0.0, theta=0.0)
+        tracker = PathTracker(path, config=TrackerConfig(smooth_bends=smooth))
+        lat, seen = [], set()
+        for _ in range(600):
+            cmd = tracker.step(*robot.pose)
+            if cmd.mode == "arrived":
+                break
+            seen.add(cmd.mode)
+            lat.append(abs(cmd.projection.lateral_dev_m))
+            robot.step(cmd.v_mps, cmd.w_radps, 0.05)
+        assert cmd.mode == "arrived"
+        worst[smooth], modes[smooth] = max(lat), seen
+    assert worst[True] < 0.015 < 0.02 < worst[False], worst
+    assert modes[True] == {"tracking"} and "recovering" in modes[False], modes
 
 
 def test_noise_free_tracking_is_tight() -> None:
