@@ -296,8 +296,32 @@ def _throughput_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _bends_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeds", type=int, default=40, help="seeds per case (default 40)")
+    p.add_argument("--jitter-ms", type=float, default=10.0, help="mean extra tick length, ms (default 10)")
+    p.add_argument(
+        "--rejoin",
+        type=_fractions,
+        default=[0.9, 0.3],
+        help="hand-back fractions for departures (default 0.9,0.3)",
+    )
+    p.add_argument("--json", type=Path, default=None, help="write the rows as JSON here")
+
+
+def _fractions(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
 # name -> (module with run(args), one-line help, argument definitions). One line per benchmark.
 BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {
+    "bends": (
+        "benchmarks.bends",
+        "the path tracker alone through route bends and departures: smoothed heading, hand-back thresholds",
+        _bends_arguments,
+    ),
     "batching": (
         "benchmarks.batching",
         "sa in batches against one by one, interleaved rounds, best of each",

@@ -1,8 +1,8 @@
 """How far a robot would drive to each parking spot (edge_server.tasks sends a waiting robot to the
 nearest free one): the shortest path on the map's 8-connected grid, inflated by the default robot radius
 (edge_server.planning.gridsearch), from every spot, solved once when the edge starts (one multi-source
-Dijkstra, `scipy.sparse.csgraph`) and kept as float32 (spots × cells: 88 spots on the narrow hall's
-120 × 80 cells take 3.4 MB). A position off the search grid (inside an inflated obstacle) or a spot
+Dijkstra, `scipy.sparse.csgraph`) and kept as float32 (spots × cells: 68 spots on the narrow hall's
+120 × 80 cells take 2.6 MB). A position off the search grid (inside an inflated obstacle) or a spot
 unreachable from it falls back to the straight-line distance, plus the map's diagonal for unreachable.
 """
 

@@ -102,10 +102,10 @@ def test_spot_distances_follow_the_aisles_not_the_crow() -> None:
     narrow = load_scenario(ROOT / "scenarios" / "warehouse-narrow.toml")
     spots = {s.name: s for s in narrow.parking}
     distance = SpotDistances(narrow.grid, narrow.parking)
-    dock = (26.0, 5.0)  # left of the wall; park-se-1 (32, 1.25) is 7 m away through it
+    dock = (26.0, 5.0)  # left of the wall; park-se-1 (32, 1.5) is 7 m away through it
     assert math.dist(dock, spots["park-se-1"].position) < 7.2
     assert distance(spots["park-se-1"], dock) > 30.0  # round by the door at y 19-21
-    assert distance(spots["park-sw-21"], dock) == pytest.approx(4.2, abs=0.3)
+    assert distance(spots["park-sw-17"], dock) == pytest.approx(4.1, abs=0.3)
     assert min(narrow.parking, key=lambda s: distance(s, dock)).name.startswith("park-sw")
     inside_a_shelf = (10.0, 8.5)  # off the search grid: as the crow flies
     assert distance(spots["park-sw-1"], inside_a_shelf) == pytest.approx(
