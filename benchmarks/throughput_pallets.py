@@ -3,9 +3,9 @@ the edge's answer to sightings (a route a discovered pallet blocks is repaired) 
 
 `pallet_scenario` writes a copy of a scenario TOML with `count` hidden 1 m boxes. Each stands on free
 floor (a disc of its half-diagonal and a margin round its centre is clear of the map), at least
-`station_clear_m` from every station, and leaves every station reachable from every other by a robot
-kept the safety distance from everything (the grid's free cells, inflated by the robot radius plus the
-safety distance, stay one connected region holding all stations). Positions are drawn from a seeded
+`station_clear_m` from every station and parking spot, and leaves every station and spot reachable from
+every other by a robot kept the safety distance from everything (the grid's free cells, inflated by the
+robot radius plus the safety distance, stay one connected region holding all of them). Positions are drawn from a seeded
 generator, so a sweep's runs all meet the same pallets. The robots' start cells avoid them
 (robot_agent.fleet.spawn_starts keeps a metre from hidden obstacles). The map itself does not change:
 the edge learns of a pallet only when a robot's sensor sees it.
@@ -42,7 +42,8 @@ def pallet_positions(
 
     grid = scenario.grid
     radius = max((r.radius_m for r in scenario.robots), default=DEFAULT_ROBOT_RADIUS_M)
-    stations = np.array([s.position for s in scenario.stations], dtype=float).reshape(-1, 2)
+    stops = (*scenario.stations, *scenario.parking)  # where robots stop: stations and parking spots
+    stations = np.array([s.position for s in stops], dtype=float).reshape(-1, 2)
     stand = PlanningWorld(grid, robot_radius_m=PALLET_M * math.sqrt(0.5) + 0.1)
     cells = stand.cell_centres().reshape(-1, 2)
     ok = stand.points_free(cells)

@@ -17,7 +17,7 @@ from tests.support.paths import ROOT
 NARROW = ROOT / "scenarios" / "warehouse-narrow.toml"
 
 
-def test_pallets_stand_on_free_floor_away_from_stations_and_cut_no_station_off() -> None:
+def test_pallets_stand_on_free_floor_away_from_stations_and_spots_and_cut_none_off() -> None:
     scenario = load_scenario(NARROW)
     centres = pallet_positions(scenario, 8, seed=3)
     assert len(centres) == 8 and centres == pallet_positions(scenario, 8, seed=3)
@@ -26,11 +26,12 @@ def test_pallets_stand_on_free_floor_away_from_stations_and_cut_no_station_off()
     for c in centres:
         corners = np.array(pallet(c).vertices)
         assert plain.points_free(corners).all()  # on the floor, not in a shelf or a wall
-        assert min(math.dist(c, s.position) for s in scenario.stations) >= 2.0
-    # every station is still reachable from the first one, keeping the safety distance round the pallets
+        assert min(math.dist(c, s.position) for s in (*scenario.stations, *scenario.parking)) >= 2.0
+    # every station and parking spot is still reachable from the first station, keeping the safety
+    # distance round the pallets
     world = PlanningWorld(scenario.grid, robot_radius_m=0.55, extra_obstacles=[pallet(c) for c in centres])
     first = scenario.stations[0].position
-    problems = [PlanProblem(first, s.position) for s in scenario.stations[1:]]
+    problems = [PlanProblem(first, s.position) for s in (*scenario.stations[1:], *scenario.parking)]
     assert all(r.ok for r in make_planner("repair").plan(world, problems))
 
 
