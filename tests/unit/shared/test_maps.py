@@ -462,15 +462,20 @@ SCENARIO_ERRORS = [
 ]
 
 
-@pytest.mark.parametrize(("old", "new", "marker", "match"), SCENARIO_ERRORS)
-def test_bad_scenarios(tmp_path: Path, old: str, new: str, marker: str, match: str) -> None:
-    assert old in SCENARIO
-    text = SCENARIO.replace(old, new, 1)
+def _refused(tmp_path: Path, text: str, marker: str, match: str) -> None:
+    """Loading `text` fails with `match`, naming the line of `marker` ("needle" or "needle#n", the n-th)."""
     needle, _, nth = marker.partition("#")
     path = write(tmp_path / "bad.toml", text)
     with pytest.raises(MapFormatError, match=match) as exc:
         load_scenario(path)
     check(exc, path, line_of(text, needle, int(nth or 1)))
+
+
+@pytest.mark.parametrize(("old", "new", "marker", "match"), SCENARIO_ERRORS)
+def test_bad_scenarios(tmp_path: Path, old: str, new: str, marker: str, match: str) -> None:
+    assert old in SCENARIO
+    text = SCENARIO.replace(old, new, 1)
+    _refused(tmp_path, text, marker, match)
 
 
 LANES = """
@@ -507,11 +512,7 @@ def test_scenario_lanes(tmp_path: Path) -> None:
 )
 def test_bad_lanes(tmp_path: Path, old: str, new: str, marker: str, match: str) -> None:
     text = SCENARIO + LANES.replace(old, new, 1)
-    needle, _, nth = marker.partition("#")
-    path = write(tmp_path / "bad.toml", text)
-    with pytest.raises(MapFormatError, match=match) as exc:
-        load_scenario(path)
-    check(exc, path, line_of(text, needle, int(nth)))
+    _refused(tmp_path, text, marker, match)
 
 
 PARKING = """
@@ -550,11 +551,7 @@ def test_scenario_parking_rows(tmp_path: Path) -> None:
 )
 def test_bad_parking(tmp_path: Path, old: str, new: str, marker: str, match: str) -> None:
     text = SCENARIO + PARKING.replace(old, new, 1)
-    needle, _, nth = marker.partition("#")
-    path = write(tmp_path / "bad.toml", text)
-    with pytest.raises(MapFormatError, match=match) as exc:
-        load_scenario(path)
-    check(exc, path, line_of(text, needle, int(nth or 1)))
+    _refused(tmp_path, text, marker, match)
 
 
 def test_scenario_missing_map_file(tmp_path: Path) -> None:
