@@ -39,6 +39,7 @@ class PlanBook:
         self._tasks_on = tasks_on
         self._radii = radii
         self._clock_ns = clock_ns
+        self._asked: dict[str, int] = {}  # robot -> the generator's `changes` when it was last asked
 
     def plan_for(self, robot_id: str) -> RobotPlan:
         """The robot's plan, created (with its first goal) if it has none."""
@@ -85,17 +86,22 @@ class PlanBook:
             return
         alive = set(self._state.registry.alive_ids())
         tasks = self._tasks
-        due = [
-            (tasks.waiting_since(rid) or now, rid)
-            for rid, plan in self._state.plans.items()
-            if rid in alive
-            and (
-                tasks.waiting_since(rid) is not None
-                or (plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9)
-            )
-        ]
+        due = []
+        for rid, plan in self._state.plans.items():
+            if rid not in alive:
+                continue
+            since = tasks.waiting_since(rid)
+            if (
+                since is not None
+                and tasks.parking_spot(rid) is not None
+                and self._asked.get(rid) == tasks.changes
+            ):
+                continue  # it waits at its spot and no station or spot has changed hands since it was asked
+            if since is not None or (plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9):
+                due.append((since or now, rid))
         for _since, rid in sorted(due):
             goal = tasks.next_goal(rid, now, self._where(rid))
+            self._asked[rid] = tasks.changes
             if goal is not None:
                 self._state.plans[rid].set_goal(goal)
 

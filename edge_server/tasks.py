@@ -87,6 +87,7 @@ class TaskGenerator:
         self._current_goal: dict[str, tuple[str, Station | None]] = {}  # robot: (goal id, station)
         self._park: dict[str, Station] = {}  # the parking spot each waiting robot holds
         self._waiting: dict[str, int] = {}  # since when each robot waits for a free station (ns)
+        self.changes = 0  # counts every change of who heads for which station or spot (`changes`)
 
     def _rng(self, robot_id: str) -> random.Random:
         rng = self._rngs.get(robot_id)
@@ -143,6 +144,7 @@ class TaskGenerator:
             return self._wait(robot_id, now_ns, xy)
         self._park.pop(robot_id, None)
         self._waiting.pop(robot_id, None)
+        self.changes += 1
         self._next_kind[robot_id] = "dropoff" if kind == "pickup" else "pickup"
         self._target[robot_id] = station
         self._last[robot_id] = station.name
@@ -168,6 +170,7 @@ class TaskGenerator:
         spot = min(free, key=lambda s: self._distance(s, here))
         self._park[robot_id] = spot
         self._target[robot_id] = None
+        self.changes += 1
         goal_id = self._goal_id(robot_id)
         self._current_goal[robot_id] = (goal_id, None)
         log.debug("goal %s: park at %s", goal_id, spot.name)
@@ -197,6 +200,7 @@ class TaskGenerator:
         self._target.pop(robot_id, None)
         self._park.pop(robot_id, None)
         self._waiting.pop(robot_id, None)
+        self.changes += 1
 
     def target(self, robot_id: str) -> Station | None:
         """The station the robot is heading for now (None: none, or a scenario goal)."""
@@ -237,6 +241,7 @@ class TaskGenerator:
         spots = {s.name: s for s in self.parking}
         self._park = {r: spots[n] for r, n in state.park.items() if n in spots}
         self._waiting = dict(state.waiting)
+        self.changes += 1
         self._goal_count = dict(state.goal_count)
         self._next_kind = {r: "dropoff" if k == "dropoff" else "pickup" for r, k in state.next_kind.items()}
         self._target = {r: stations.get(n) for r, n in state.target.items()}
@@ -271,6 +276,7 @@ class TaskGenerator:
             self._waiting.setdefault(rid, goal.stamp_ns)
         self._target[rid] = station
         self._current_goal[rid] = (goal.goal_id, station)
+        self.changes += 1
         if station is not None:
             self._last[rid] = station.name
             dropoff, pickup = station in self.pools["dropoff"], station in self.pools["pickup"]
