@@ -8,7 +8,7 @@ counts the lateral deviation as the fleet's robots do (robot_agent.pilot): in tr
 first time within 2 cm on. Each case runs with the heading deviation against the polyline's heading
 (`smooth_bends` off) and against the heading the feed-forward turns through (on, the default), over
 `--seeds` seeds; the departures also with the tracker's hand-back from recovering at `--rejoin`
-fractions of the off-track thresholds. Reports the worst and the median over the seeds, and the
+fractions of the centre-deviation threshold. Reports the worst and the median over the seeds, and the
 driving time.
 """
 
@@ -89,13 +89,13 @@ def measure(seeds: int, jitter_ms: float, rejoin: list[float]) -> list[dict[str,
                 {
                     "case": name,
                     "smooth_bends": smooth,
-                    "rejoin": 0.9,
+                    "rejoin": TrackerConfig().rejoin_lateral_fraction,
                     **_case(route, heading, TrackerConfig(smooth_bends=smooth), seeds, jitter_s),
                 }
             )
     for heading in DEPARTURE_HEADINGS:
         for fraction in rejoin:
-            cfg = TrackerConfig(rejoin_fraction=fraction)
+            cfg = TrackerConfig(rejoin_lateral_fraction=fraction)
             rows.append(
                 {
                     "case": f"departure {heading} rad off, then a 90° corner",

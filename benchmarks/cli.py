@@ -302,8 +302,8 @@ def _bends_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rejoin",
         type=_fractions,
-        default=[0.9, 0.3],
-        help="hand-back fractions for departures (default 0.9,0.3)",
+        default=[0.9, 0.25],
+        help="hand-back fractions of the centre threshold for departures (default 0.9,0.25)",
     )
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON here")
 

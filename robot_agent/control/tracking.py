@@ -27,8 +27,12 @@ class TrackerConfig:
     speed_mps: float = 0.5
     angle_threshold_rad: float = math.radians(10.0)
     centre_threshold_m: float = 0.100
-    rejoin_fraction: float = 0.9  # back on track when both deviations are within 90 % of the thresholds
-    recovery_lookahead_m: float = 1.0
+    # back on track once the heading deviation is within 90 % of its threshold (9°) and the centre
+    # deviation within 25 % of its threshold (2.5 cm): handed back at up to 9 cm, the fuzzy controller
+    # overshot to 4.5 cm (edgefleet bench bends, departures)
+    rejoin_fraction: float = 0.9
+    rejoin_lateral_fraction: float = 0.25
+    recovery_lookahead_m: float = 0.5  # 1 m converged too slowly for the 2.5 cm hand-back on curves
     recovery_speed_mps: float = 0.3
     recovery_heading_gain: float = 6.0  # rad/s of turn per rad of bearing error
     goal_tolerance_m: float = 0.05
@@ -71,11 +75,13 @@ class PathTracker:
         self._segment = 0  # a route is driven from its start: search near it first
         self.mode: TrackMode = "recovering"
 
-    def off_track(self, heading_dev_rad: float, lateral_dev_m: float, *, scale: float = 1.0) -> bool:
+    def off_track(
+        self, heading_dev_rad: float, lateral_dev_m: float, *, scale: float = 1.0, lateral_scale: float = 1.0
+    ) -> bool:
         cfg = self.config
         return (
             abs(heading_dev_rad) > cfg.angle_threshold_rad * scale
-            or abs(lateral_dev_m) > cfg.centre_threshold_m * scale
+            or abs(lateral_dev_m) > cfg.centre_threshold_m * lateral_scale
         )
 
     def step(self, x_m: float, y_m: float, heading_rad: float) -> TrackCommand:
@@ -95,7 +101,10 @@ class PathTracker:
         if self.mode == "tracking" and self.off_track(heading_dev, proj.lateral_dev_m):
             self.mode = "recovering"
         elif self.mode == "recovering" and not self.off_track(
-            heading_dev, proj.lateral_dev_m, scale=cfg.rejoin_fraction
+            heading_dev,
+            proj.lateral_dev_m,
+            scale=cfg.rejoin_fraction,
+            lateral_scale=cfg.rejoin_lateral_fraction,
         ):
             self.mode = "tracking"
 

@@ -9,6 +9,7 @@ import pytest
 
 from benchmarks.bends import measure
 from edgefleet.cli import main
+from robot_agent.control.tracking import TrackerConfig
 
 
 def test_the_smoothed_heading_beats_the_polyline_s_in_every_bend_noise_free() -> None:
@@ -29,7 +30,7 @@ def test_the_cli_writes_its_rows_and_refuses_bad_arguments(
     assert main(args) == 0
     data = json.loads(out.read_text())
     assert data["command"] == "edgefleet bench bends --seeds 1 --jitter-ms 0 --rejoin 0.5"
-    assert {r["rejoin"] for r in data["rows"]} == {0.9, 0.5}
+    assert {r["rejoin"] for r in data["rows"]} == {TrackerConfig().rejoin_lateral_fraction, 0.5}
     assert main(["bench", "bends", "--seeds", "0"]) == 2
     assert main(["bench", "bends", "--rejoin", "1.5"]) == 2
     assert "--seeds must be at least 1" in caplog.text

@@ -28,8 +28,11 @@ PERTURBED = SimConfig(
 def test_off_track_switches_to_recovery_and_back() -> None:
     tracker = PathTracker(straight(10.0))
     assert tracker.step(1.0, 0.30, 0.0).mode == "recovering"  # 30 cm off: beyond ±100 mm
-    assert tracker.step(1.0, 0.095, 0.0).mode == "recovering"  # inside the threshold, not yet within 90 %
-    assert tracker.step(1.0, 0.085, 0.0).mode == "tracking"
+    # back once within 90 % of the 10° and 25 % of the 100 mm
+    assert tracker.step(1.0, 0.095, 0.0).mode == "recovering"
+    assert tracker.step(1.0, 0.03, 0.0).mode == "recovering"
+    assert tracker.step(1.0, 0.02, math.radians(9.5)).mode == "recovering"
+    assert tracker.step(1.0, 0.02, math.radians(8.5)).mode == "tracking"
     assert tracker.step(1.0, 0.095, 0.0).mode == "tracking"  # hysteresis: stays until beyond ±100 mm
     assert tracker.step(1.0, 0.02, math.radians(15)).mode == "recovering"  # beyond ±10°
 
