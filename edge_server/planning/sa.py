@@ -56,7 +56,6 @@ from edge_server.planning.base import (
     register,
 )
 from edge_server.planning.gridsearch import grid_paths
-from edge_server.planning.penalty import ObstacleField
 from edge_server.planning.refine import drop_duplicates, refine_path
 from edge_server.planning.sa_anneal import Annealer
 from edge_server.planning.sa_batch import batch_points, sample_layout
@@ -64,6 +63,7 @@ from edge_server.planning.sa_batch import brownian_bridge as _bridge
 from edge_server.planning.sa_batch import solve_second_difference as _solve_second_difference
 from edge_server.planning.sa_config import SAConfig
 from edge_server.planning.sa_energy import BatchEnergy, EnergyParts
+from edge_server.planning.sa_field import Field, FieldCache
 from edge_server.planning.separation import conflicts
 from edge_server.planning.world import PlanningWorld
 
@@ -80,7 +80,7 @@ class SimulatedAnnealingPlanner:
 
     def __init__(self, config: SAConfig | None = None, **overrides: Any) -> None:
         self.config = replace(config or SAConfig(), **overrides)
-        self._fields: dict[tuple[int, float], ObstacleField] = {}
+        self._fields = FieldCache(self.config)
         self._last_energy: Callable[[torch.Tensor, float], EnergyParts] | None = None
 
     @property
@@ -91,31 +91,11 @@ class SimulatedAnnealingPlanner:
             raise RuntimeError("no batch annealed yet")
         return self._last_energy
 
-    def obstacle_field(self, world: PlanningWorld) -> ObstacleField:
-        """The penalty network of `world`'s inflated obstacles (`penalty.ObstacleField`), built once per
-        world and robot radius (only the latest is kept)."""
-        cfg = self.config
-        res = world.resolution_m
-        key = (id(world), world.robot_radius_m)
-        if key not in self._fields:
-            # radius 0: the cells' rectangles grown by the margin stay rectangles (4 hidden neurons each);
-            # a radius rounds the corners, approximated by one chamfer per corner (8 neurons)
-            step = math.pi / 2 if world.robot_radius_m == 0 else math.pi / 4
-            polys = world.convex_obstacles(
-                inflate_m=world.robot_radius_m + cfg.margin_cells * res, corner_step_rad=step
-            )
-            self._fields = {
-                key: ObstacleField(
-                    polys,
-                    world.bounds,
-                    bucket_m=cfg.bucket_cells * res,
-                    reach_m=cfg.reach_cells * res + world.robot_radius_m,
-                    dtype=getattr(torch, cfg.dtype),
-                    cutoff_z=cfg.cutoff_z,
-                    pair_bucket_m=cfg.pair_bucket_cells * res,
-                )
-            }
-        return self._fields[key]
+    def obstacle_field(self, world: PlanningWorld) -> Field:
+        """The penalty network of `world`'s inflated obstacles (`penalty.ObstacleField`): the base map's
+        built once per map and robot radius, a map version's discovered obstacles beside it
+        (`sa_field.FieldCache`)."""
+        return self._fields.field(world)
 
     def plan(
         self,

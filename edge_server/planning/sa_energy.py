@@ -17,8 +17,8 @@ from typing import NamedTuple
 import torch
 
 from edge_server.planning.base import PlanProblem
-from edge_server.planning.penalty import ObstacleField
 from edge_server.planning.sa_batch import BatchPoints, SampleLayout
+from edge_server.planning.sa_field import Field
 from edge_server.planning.separation import AvoidTable, arrival_times_s
 
 CONFLICT_M = 1e6  # a sample too close to another robot weighs more than any path length
@@ -42,7 +42,7 @@ class BatchEnergy:
         self,
         points: BatchPoints,
         layout: SampleLayout,
-        field: ObstacleField,
+        field: Field,
         *,
         delta: float,
         slack_m: float,
