@@ -105,8 +105,24 @@ class SimulatedAnnealingPlanner:
         budget: PlanBudget | None = None,
         seed: int = 0,
     ) -> list[PlanResult]:
+        return self.plan_from(world, problems, None, budget=budget, seed=seed)
+
+    def plan_from(
+        self,
+        world: PlanningWorld,
+        problems: Sequence[PlanProblem],
+        initial_paths: Sequence[Sequence[FloatArray]] | None,
+        *,
+        budget: PlanBudget | None = None,
+        seed: int = 0,
+    ) -> list[PlanResult]:
+        """`plan`, annealing from the given initial paths (per problem, valid paths on `world`) instead
+        of the configured graph searches' (None): a caller that holds the shortest path already (the
+        `tiered` planner) does not pay for a second search."""
         budget = budget or PlanBudget()
         t0 = time.perf_counter()
+        if initial_paths is not None and len(initial_paths) != len(problems):
+            raise ValueError(f"{len(initial_paths)} initial path lists for {len(problems)} problems")
         results: list[PlanResult | None] = [None] * len(problems)
         todo = []
         for i, problem in enumerate(problems):
@@ -116,7 +132,10 @@ class SimulatedAnnealingPlanner:
             else:
                 todo.append(i)
         budget.waited_s()  # the caller's urgent work first (also between the phases below)
-        initial = self.initial_paths(world, [problems[i] for i in todo])
+        if initial_paths is None:
+            initial = self.initial_paths(world, [problems[i] for i in todo])
+        else:
+            initial = [[np.asarray(p, dtype=float) for p in initial_paths[i]] for i in todo]
         budget.waited_s()
         solvable = [(i, paths) for i, paths in zip(todo, initial, strict=True) if paths]
         for i, paths in zip(todo, initial, strict=True):

@@ -12,6 +12,11 @@ energy), each against the routes its path meets only (the separation term costs 
 `refine_budget_s` and what is left of the tick's budget; each keeps the candidate with the fewest
 conflicting time steps against all the routes, then the shorter one. A refinement that fails, runs
 out of budget or conflicts more keeps the fast path: the fast answer is never lost.
+
+The refinement anneals from the fast path itself (`plan_from`, where the refining planner has it: no
+second graph search) and gets at most `refine_share` of the time the fast planner took on the batch: a
+tick then costs at most about (1 + `refine_share`) times the fast planner's, plus the separation checks,
+which keeps the live fleet's planning time per problem within 2× of the exact planner's.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ class TieredPlanner:
         clearance_m: float = 0.15,
         max_refined: int = 4,
         refine_budget_s: float = 0.3,
+        refine_share: float = 0.5,
         **refine_options: Any,
     ) -> None:
         if fast == "tiered" or refine == "tiered":
@@ -58,6 +64,9 @@ class TieredPlanner:
         self.clearance_m = clearance_m
         self.max_refined = max_refined
         self.refine_budget_s = refine_budget_s
+        if not refine_share >= 0:
+            raise ValueError(f"refine_share must be at least 0, got {refine_share}")
+        self.refine_share = refine_share
         self._grid = make_planner("repair")
         self._clear_base: tuple[PlanningWorld, PlanningWorld] | None = None  # (base map, with clearance)
         # (world, with clearance), the newest last: a tick kept to one-way lanes plans on a variant of
@@ -112,6 +121,7 @@ class TieredPlanner:
         budget = budget or PlanBudget()
         t0 = time.perf_counter()
         first = self._fast(world, problems, budget, seed)
+        fast_s = time.perf_counter() - t0
         near = [
             conflicting_routes(r.waypoints, p.avoid, speed_mps=p.speed_mps) if r.ok and p.avoid else []
             for p, r in zip(problems, first, strict=True)
@@ -120,15 +130,16 @@ class TieredPlanner:
             conflicts(r.waypoints, p.avoid, speed_mps=p.speed_mps) if n else 0
             for p, r, n in zip(problems, first, near, strict=True)
         ]
-        fast_s = time.perf_counter() - t0
+        checked_s = time.perf_counter() - t0
         # the fewest conflicting routes first: those the annealing can most likely keep apart from
         todo = sorted((i for i, n in enumerate(near) if n), key=lambda i: (len(near[i]), i))
         todo = sorted(todo[: self.max_refined])
         out = [_tagged(r, self.fast.name, steps[i]) for i, r in enumerate(first)]
+        left = 0.0
         if todo and not budget.cancelled():
-            left = self.refine_budget_s
+            left = min(self.refine_budget_s, self.refine_share * fast_s)
             if budget.time_budget_s is not None:
-                left = max(0.0, min(left, budget.time_budget_s - fast_s))
+                left = max(0.0, min(left, budget.time_budget_s - checked_s))
             sub = PlanBudget(
                 max_iterations=budget.max_iterations,
                 time_budget_s=left,
@@ -140,7 +151,12 @@ class TieredPlanner:
             sub_problems = [
                 replace(problems[i], avoid=tuple(problems[i].avoid[k] for k in near[i])) for i in todo
             ]
-            refined = self.refine.plan(world, sub_problems, budget=sub, seed=seed)
+            plan_from = getattr(self.refine, "plan_from", None)
+            if plan_from is not None:  # from the fast path: no second search
+                start = [[first[i].waypoints] for i in todo]
+                refined = plan_from(world, sub_problems, start, budget=sub, seed=seed)
+            else:
+                refined = self.refine.plan(world, sub_problems, budget=sub, seed=seed)
             for i, res in zip(todo, refined, strict=True):
                 if not res.ok:
                     continue
@@ -153,6 +169,8 @@ class TieredPlanner:
             r.info["batch_size"] = len(problems)
             r.info["batch_time_s"] = batch_s
             r.info["refined_in_batch"] = len(todo)
+            r.info["fast_time_s"] = fast_s
+            r.info["refine_budget_s"] = left
         return out
 
 
