@@ -58,6 +58,7 @@ bench: $(VENV)/.dev
 	$(VENV)/bin/edgefleet sim --path straight --seeds 10 --json docs/benchmarks/tracking-straight.json --plot docs/benchmarks/tracking-straight.png
 	$(VENV)/bin/edgefleet sim --path s-curve --speed 0.5 --rate 20 --noise-v 0.05 --noise-w 0.1 --slip 0.3 --slip-tau 1.0 --seeds 10 --json docs/benchmarks/tracking-s-curve.json --plot docs/benchmarks/tracking-s-curve.png
 	$(VENV)/bin/edgefleet bench bends --json docs/benchmarks/bends.json
+	$(VENV)/bin/edgefleet bench versions --json docs/benchmarks/versions.json
 
 measure: $(VENV)/.base
 	$(VENV)/bin/edgefleet measure --robots 4 --duration 20 --modes edge,central --delays-ms 0,50,200 --out docs/measurements $(ARGS)

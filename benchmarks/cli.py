@@ -308,6 +308,18 @@ def _bends_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON here")
 
 
+def _versions_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", type=Path, default=Path("scenarios/warehouse-large.toml"))
+    p.add_argument("--versions", type=int, default=20, help="map versions (default 20)")
+    p.add_argument("--obstacles", type=int, default=6, help="discovered boxes per version (default 6)")
+    p.add_argument("--problems", type=int, default=8, help="problems per version (default 8)")
+    p.add_argument(
+        "--radius", type=float, default=0.4, help="robot radius, m (default 0.4: tiered's 0.25 + 0.15)"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None, help="write the result as JSON here")
+
+
 def _fractions(text: str) -> list[float]:
     try:
         return [float(v) for v in text.split(",") if v.strip()]
@@ -321,6 +333,11 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]
         "benchmarks.bends",
         "the path tracker alone through route bends and departures: smoothed heading, hand-back thresholds",
         _bends_arguments,
+    ),
+    "versions": (
+        "benchmarks.versions",
+        "planning on a fused map version: tables derived from the base map's against built from scratch",
+        _versions_arguments,
     ),
     "batching": (
         "benchmarks.batching",

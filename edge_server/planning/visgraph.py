@@ -221,6 +221,8 @@ class VersionGraph(VisibilityGraph):
     n_base: int
     extra_obstacles: tuple[Obstacle, ...]
     radius_m: float
+    _sees_extra: npt.NDArray[np.bool_] | None
+    _extra_boxes: FloatArray  # (E, 4) x0, y0, x1, y1 of each discovered obstacle, grown by the radius
 
     @classmethod
     def of(cls, world: PlanningWorld, base: VisibilityGraph) -> VersionGraph:
@@ -246,6 +248,10 @@ class VersionGraph(VisibilityGraph):
         g.to_version = np.full(len(base.nodes), -1, dtype=np.int64)
         g.to_version[base_ids] = np.arange(len(base_ids))
         g.radius_m = world.robot_radius_m
+        g._sees_extra = None  # (N, E), on the first row asked for
+        margin = world.robot_radius_m + 2 * validate.TOL_M
+        g._extra_boxes = np.array([ob.bounds() for ob in extras], dtype=float).reshape(-1, 4)
+        g._extra_boxes += np.array([-margin, -margin, margin, margin])
         return g
 
     def row(self, i: int) -> tuple[IntArray, FloatArray]:
@@ -253,31 +259,81 @@ class VersionGraph(VisibilityGraph):
         if r is not None:
             return r
         src = self.nodes[i]
-        n = len(self.nodes)
-        if i >= self.n_base:  # a discovered obstacle's vertex: in full
-            idx = self._tangent_both(i, np.flatnonzero(np.arange(n) != i))
-            r = self._visible(src, idx)
+        if self._sees_extra is None:
+            self._sees_extra = self._extra_pairs()
+        if i >= self.n_base:  # a discovered obstacle's vertex: every node that sees it
+            seen = np.flatnonzero(self._sees_extra[:, i - self.n_base])
         else:  # the base row, less what the discovered obstacles block, plus their vertices
             nb, _ = self.base.row(int(self.base_ids[i]))
             nb = self.to_version[nb]
             nb = nb[nb >= 0]
-            ok = validate.segments_clear_of_obstacles(
-                self.extra_obstacles, np.broadcast_to(src, (len(nb), 2)), self.nodes[nb], self.radius_m
-            )
-            nb = nb[ok]
-            new, _ = self._visible(src, self._tangent_both(i, np.arange(self.n_base, n)))
-            seen = np.union1d(nb, new)
-            r = (seen, np.hypot(*(self.nodes[seen] - src).T))
+            ok = self._clear_of_extras(src, self.nodes[nb])
+            seen = np.union1d(nb[ok], self.n_base + np.flatnonzero(self._sees_extra[i]))
+        r = (seen, np.hypot(*(self.nodes[seen] - src).T))
         self.rows[i] = r
         return r
 
-    def _tangent_both(self, i: int, idx: IntArray) -> IntArray:
-        """The nodes among `idx` with the line to node i tangent at both ends."""
-        src = self.nodes[i]
-        idx = idx[self.tangent(src, idx)]
-        rel = self.nodes[idx] - src
-        c1 = rel[:, 0] * self.e1[i, 1] - rel[:, 1] * self.e1[i, 0]
-        c2 = rel[:, 0] * self.e2[i, 1] - rel[:, 1] * self.e2[i, 0]
-        scale = np.einsum("ij,ij->i", rel, rel) * np.hypot(*self.e1[i]) * np.hypot(*self.e2[i])
-        out: IntArray = idx[c1 * c2 >= -TANGENT_TOL * scale]
+    def _clear_of_extras(self, src: FloatArray, ends: FloatArray) -> npt.NDArray[np.bool_]:
+        """(K,) the segments from `src` (2,) to `ends` (K, 2) keep the radius from every discovered
+        obstacle; exact tests only for the segments and obstacles whose bounding boxes meet."""
+        ok = np.ones(len(ends), dtype=np.bool_)
+        if not len(ends):
+            return ok
+        lo, hi = np.minimum(src, ends), np.maximum(src, ends)
+        b = self._extra_boxes
+        meet = (lo[:, None, 0] <= b[None, :, 2]) & (hi[:, None, 0] >= b[None, :, 0])
+        meet &= (lo[:, None, 1] <= b[None, :, 3]) & (hi[:, None, 1] >= b[None, :, 1])
+        rows = np.flatnonzero(meet.any(1))
+        if len(rows):
+            obstacles = [self.extra_obstacles[k] for k in np.flatnonzero(meet[rows].any(0))]
+            ok[rows] = validate.segments_clear_of_obstacles(
+                obstacles, np.broadcast_to(src, (len(rows), 2)), ends[rows], self.radius_m
+            )
+        return ok
+
+    def from_point(self, xy: FloatArray) -> tuple[IntArray, FloatArray]:
+        """`VisibilityGraph.from_point`, from the base graph's row of the point (kept there across map
+        versions: the fleet's goals are its stations, asked for again and again) less what the
+        discovered obstacles block, plus the tangent, visible discovered vertices."""
+        key = (float(xy[0]), float(xy[1]))
+        r = self.point_rows.get(key)
+        if r is not None:
+            return r
+        nb, _ = self.base.from_point(xy)
+        nb = self.to_version[nb]
+        nb = nb[nb >= 0]
+        src = np.asarray(xy, dtype=float)
+        ok = self._clear_of_extras(src, self.nodes[nb])
+        extra = np.arange(self.n_base, len(self.nodes))
+        extra = extra[self.tangent(src, extra)]  # a few: one segment test, no staged pieces
+        extra = extra[self.segments_free(np.broadcast_to(src, (len(extra), 2)), self.nodes[extra])]
+        seen = np.union1d(nb[ok], extra)
+        r = self.point_rows[key] = (seen, np.hypot(*(self.nodes[seen] - src).T))
+        return r
+
+    def _extra_pairs(self) -> npt.NDArray[np.bool_]:
+        """(N, E) node i sees the discovered obstacles' vertex j along a line tangent at both: every
+        such pair of the version in one segment test."""
+        n, e = len(self.nodes), len(self.nodes) - self.n_base
+        grid_a, grid_b = np.meshgrid(np.arange(n), self.n_base + np.arange(e), indexing="ij")
+        a, b = grid_a.ravel(), grid_b.ravel()
+        d = self.nodes[b] - self.nodes[a]
+        pair = np.hypot(d[:, 0], d[:, 1]) > 0  # a node and itself, or two that coincide: no edge
+        a, b = a[pair], b[pair]
+        tangent = self._tangent_at(b, self.nodes[a]) & self._tangent_at(a, self.nodes[b])
+        a, b = a[tangent], b[tangent]
+        out = np.zeros((n, e), dtype=np.bool_)
+        if len(a):
+            free = self.segments_free(self.nodes[a], self.nodes[b])
+            out[a[free], b[free] - self.n_base] = True
+        return out
+
+    def _tangent_at(self, at: IntArray, other: FloatArray) -> npt.NDArray[np.bool_]:
+        """(K,) the line from node `at[k]` to the point `other[k]` is tangent at node `at[k]`."""
+        rel = other - self.nodes[at]
+        e1, e2 = self.e1[at], self.e2[at]
+        c1 = rel[:, 0] * e1[:, 1] - rel[:, 1] * e1[:, 0]
+        c2 = rel[:, 0] * e2[:, 1] - rel[:, 1] * e2[:, 0]
+        scale = np.einsum("ij,ij->i", rel, rel) * np.hypot(*e1.T) * np.hypot(*e2.T)
+        out: npt.NDArray[np.bool_] = c1 * c2 >= -TANGENT_TOL * scale
         return out

@@ -48,6 +48,11 @@ def test_a_version_graph_has_the_nodes_and_rows_of_one_built_on_the_version(base
     scratch = _polygon_graph(version)
     assert _key(derived.nodes) == _key(scratch.nodes)
     assert _rows(derived) == _rows(scratch)
+    for xy in [(1.0, 1.0), (12.0, 10.0), (33.0, 22.0), (9.0, 4.5)]:  # the last beside the pallet
+        point = np.array(xy)
+        assert _key(derived.nodes[derived.from_point(point)[0]]) == _key(
+            scratch.nodes[scratch.from_point(point)[0]]
+        )
 
 
 def test_paths_on_a_version_are_those_of_a_graph_built_from_scratch(base: PlanningWorld) -> None:
