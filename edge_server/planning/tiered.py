@@ -13,10 +13,13 @@ energy), each against the routes its path meets only (the separation term costs 
 conflicting time steps against all the routes, then the shorter one. A refinement that fails, runs
 out of budget or conflicts more keeps the fast path: the fast answer is never lost.
 
-The refinement anneals from the fast path itself (`plan_from`, where the refining planner has it: no
-second graph search) and gets at most `refine_share` of the time the fast planner took on the batch: a
-tick then costs at most about (1 + `refine_share`) times the fast planner's, plus the separation checks,
-which keeps the live fleet's planning time per problem within 2× of the exact planner's.
+Two options bound the refinement's cost further, both off by default: `refine_from_fast` anneals from
+the fast path itself (`plan_from`, where the refining planner has it: no second graph search, but only
+the one homotopy to start from), and `refine_share` gives it at most that share of the time the fast
+planner took on the batch, so that a tick costs at most about (1 + `refine_share`) times the fast
+planner's plus the separation checks. With both on (0.5) the 50-robot large hall ran with more deadlocks
+and a collision (docs/benchmarks/throughput-notes.md); the default keeps the refinement's own searches
+and its 0.3 s.
 """
 
 from __future__ import annotations
@@ -54,7 +57,8 @@ class TieredPlanner:
         clearance_m: float = 0.15,
         max_refined: int = 4,
         refine_budget_s: float = 0.3,
-        refine_share: float = 0.5,
+        refine_share: float | None = None,
+        refine_from_fast: bool = False,
         **refine_options: Any,
     ) -> None:
         if fast == "tiered" or refine == "tiered":
@@ -64,9 +68,10 @@ class TieredPlanner:
         self.clearance_m = clearance_m
         self.max_refined = max_refined
         self.refine_budget_s = refine_budget_s
-        if not refine_share >= 0:
+        if refine_share is not None and not refine_share >= 0:
             raise ValueError(f"refine_share must be at least 0, got {refine_share}")
         self.refine_share = refine_share
+        self.refine_from_fast = refine_from_fast
         self._grid = make_planner("repair")
         self._clear_base: tuple[PlanningWorld, PlanningWorld] | None = None  # (base map, with clearance)
         # (world, with clearance), the newest last: a tick kept to one-way lanes plans on a variant of
@@ -137,7 +142,9 @@ class TieredPlanner:
         out = [_tagged(r, self.fast.name, steps[i]) for i, r in enumerate(first)]
         left = 0.0
         if todo and not budget.cancelled():
-            left = min(self.refine_budget_s, self.refine_share * fast_s)
+            left = self.refine_budget_s
+            if self.refine_share is not None:
+                left = min(left, self.refine_share * fast_s)
             if budget.time_budget_s is not None:
                 left = max(0.0, min(left, budget.time_budget_s - checked_s))
             sub = PlanBudget(
@@ -151,7 +158,7 @@ class TieredPlanner:
             sub_problems = [
                 replace(problems[i], avoid=tuple(problems[i].avoid[k] for k in near[i])) for i in todo
             ]
-            plan_from = getattr(self.refine, "plan_from", None)
+            plan_from = getattr(self.refine, "plan_from", None) if self.refine_from_fast else None
             if plan_from is not None:  # from the fast path: no second search
                 start = [[first[i].waypoints] for i in todo]
                 refined = plan_from(world, sub_problems, start, budget=sub, seed=seed)

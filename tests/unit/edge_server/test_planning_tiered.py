@@ -34,9 +34,7 @@ def test_a_conflicting_shortest_path_is_annealed_apart() -> None:
     alone = PlanProblem((2.0, 1.0), (2.0, 11.0))
     exact = make_planner("visibility").plan(OPEN, [crossing])[0]
     assert conflicts(exact.waypoints, [ROUTE_1], speed_mps=0.5) > 0  # the straight line meets robot 1
-    # a 12 m room's shortest paths take milliseconds: a refinement given the default share of that
-    # time cannot anneal; given a hundred times it can
-    tiered = make_planner("tiered", refine_share=100.0)
+    tiered = make_planner("tiered")
     got, plain = tiered.plan(OPEN, [crossing, alone], seed=3)
     assert got.ok and got.info["source"] == "sa" and OPEN.path_valid(got.waypoints)
     assert got.info["separation_conflicts"] == 0
@@ -52,19 +50,22 @@ class _Recording:
     name = "recording"
 
     def __init__(self) -> None:
-        self.calls: list[tuple[list[PlanProblem], list[list[np.ndarray]], PlanBudget]] = []
+        self.calls: list[tuple[list[PlanProblem], list[list[np.ndarray]] | None, PlanBudget]] = []
 
     def plan_from(self, world, problems, initial, *, budget, seed):  # type: ignore[no-untyped-def]
-        self.calls.append((list(problems), [list(p) for p in initial], budget))
+        self.calls.append((list(problems), None if initial is None else [list(p) for p in initial], budget))
         from edge_server.planning.base import PlanFailure, PlanResult
 
         return [PlanResult.failed(PlanFailure.TIMEOUT) for _ in problems]
+
+    def plan(self, world, problems, *, budget, seed):  # type: ignore[no-untyped-def]
+        return self.plan_from(world, problems, None, budget=budget, seed=seed)
 
 
 def test_the_refinement_starts_from_the_fast_path_within_its_share_of_the_fast_time() -> None:
     crossing = PlanProblem((6.0, 1.0), (6.0, 11.0), avoid=(ROUTE_1,), speed_mps=0.5)
     alone = PlanProblem((2.0, 1.0), (2.0, 11.0))
-    tiered = TieredPlanner(refine_share=0.5)
+    tiered = TieredPlanner(refine_share=0.5, refine_from_fast=True)
     recorder = _Recording()
     tiered.refine = recorder  # type: ignore[assignment]
     got, plain = tiered.plan(OPEN, [crossing, alone])
@@ -72,7 +73,7 @@ def test_the_refinement_starts_from_the_fast_path_within_its_share_of_the_fast_t
     assert plain.info["refine_budget_s"] == got.info["refine_budget_s"]
     [(problems, initial, budget)] = recorder.calls
     assert problems[0].goal == crossing.goal and len(problems) == 1  # only the conflicting one
-    assert len(initial) == 1 and len(initial[0]) == 1
+    assert initial is not None and len(initial) == 1 and len(initial[0]) == 1
     np.testing.assert_array_equal(initial[0][0], got.waypoints)  # the fast path, kept when none is found
     assert got.info["source"] == "visibility" and got.info["separation_conflicts"] > 0
     fast_s = got.info["fast_time_s"]
@@ -80,6 +81,12 @@ def test_the_refinement_starts_from_the_fast_path_within_its_share_of_the_fast_t
     assert budget.time_budget_s == got.info["refine_budget_s"] == pytest.approx(0.5 * fast_s)
     with pytest.raises(ValueError, match="refine_share"):
         TieredPlanner(refine_share=-1.0)
+    default, plain_recorder = TieredPlanner(), _Recording()
+    default.refine = plain_recorder  # type: ignore[assignment]
+    got = default.plan(OPEN, [crossing])[0]
+    [(_, initial, budget)] = plain_recorder.calls
+    assert initial is None  # by default the refiner searches its own initial paths, within its 0.3 s
+    assert got.info["refine_budget_s"] == budget.time_budget_s == default.refine_budget_s
 
 
 def test_a_refinement_with_no_time_keeps_the_shortest_path() -> None:
