@@ -8,7 +8,8 @@ counts the lateral deviation as the fleet's robots do (robot_agent.pilot): in tr
 first time within 2 cm on. Each case runs with the heading deviation against the polyline's heading
 (`smooth_bends` off) and against the heading the feed-forward turns through (on, the default), over
 `--seeds` seeds; the departures also with the tracker's hand-back from recovering at `--rejoin`
-fractions of the centre-deviation threshold. Reports the worst and the median over the seeds, and the
+fractions of the centre-deviation threshold; two sharp corners soon after a route's start with the
+tracker's bend speed cap off (`bend_wheel_share` 0) and on (the default). Reports the worst and the median over the seeds, and the
 driving time.
 """
 
@@ -37,6 +38,10 @@ BENDS = {  # name: (route, heading at the start, rad)
     "bend 31°": ([(0.0, 0.0), (0.3, 0.0), (1.3, -0.6), (6.0, -0.6)], 0.0),
     "bend 45°": ([(0.0, 0.0), (0.3, 0.0), (1.3, -1.0), (6.0, -1.0)], 0.0),
     "zig-zag 19°": ([(0.0, 0.0), (2.0, 0.7), (4.0, 0.0), (6.0, 0.7), (8.0, 0.0)], 0.33),
+}
+SHARP = {  # sharp corners soon after a route's start, where the fleet's largest deviations were
+    "90° corner 0.25 m ahead": [(0.0, 0.0), (0.25, 0.0), (0.25, -5.0)],
+    "135° corner 1 m ahead": [(0.0, 0.0), (1.0, 0.0), (-2.0, -3.0)],
 }
 DEPARTURE = [(0.0, 0.0), (5.0, 0.0), (5.0, 5.0)]  # a 90° corner after 5 m
 DEPARTURE_HEADINGS = (0.3, 1.6, 3.0)  # rad off the first leg at the start
@@ -90,7 +95,20 @@ def measure(seeds: int, jitter_ms: float, rejoin: list[float]) -> list[dict[str,
                     "case": name,
                     "smooth_bends": smooth,
                     "rejoin": TrackerConfig().rejoin_lateral_fraction,
+                    "bend_wheel_share": TrackerConfig().bend_wheel_share,
                     **_case(route, heading, TrackerConfig(smooth_bends=smooth), seeds, jitter_s),
+                }
+            )
+    default = TrackerConfig()
+    for name, route in SHARP.items():
+        for share in (0.0, default.bend_wheel_share):
+            rows.append(
+                {
+                    "case": name,
+                    "smooth_bends": True,
+                    "rejoin": default.rejoin_lateral_fraction,
+                    "bend_wheel_share": share,
+                    **_case(route, 0.0, TrackerConfig(bend_wheel_share=share), seeds, jitter_s),
                 }
             )
     for heading in DEPARTURE_HEADINGS:
@@ -101,6 +119,7 @@ def measure(seeds: int, jitter_ms: float, rejoin: list[float]) -> list[dict[str,
                     "case": f"departure {heading} rad off, then a 90° corner",
                     "smooth_bends": True,
                     "rejoin": fraction,
+                    "bend_wheel_share": TrackerConfig().bend_wheel_share,
                     **_case(DEPARTURE, heading, cfg, seeds, jitter_s),
                 }
             )
@@ -112,10 +131,13 @@ def run(args: argparse.Namespace) -> int:
         log.error("--seeds must be at least 1, --jitter-ms at least 0 and each --rejoin in (0, 1]")
         return 2
     rows = measure(args.seeds, args.jitter_ms, args.rejoin)
-    print(f"{'case':44s} {'smooth':>6s} {'rejoin':>6s} {'worst cm':>8s} {'median cm':>9s} {'time s':>7s}")
+    print(
+        f"{'case':44s} {'smooth':>6s} {'rejoin':>6s} {'bend':>5s} {'worst cm':>8s} {'median cm':>9s} {'time s':>7s}"
+    )
     for r in rows:
         print(
-            f"{r['case']:44s} {r['smooth_bends']!s:>6s} {r['rejoin']:6.2f} {r['worst_cm']:8.2f} {r['median_cm']:9.2f} {r['time_s']:7.2f}"
+            f"{r['case']:44s} {r['smooth_bends']!s:>6s} {r['rejoin']:6.2f} {r['bend_wheel_share']:5.2f} "
+            f"{r['worst_cm']:8.2f} {r['median_cm']:9.2f} {r['time_s']:7.2f}"
         )
     if args.json is not None:
         command = f"edgefleet bench bends --seeds {args.seeds} --jitter-ms {args.jitter_ms:g} --rejoin {','.join(f'{f:g}' for f in args.rejoin)}"

@@ -120,6 +120,15 @@ class ReferencePath:
         i = np.minimum(np.maximum(np.searchsorted(self.s, s, side="right") - 1, 0), len(self._seg_len) - 1)
         return np.asarray(self.points[i] + self._seg_dir[i] * (s - self.s[i])[:, None], dtype=np.float64)
 
+    def curvature_ahead(self, lookahead_m: float) -> npt.NDArray[np.float64]:
+        """(segments,) per segment, the largest |curvature| (1/m) of the segments that begin before its
+        own end plus `lookahead_m`: the sharpest turn the robot meets from anywhere on it within that
+        distance."""
+        k = np.abs(self._seg_curv)
+        ends = np.searchsorted(self.s[:-1], self.s[1:] + lookahead_m, side="left")
+        out = np.array([k[i : max(i + 1, int(e))].max() for i, e in enumerate(ends)])
+        return out
+
     def heading_at(self, segment: int, s_m: float) -> float:
         """The heading of the bend-smoothed path at arc length `s_m` on `segment`: from halfway between
         the previous segment's heading and its own at its start, linearly to halfway between its own

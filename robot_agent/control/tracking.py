@@ -42,6 +42,12 @@ class TrackerConfig:
     # the heading deviation against the heading the feed-forward turns through (ReferencePath.heading_at),
     # not the polyline's, which jumps at each vertex while the feed-forward turns across it
     smooth_bends: bool = True
+    # into a sharp bend the speed is capped so that the feed-forward's turn, v·κ, needs at most this share
+    # of the wheels' speed limit (the rest is left to the fuzzy controller's corrections): a 90° vertex of
+    # a route densified to 0.1 m asks for κ ≈ 7.9 1/m, which at 0.5 m/s drives the outer wheel past its
+    # limit; the sharpest bend within `bend_lookahead_m` ahead counts (0: no cap)
+    bend_wheel_share: float = 0.7
+    bend_lookahead_m: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -74,6 +80,12 @@ class PathTracker:
         self.fuzzy = fuzzy or FastFuzzyController(FuzzyConfig())
         self._segment = 0  # a route is driven from its start: search near it first
         self.mode: TrackMode = "recovering"
+        self._bend_speed: list[float] | None = None
+        if self.config.bend_wheel_share > 0:
+            # v·(1 + κ·l/2) ≤ share · wheel limit: the outer wheel of the feed-forward's turn
+            kappa = path.curvature_ahead(self.config.bend_lookahead_m)
+            limit = self.config.bend_wheel_share * self.params.max_speed_mps
+            self._bend_speed = (limit / (1.0 + kappa * self.params.axle_length_m / 2)).tolist()
 
     def off_track(
         self, heading_dev_rad: float, lateral_dev_m: float, *, scale: float = 1.0, lateral_scale: float = 1.0
@@ -109,6 +121,8 @@ class PathTracker:
             self.mode = "tracking"
 
         v_ref = min(cfg.speed_mps, max(cfg.min_speed_mps, cfg.approach_gain * proj.remaining_m))
+        if self._bend_speed is not None:
+            v_ref = min(v_ref, max(cfg.min_speed_mps, self._bend_speed[proj.segment]))
         diff = 0.0
         if self.mode == "tracking":
             diff = self.fuzzy.decide(heading_dev, proj.lateral_dev_m)

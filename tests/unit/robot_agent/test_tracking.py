@@ -159,3 +159,20 @@ def test_the_pilots_blocked_test_agrees_with_checking_every_hit() -> None:
         assert pilot.blocked_until(s_m, hits) == expected
         found += expected is not None
     assert 50 < found < 350  # both answers were exercised
+
+
+def test_the_speed_into_a_sharp_bend_leaves_the_wheels_room_for_corrections() -> None:
+    route = [(0.0, 0.0), (3.0, 0.0), (3.0, -3.0)]  # a 90° vertex at 3 m
+    path = ReferencePath(densify(route, 0.1)[0])
+    kappa = path.curvature_ahead(0.3)
+    assert kappa[0] == 0.0 and kappa.max() == pytest.approx(0.5 * (math.pi / 2) / 0.1, rel=1e-6)
+    tracker = PathTracker(path)
+    cfg, params = tracker.config, tracker.params
+    straight_on = tracker.step(1.0, 0.0, 0.0)
+    assert straight_on.mode == "tracking" and straight_on.v_mps == pytest.approx(cfg.speed_mps)
+    near = tracker.step(2.85, 0.0, 0.0)  # within 0.3 m of the vertex's segments
+    cap = cfg.bend_wheel_share * params.max_speed_mps / (1 + kappa.max() * params.axle_length_m / 2)
+    assert near.v_mps == pytest.approx(cap, rel=1e-6) and cap < 0.7 * cfg.speed_mps
+    uncapped = PathTracker(path, config=TrackerConfig(bend_wheel_share=0.0))
+    uncapped.step(1.0, 0.0, 0.0)
+    assert uncapped.step(2.85, 0.0, 0.0).v_mps == pytest.approx(cfg.speed_mps)
