@@ -125,8 +125,15 @@ class ReferencePath:
         own end plus `lookahead_m`: the sharpest turn the robot meets from anywhere on it within that
         distance."""
         k = np.abs(self._seg_curv)
-        ends = np.searchsorted(self.s[:-1], self.s[1:] + lookahead_m, side="left")
-        out = np.array([k[i : max(i + 1, int(e))].max() for i, e in enumerate(ends)])
+        n = len(k)
+        ends = np.maximum(
+            np.searchsorted(self.s[:-1], self.s[1:] + lookahead_m, side="left"), np.arange(1, n + 1)
+        )
+        out = k.copy()
+        # the windows [i, ends[i]) are short (a few densified segments): one shifted maximum per offset
+        for shift in range(1, int((ends - np.arange(n)).max())):
+            inside = np.arange(n - shift) + shift < ends[: n - shift]
+            out[: n - shift] = np.where(inside, np.maximum(out[: n - shift], k[shift:]), out[: n - shift])
         return out
 
     def heading_at(self, segment: int, s_m: float) -> float:

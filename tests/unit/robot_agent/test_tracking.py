@@ -173,6 +173,13 @@ def test_the_speed_into_a_sharp_bend_leaves_the_wheels_room_for_corrections() ->
     near = tracker.step(2.85, 0.0, 0.0)  # within 0.3 m of the vertex's segments
     cap = cfg.bend_wheel_share * params.max_speed_mps / (1 + kappa.max() * params.axle_length_m / 2)
     assert near.v_mps == pytest.approx(cap, rel=1e-6) and cap < 0.7 * cfg.speed_mps
+    # the windowed maximum against its definition, on a route with short and long segments
+    odd = ReferencePath(densify([(0.0, 0.0), (2.0, 0.0), (2.05, 0.4), (3.0, 0.5), (3.0, 3.0)], 0.1)[0])
+    k, s = np.abs(odd._seg_curv), odd.s
+    for look in (0.0, 0.3, 1.0):
+        ends = np.searchsorted(s[:-1], s[1:] + look, side="left")
+        want = [k[i : max(i + 1, int(e))].max() for i, e in enumerate(ends)]
+        np.testing.assert_array_equal(odd.curvature_ahead(look), want)
     uncapped = PathTracker(path, config=TrackerConfig(bend_wheel_share=0.0))
     uncapped.step(1.0, 0.0, 0.0)
     assert uncapped.step(2.85, 0.0, 0.0).v_mps == pytest.approx(cfg.speed_mps)
