@@ -36,6 +36,7 @@ from edge_server.fleet_state import FleetState
 from edge_server.fusion import FusedMap, MapChange
 from edge_server.ledger import SightingLedger
 from edge_server.metrics import EdgeMetrics
+from edge_server.passtime import PassTimer
 from edge_server.persist import EdgeState
 from edge_server.registry import FleetRegistry
 from edge_server.routes import RobotPlan
@@ -75,6 +76,7 @@ class EdgeServer:
         self.parts: EdgeParts = build(basics)
         """The loop's parts (edge_server.wiring), for reading them one by one."""
         self._stop = threading.Event()
+        self._pass_timer = PassTimer(window_s=self.cfg.periods.log_s)
         self._thread: threading.Thread | None = None
         self._configured = False
         self._handles: list[Handle] = []
@@ -151,28 +153,46 @@ class EdgeServer:
 
     # ---- one pass -------------------------------------------------------------------------------------
     def step(self) -> None:
-        """One pass of the loop: ingest, fuse, replan, send, then the periodic reports."""
+        """One pass of the loop: ingest, fuse, replan, send, then the periodic reports; each stage timed
+        (edge_server.passtime: the slowest pass of each window is logged by stage)."""
         p, periods, due = self.parts, self.cfg.periods, self.parts.basics.schedule.due
+        timer = self._pass_timer
+        timer.start()
         now = self.clock_ns()
         p.ingest.drain(now)
+        timer.mark("ingest")
         if due("repair", now, periods.repair_s):
             p.sighting_repair.ask_again(now)
         p.peers.ingest(now)
+        timer.mark("peers")
         if not self.active and not p.roles.standby_step(now):
             p.durable.save_if_due(now)
+            timer.mark("save")
+            timer.finish()
             return
         if due("fusion", now, periods.fusion_s) and (change := p.fusion.update(now)) is not None:
+            timer.mark("fuse")
             self.reroute(change, now)
+            timer.mark("reroute")
         p.sender.apply(p.replanner.collect(now), now)
+        timer.mark("collect")
         p.plan_book.hand_out_tasks(now, self.cfg.routes.goal_dwell_s)
+        timer.mark("tasks")
         if self.cfg.planning.fast_goals:
             p.sender.apply(p.replanner.answer_goals(now), now)
+            timer.mark("goals")
         p.sender.apply(p.deadlocks.resolve(now), now)  # before the tick plans blocked robots again
+        timer.mark("deadlocks")
         if p.planner_runner.inflight is None and due("plan", now, self.cfg.planning.period_s):
             p.replanner.start(now)
+            timer.mark("tick")
         p.sender.resend(now, older_than_s=self.cfg.routes.refresh_s)
+        timer.mark("resend")
         self._report(now, periods)
+        timer.mark("report")
         p.durable.save_if_due(now)
+        timer.mark("save")
+        timer.finish()
 
     def reroute(self, change: MapChange, now: int) -> None:
         """Replan (and with `fast_repair`, repair and send at once) the routes `change` blocks; the
