@@ -60,15 +60,22 @@ class Brain:
         self.last_command: PilotCommand | None = None
 
     def offer_route(
-        self, route: Route, *, now_ns: int, received_wall_ns: int, clock_offset_ns: int = 0
+        self,
+        route: Route,
+        *,
+        now_ns: int,
+        received_wall_ns: int,
+        clock_offset_ns: int = 0,
+        here: tuple[float, float] | None = None,
     ) -> bool:
         """Take in a route received at `now_ns` (this decision's clock); returns whether it was accepted
-        (`RouteBook.offer`: the pilot then drives its released part)."""
+        (`RouteBook.offer`: the pilot then drives its released part, joined where the robot is, at
+        `here`, when given: robot_agent.pilot.join_route)."""
         if not self.routes.offer(
             route, now_ns=now_ns, received_wall_ns=received_wall_ns, clock_offset_ns=clock_offset_ns
         ):
             return False
-        self.pilot.set_path(self.routes.lease.released_points if self.routes.lease else [])
+        self.pilot.set_path(self.routes.lease.released_points if self.routes.lease else [], here=here)
         self.mode = "tracking"
         return True
 

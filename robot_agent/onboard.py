@@ -10,6 +10,8 @@ given to the body (`Body.see_robots`), so a simulated sensor sees them and the b
 
 from __future__ import annotations
 
+import functools
+
 from robot_agent.body import MAX_DRIVE_S, Body
 from robot_agent.brain import Brain
 from robot_agent.config import AgentConfig
@@ -58,8 +60,8 @@ class OnboardCore:
             body.drive(last.v_mps, last.w_radps, min(dt_s, MAX_DRIVE_S))
         report.publish_pose_if_due(now_ns)  # the pose of now, sent before the work of sensing and deciding
 
-        self._link.take_routes(now_ns, brain.offer_route)
         x_m, y_m, _ = body.pose
+        self._link.take_routes(now_ns, functools.partial(brain.offer_route, here=(x_m, y_m)))
         # within reach: the sensor can see them, or they can explain one of its hits (its range plus
         # their radius plus the evidence filter's robot margin); the others change neither the scan nor
         # the sightings

@@ -41,6 +41,10 @@ class PilotConfig:
     min_avoid_s: float = 0.5  # stay with the behaviours at least this long (no chattering)
     settle_band_m: float = 0.02  # deviations count towards max_lateral_dev_m once within this band
     arrive_radius_m: float = 0.3  # the tracker's arrival counts only this close to the path's end
+    # a new route joined where the robot is (`join_route`): looked for within this much of its start,
+    # taken when the robot is within this much of it (0: routes are driven from their first point)
+    join_window_m: float = 1.5
+    join_lateral_m: float = 0.10
 
 
 @dataclass(frozen=True)
@@ -94,13 +98,22 @@ class Pilot:
         self._settled = False
         self._segment = 0
         self._dense_to_route: npt.NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._s_offset = 0.0  # the route's arc length where a joined path begins
 
-    def set_path(self, points: list[tuple[float, float]]) -> None:
+    def set_path(self, points: list[tuple[float, float]], *, here: tuple[float, float] | None = None) -> None:
         """Drive these map-frame points (m) from now on, with the tracker; fewer than two distinct
-        points are approached with the behaviours (none: done at once)."""
+        points are approached with the behaviours (none: done at once). With the robot's position
+        `here`, the route is joined where the robot is (`join_route`); the segments and arc lengths the
+        commands report stay the route's own."""
         self.clear()
+        first_segment, self._s_offset = 0, 0.0
+        if here is not None and self.config.join_lateral_m > 0:
+            joined = join_route(points, here, self.config.join_window_m, self.config.join_lateral_m)
+            if joined is not None:
+                points, first_segment, self._s_offset = joined
         try:
-            dense, self._dense_to_route = densify(points, self.config.sample_step_m)
+            dense, to_route = densify(points, self.config.sample_step_m)
+            self._dense_to_route = to_route + first_segment
             self.path = ReferencePath(dense, name="route")
         except ValueError:
             self._target = points[0] if points else None
@@ -116,6 +129,7 @@ class Pilot:
         self._settled = False
         self._segment = 0
         self._dense_to_route = np.zeros(0, dtype=np.intp)
+        self._s_offset = 0.0
         self.arbiter.reset()
 
     def _route_segment(self, dense_segment: int) -> int:
@@ -173,7 +187,12 @@ class Pilot:
         end = self.path.point_at(self.path.length_m)
         if cmd.mode == "arrived" and not self._avoiding:
             if math.hypot(end[0] - x, end[1] - y) <= self.config.arrive_radius_m:
-                return _stop("tracking", done=True, s_m=proj.s_m, segment=self._route_segment(proj.segment))
+                return _stop(
+                    "tracking",
+                    done=True,
+                    s_m=self._s_offset + proj.s_m,
+                    segment=self._route_segment(proj.segment),
+                )
             # the foot point reached the end while the robot was off the path: finish on behaviours
             return self._behave(end, pose, angles_rel_rad, ranges_m, max_range_m, final=True, proj=proj)
         if self._avoiding:
@@ -187,7 +206,8 @@ class Pilot:
             self._settled = self._settled or abs(proj.lateral_dev_m) <= self.config.settle_band_m
             deviation = proj.lateral_dev_m if self._settled else None
         segment = self._route_segment(proj.segment)
-        return PilotCommand(cmd.v_mps, cmd.w_radps, cmd.mode, False, proj.s_m, segment, deviation)
+        s_m = self._s_offset + proj.s_m
+        return PilotCommand(cmd.v_mps, cmd.w_radps, cmd.mode, False, s_m, segment, deviation)
 
     def _behave(
         self,
@@ -200,7 +220,9 @@ class Pilot:
         final: bool,
         proj: Projection | None = None,
     ) -> PilotCommand:
-        s_m, segment = (proj.s_m, self._route_segment(proj.segment)) if proj is not None else (0.0, 0)
+        s_m, segment = (
+            (self._s_offset + proj.s_m, self._route_segment(proj.segment)) if proj is not None else (0.0, 0)
+        )
         percept = percept_from_scan(ranges_m, angles_rel_rad, goal, pose, max_range_m=max_range_m)
         cmd = self.arbiter.step(percept)
         if cmd.name == "arrived":
@@ -261,6 +283,43 @@ def densify(points: list[tuple[float, float]], step_m: float) -> tuple[FloatArra
     return np.concatenate(out, axis=0), segments
 
 
+def join_route(
+    points: list[tuple[float, float]], here: tuple[float, float], window_m: float, lateral_m: float
+) -> tuple[list[tuple[float, float]], int, float] | None:
+    """The route `points` joined where the robot is: (points from `here` on, the route segment the
+    first of them lies on, the route's arc length there), or None to drive it from its first point.
+
+    A route begins where the edge last knew the robot to be: a pose some tens of milliseconds old when
+    a goal or a sighting is answered, one planning tick old when the tick refines a route. The robot has
+    driven on since, so the route's first metres lie partly behind it: its tracker would start off to
+    the side of them, or face a corner it has already passed. Of the segments that begin within the
+    route's first `window_m` of arc length, the last one that passes within `lateral_m` of `here` is
+    taken, and the route is driven from `here` straight to that segment's end, then as planned: that
+    first leg stays within `lateral_m` of the planned one. The last, not the nearest: a route that comes
+    back past the robot (out of a wall's margin, where the planner had to start it, and back along the
+    wall) is joined where it comes back. None when no segment passes that near: the tracker recovers
+    onto the route as planned."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < 2:
+        return None
+    a, b = pts[:-1], pts[1:]
+    d = b - a
+    length = np.hypot(d[:, 0], d[:, 1])
+    s0 = np.concatenate([[0.0], np.cumsum(length)[:-1]])
+    ok = (length > 1e-9) & (s0 < window_m)
+    if not ok.any():
+        return None
+    p = np.asarray(here, dtype=np.float64)
+    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.maximum(length, 1e-12) ** 2, 0.0, 1.0)
+    foot = a + t[:, None] * d
+    near = np.flatnonzero(ok & (np.hypot(*(p - foot).T) <= lateral_m))
+    if not len(near):
+        return None
+    k = int(near[-1])
+    rest = [(float(q[0]), float(q[1])) for q in pts[k + 1 :]]
+    return [(float(p[0]), float(p[1])), *rest], k, float(s0[k] + t[k] * length[k])
+
+
 def _hit_points(
     pose: tuple[float, float, float], angles_rel_rad: FloatArray, ranges_m: FloatArray, max_range_m: float
 ) -> FloatArray:
@@ -285,4 +344,4 @@ def _front_blocked(pose: tuple[float, float, float], hits: FloatArray, cfg: Pilo
     )
 
 
-__all__ = ["Pilot", "PilotCommand", "PilotConfig", "densify"]
+__all__ = ["Pilot", "PilotCommand", "PilotConfig", "densify", "join_route"]
