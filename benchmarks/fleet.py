@@ -36,7 +36,7 @@ from benchmarks.fleet_report import COLUMNS, markdown, plot
 from benchmarks.fleet_row import Window, row
 from benchmarks.fleet_watch import PoseWatch
 from benchmarks.hostprobe import WakeProbe
-from edge_server.metrics import counts_between
+from edge_server.metric_stats import counts_between
 from edgefleet.procs import Children, free_port
 from shared.flags import ROBOT_NICE
 from shared.keys import Keys

@@ -8,7 +8,7 @@ from typing import Any
 
 from benchmarks.fleet_logs import pose_rate_hz, tick_rate_hz
 from benchmarks.fleet_watch import PoseWatch, ms
-from edge_server.metrics import Histogram
+from edge_server.metric_stats import Histogram
 from edgefleet.procs import Children
 from shared.procstat import loop_overruns, loop_summary
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 
-from edge_server.metrics import Histogram, counts_between
+from edge_server.metric_stats import Histogram, counts_between
 from shared.codec import DecodeError, decode
 from shared.keys import Keys
 from shared.messages import Pose

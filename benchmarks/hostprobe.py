@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from typing import IO, Any
 
-from edge_server.metrics import Histogram
+from edge_server.metric_stats import Histogram
 
 STALL_S = 0.030  # a wake-up this late counts as a stall
 BIN_S = 0.0005

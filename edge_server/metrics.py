@@ -18,112 +18,19 @@ from __future__ import annotations
 import collections
 import logging
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-import numpy.typing as npt
-
+from edge_server.metric_stats import Histogram, SampleWindow
 from shared.messages import Pose, Status
 
 log = logging.getLogger(__name__)
 
 _NS_PER_S = 1e9
-PERCENTILES = (50, 90, 99)
 OTHER = "(other)"
 """The robot id (and reject cause) that traffic and rejects beyond the tables' caps are counted under; not a
 valid robot id, so it never collides with one."""
-
-
-class SampleWindow:
-    """The newest `max_samples` float samples, with percentiles over them."""
-
-    def __init__(self, max_samples: int = 2048) -> None:
-        self._samples: collections.deque[float] = collections.deque(maxlen=max_samples)
-        self.count = 0
-        """Samples ever added (also those the window has dropped)."""
-
-    def add(self, value: float) -> None:
-        self._samples.append(float(value))
-        self.count += 1
-
-    def __len__(self) -> int:
-        return len(self._samples)
-
-    def stats(self) -> dict[str, Any]:
-        """{"count", "window", "p50", "p90", "p99", "max", "mean"}: count ever added, samples in the
-        window, and statistics over the window (None when it is empty)."""
-        out: dict[str, Any] = {"count": self.count, "window": len(self._samples)}
-        if not self._samples:
-            out.update({f"p{p}": None for p in PERCENTILES} | {"max": None, "mean": None})
-            return out
-        arr = np.fromiter(self._samples, dtype=np.float64, count=len(self._samples))
-        out["mean"] = float(arr.mean())
-        arr.sort()
-        for p in PERCENTILES:
-            out[f"p{p}"] = sorted_percentile(arr, p)
-        out["max"] = float(arr[-1])
-        return out
-
-
-def sorted_percentile(arr: npt.NDArray[np.float64], p: float) -> float:
-    """The p-th percentile (0-100) of the sorted, non-empty `arr`, bit for bit `np.percentile`'s
-    (method "linear"), without its general machinery: a snapshot takes three of every robot's window,
-    and np.percentile's fixed cost was most of that."""
-    n = len(arr)
-    q = p / 100.0 * (n - 1)
-    lo = math.floor(q)
-    hi = min(lo + 1, n - 1)
-    t = q - lo
-    a, b = float(arr[lo]), float(arr[hi])
-    d = b - a
-    # numpy's lerp: from the nearer end, so the result is monotonic in t and exact at both ends
-    return b - d * (1.0 - t) if t >= 0.5 else a + d * t
-
-
-class Histogram:
-    """Every sample ever added, counted in bins of `bin_s` from 0 (a negative sample counts in the first
-    bin, one of `max_s` or more in the last): bounded memory, and the percentiles of any interval from
-    the difference of its counts at the interval's two ends (`percentile_of`), where a `SampleWindow`
-    only holds its newest samples."""
-
-    def __init__(self, *, bin_s: float = 0.0005, max_s: float = 10.0) -> None:
-        if not (math.isfinite(bin_s) and math.isfinite(max_s) and 0 < bin_s < max_s):
-            raise ValueError(f"need 0 < bin_s < max_s, got {bin_s}, {max_s}")
-        self.bin_s = float(bin_s)
-        self.last_bin = math.ceil(max_s / bin_s)
-        self._counts: dict[int, int] = {}
-
-    def add(self, value_s: float) -> None:
-        b = min(max(int(value_s / self.bin_s), 0), self.last_bin) if math.isfinite(value_s) else self.last_bin
-        self._counts[b] = self._counts.get(b, 0) + 1
-
-    def counts(self) -> list[list[int]]:
-        """[bin, count] of every non-empty bin, by bin (bin b holds [b·bin_s, (b + 1)·bin_s))."""
-        return [[b, n] for b, n in sorted(self._counts.items())]
-
-    @staticmethod
-    def percentile_of(counts: Iterable[Sequence[int]], p: float, bin_s: float) -> float | None:
-        """The p-th percentile (0-100) of the samples `counts` ([bin, count] pairs) hold, as the upper
-        edge of its bin (at most `bin_s` above the sample); None when they hold none."""
-        pairs = sorted((int(b), int(n)) for b, n in counts if n > 0)
-        total = sum(n for _, n in pairs)
-        if not total:
-            return None
-        rank = max(1, math.ceil(p / 100.0 * total))  # the rank-th smallest sample
-        seen = 0
-        for b, n in pairs:
-            seen += n
-            if seen >= rank:
-                return (b + 1) * bin_s
-        return (pairs[-1][0] + 1) * bin_s
-
-
-def counts_between(before: Iterable[Sequence[int]], after: Iterable[Sequence[int]]) -> list[list[int]]:
-    """The [bin, count] pairs of the samples a `Histogram` gained from snapshot `before` to `after`."""
-    old = {int(b): int(n) for b, n in before}
-    return [[int(b), int(n) - old.get(int(b), 0)] for b, n in after if int(n) > old.get(int(b), 0)]
 
 
 @dataclass

@@ -9,7 +9,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from edge_server.metrics import EdgeMetrics, Histogram, SampleWindow, counts_between, sorted_percentile
+from edge_server.metric_stats import Histogram, SampleWindow, counts_between, sorted_percentile
+from edge_server.metrics import EdgeMetrics
 from shared.messages import Pose, Status
 
 S_NS = 1_000_000_000
@@ -237,3 +238,17 @@ def test_log_summary_logs_one_line(caplog: pytest.LogCaptureFixture) -> None:
 def test_bad_window_is_rejected() -> None:
     with pytest.raises(ValueError):
         EdgeMetrics(window_s=1.0, bucket_s=2.0)
+
+
+def test_a_window_gives_its_samples_oldest_first_before_and_after_it_wraps() -> None:
+    w = SampleWindow(max_samples=4)
+    for v in (1.0, 2.0, 3.0):
+        w.add(v)
+    assert w.samples().tolist() == [1.0, 2.0, 3.0]
+    for v in (4.0, 5.0, 6.0):
+        w.add(v)
+    assert w.samples().tolist() == [3.0, 4.0, 5.0, 6.0] and len(w) == 4
+    w.samples()[0] = -1.0  # a copy: the window is not changed through it
+    assert w.stats()["p50"] == 4.5
+    with pytest.raises(ValueError, match="at least 1"):
+        SampleWindow(0)
