@@ -211,10 +211,11 @@ class Replanner:
             return
         world = self._fusion.planning_world(self._radii.default_m)
         problems = []
+        shared: dict[tuple[str, float], TimedPath] = {}  # each robot's route once a tick, not once a problem
         for rid, plan, pose in ready:
             assert plan.goal is not None
             start = free_start(world, (pose.x_m, pose.y_m))
-            problems.append(self.problem(rid, start, (plan.goal.x_m, plan.goal.y_m)))
+            problems.append(self.problem(rid, start, (plan.goal.x_m, plan.goal.y_m), shared=shared))
         self._tick_ids = [rid for rid, _, _ in ready]
         self._tick_starts = [(pose.x_m, pose.y_m) for _, _, pose in ready]
         self._tick_goals = [plan.goal.goal_id if plan.goal else "" for _, plan, _ in ready]
@@ -222,25 +223,48 @@ class Replanner:
         self._tick_meta = (self._fusion.version, now)
         self._runner.submit(world, self._fusion.version, problems)
 
-    def problem(self, rid: str, start: tuple[float, float], goal: tuple[float, float]) -> PlanProblem:
+    def problem(
+        self,
+        rid: str,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        *,
+        shared: dict[tuple[str, float], TimedPath] | None = None,
+    ) -> PlanProblem:
         """The planning problem of robot `rid`; with separation on, every other live robot enters it as a
-        TimedPath (the rest of its current route from where it is, or the spot where it stands)."""
+        TimedPath (the rest of its current route from where it is, or the spot where it stands). The
+        problems of one tick pass one `shared` dict: a robot's TimedPath for a given distance is built
+        once in it and used by every problem (50 robots' problems had 2450 built, a fifth of a second
+        of the loop at the first tick)."""
         cfg, registry = self._cfg, self._state.registry
+        shared = {} if shared is None else shared
         avoid: list[TimedPath] = []
         if cfg.separation:
             for other in registry.alive_ids():
-                rec = registry.peek(other)
-                if other == rid or rec is None or rec.pose is None:
+                if other == rid:
                     continue
-                here = np.array([rec.pose.x_m, rec.pose.y_m])
-                plan = self._state.plans.get(other)
-                waypoints = here[None, :]
-                if plan is not None and plan.waypoints is not None and not plan.goal_reached_ns:
-                    rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
-                    waypoints = np.vstack([here, rest]) if len(rest) else waypoints
                 radius = self._radii(rid) + self._radii(other) + cfg.separation_margin_m
-                avoid.append(TimedPath(waypoints, speed_mps=cfg.speed_mps, radius_m=radius))
+                timed = shared.get((other, radius))
+                if timed is None:
+                    timed = self._timed_path(other, radius)
+                    if timed is None:
+                        continue
+                    shared[(other, radius)] = timed
+                avoid.append(timed)
         return PlanProblem(start=start, goal=goal, avoid=tuple(avoid), speed_mps=cfg.speed_mps)
+
+    def _timed_path(self, rid: str, radius_m: float) -> TimedPath | None:
+        """Robot `rid` as another robot's problem sees it (`problem`); None before its first pose."""
+        rec = self._state.registry.peek(rid)
+        if rec is None or rec.pose is None:
+            return None
+        here = np.array([rec.pose.x_m, rec.pose.y_m])
+        plan = self._state.plans.get(rid)
+        waypoints = here[None, :]
+        if plan is not None and plan.waypoints is not None and not plan.goal_reached_ns:
+            rest = plan.rest_of_route(rec.pose.x_m, rec.pose.y_m)
+            waypoints = np.vstack([here, rest]) if len(rest) else waypoints
+        return TimedPath(waypoints, speed_mps=self._cfg.speed_mps, radius_m=radius_m)
 
     def collect(self, now: int) -> list[RouteDecision]:
         """The finished tick's routes that are still for the robot's goal and valid on the current map; a

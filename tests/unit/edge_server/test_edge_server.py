@@ -14,6 +14,7 @@ import pytest
 
 from edge_server.fusion import MapChange
 from edge_server.planning import PlanningWorld
+from edge_server.planning.separation import TimedPath
 from edge_server.routes import (
     AWAITED_RECEIPTS,
     Polyline,
@@ -465,3 +466,20 @@ def test_an_edge_loop_priority_at_or_above_the_network_threads_is_refused(
 
     assert main(["edge", "--loop-priority", "10", "--net-priority", "10"]) == 2
     assert "--loop-priority (10) must be below --net-priority (10)" in caplog.text
+
+
+def test_a_ticks_problems_share_each_other_robots_timed_route(crossing: MemFleet) -> None:
+    crossing.step(1.0)  # both robots seen, with their scenario routes
+    replanner = crossing.edge.parts.replanner
+    shared: dict[tuple[str, float], TimedPath] = {}
+    pa = replanner.problem("a", (1.0, 1.0), (5.0, 5.0), shared=shared)
+    pb = replanner.problem("b", (1.0, 1.0), (5.0, 5.0), shared=shared)
+    alone = replanner.problem("a", (1.0, 1.0), (5.0, 5.0))
+    [of_b], [of_a] = pa.avoid, pb.avoid  # each sees the other robot only
+    assert len(of_b.waypoints) >= 2  # b's route from where it is, not only its spot
+    assert set(shared) == {("b", of_b.radius_m), ("a", of_a.radius_m)}
+    assert replanner.problem("a", (2.0, 2.0), (6.0, 6.0), shared=shared).avoid[0] is of_b  # built once
+    [fresh] = alone.avoid  # and the same as built on its own
+    assert fresh is not of_b
+    assert np.array_equal(fresh.waypoints, of_b.waypoints) and fresh.radius_m == of_b.radius_m
+    assert np.array_equal(fresh.knot_times_s(), of_b.knot_times_s())
