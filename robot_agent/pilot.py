@@ -22,6 +22,7 @@ from robot_agent.control.fuzzy import FastFuzzyController
 from robot_agent.control.tracking import PathTracker, TrackerConfig
 from robot_agent.kinematics import DiffDriveParams
 from robot_agent.paths import Projection, ReferencePath
+from shared.geometry.primitives import point_segment_distance
 from shared.messages import RobotMode
 
 FloatArray = npt.NDArray[np.float64]
@@ -132,6 +133,11 @@ class Pilot:
         self._s_offset = 0.0
         self.arbiter.reset()
 
+    def _route_place(self, proj: Projection) -> tuple[float, int]:
+        """(arc length along the route, the route's segment) of a foot point on the driven path: a
+        joined path begins `_s_offset` into the route."""
+        return self._s_offset + proj.s_m, self._route_segment(proj.segment)
+
     def _route_segment(self, dense_segment: int) -> int:
         """The route's segment (waypoint i to i + 1) that a segment of the densified path lies on."""
         if not len(self._dense_to_route):
@@ -187,12 +193,8 @@ class Pilot:
         end = self.path.point_at(self.path.length_m)
         if cmd.mode == "arrived" and not self._avoiding:
             if math.hypot(end[0] - x, end[1] - y) <= self.config.arrive_radius_m:
-                return _stop(
-                    "tracking",
-                    done=True,
-                    s_m=self._s_offset + proj.s_m,
-                    segment=self._route_segment(proj.segment),
-                )
+                s_m, segment = self._route_place(proj)
+                return _stop("tracking", done=True, s_m=s_m, segment=segment)
             # the foot point reached the end while the robot was off the path: finish on behaviours
             return self._behave(end, pose, angles_rel_rad, ranges_m, max_range_m, final=True, proj=proj)
         if self._avoiding:
@@ -205,9 +207,7 @@ class Pilot:
         if cmd.mode == "tracking":
             self._settled = self._settled or abs(proj.lateral_dev_m) <= self.config.settle_band_m
             deviation = proj.lateral_dev_m if self._settled else None
-        segment = self._route_segment(proj.segment)
-        s_m = self._s_offset + proj.s_m
-        return PilotCommand(cmd.v_mps, cmd.w_radps, cmd.mode, False, s_m, segment, deviation)
+        return PilotCommand(cmd.v_mps, cmd.w_radps, cmd.mode, False, *self._route_place(proj), deviation)
 
     def _behave(
         self,
@@ -220,9 +220,7 @@ class Pilot:
         final: bool,
         proj: Projection | None = None,
     ) -> PilotCommand:
-        s_m, segment = (
-            (self._s_offset + proj.s_m, self._route_segment(proj.segment)) if proj is not None else (0.0, 0)
-        )
+        s_m, segment = self._route_place(proj) if proj is not None else (0.0, 0)
         percept = percept_from_scan(ranges_m, angles_rel_rad, goal, pose, max_range_m=max_range_m)
         cmd = self.arbiter.step(percept)
         if cmd.name == "arrived":
@@ -310,14 +308,13 @@ def join_route(
     if not ok.any():
         return None
     p = np.asarray(here, dtype=np.float64)
-    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.maximum(length, 1e-12) ** 2, 0.0, 1.0)
-    foot = a + t[:, None] * d
-    near = np.flatnonzero(ok & (np.hypot(*(p - foot).T) <= lateral_m))
+    near = np.flatnonzero(ok & (point_segment_distance(p[None, :], a, b)[0] <= lateral_m))
     if not len(near):
         return None
     k = int(near[-1])
+    t = min(max(float(np.dot(p - a[k], d[k])) / float(length[k]) ** 2, 0.0), 1.0)
     rest = [(float(q[0]), float(q[1])) for q in pts[k + 1 :]]
-    return [(float(p[0]), float(p[1])), *rest], k, float(s0[k] + t[k] * length[k])
+    return [(float(p[0]), float(p[1])), *rest], k, float(s0[k] + t * length[k])
 
 
 def _hit_points(
