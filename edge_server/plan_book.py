@@ -1,7 +1,9 @@
 """Which robots have a plan, and their goals from the task generator: a plan is made (with its first goal)
 for a robot whose token is present or that the scenario lists, never for data under made-up ids; a
 robot the registry evicted loses its plan and its station; a robot that has dwelt at its goal gets the
-next task's goal."""
+next task's goal. New tasks (first ones included) go out at most `per_pass` in one loop pass, those that
+waited longest first: fifty robots that come up at once get theirs over a few passes, and what else comes
+in meanwhile (a sighting, a pose) is taken between them, not behind fifty routes."""
 
 from __future__ import annotations
 
@@ -40,6 +42,7 @@ class PlanBook:
         self._radii = radii
         self._clock_ns = clock_ns
         self._asked: dict[str, int] = {}  # robot -> the generator's `changes` when it was last asked
+        self._first_due: dict[str, int] = {}  # robot -> since when its new plan waits for its first task
 
     def plan_for(self, robot_id: str) -> RobotPlan:
         """The robot's plan, created (with its first goal) if it has none."""
@@ -48,8 +51,10 @@ class PlanBook:
         if plan is None:
             plan = plans[robot_id] = RobotPlan(robot_id, self._radii(robot_id))
             robot = self._robots.get(robot_id)
-            if self._tasks_on and (self._tasks.stations or (robot is not None and robot.goal is not None)):
-                goal = self._tasks.first_goal(robot or robot_id, self._clock_ns(), self._where(robot_id))
+            if self._tasks_on and self._tasks.stations:
+                self._first_due[robot_id] = self._clock_ns()  # hand_out_tasks gives it (a few per pass)
+            elif self._tasks_on and robot is not None and robot.goal is not None:
+                goal = self._tasks.first_goal(robot, self._clock_ns(), self._where(robot_id))
                 if goal is not None:  # else it waits for a free station where it stands
                     plan.set_goal(goal)
             elif robot is not None and robot.goal is not None:
@@ -73,22 +78,29 @@ class PlanBook:
         keep = set(self._state.registry.known_ids()) | set(self._robots)
         for rid in [r for r in self._state.plans if r not in keep]:
             del self._state.plans[rid]
+            self._first_due.pop(rid, None)
             self._tasks.release(rid)
         offsets = self._state.clock_offsets
         for rid in [r for r in offsets if r not in keep]:
             del offsets[rid]
         return keep
 
-    def hand_out_tasks(self, now: int, dwell_s: float) -> None:
-        """Hand the next task's goal to every alive robot that has dwelt at its goal `dwell_s` or waits
-        for a free station, those that have waited longest first."""
+    def hand_out_tasks(self, now: int, dwell_s: float, per_pass: int = 0) -> None:
+        """Hand the next task's goal (a new plan's first) to every alive robot that has dwelt at its goal
+        `dwell_s`, waits for a free station or has a new plan, those that have waited longest first; at
+        most `per_pass` of them (0: all), the rest in the next passes."""
         if not (self._tasks_on and self._tasks.stations):
             return
         alive = set(self._state.registry.alive_ids())
         tasks = self._tasks
-        due = []
-        for rid, plan in self._state.plans.items():
-            if rid not in alive:
+        plans = self._state.plans
+        for rid in list(self._first_due):
+            plan = plans.get(rid)
+            if plan is None or plan.goal is not None or plan.goal_reached_ns:
+                del self._first_due[rid]  # it has a goal from elsewhere (a client's, a peer's): no first task
+        due = [(since, rid) for rid, since in self._first_due.items() if rid in alive]
+        for rid, plan in plans.items():
+            if rid not in alive or rid in self._first_due:
                 continue
             since = tasks.waiting_since(rid)
             if (
@@ -99,11 +111,16 @@ class PlanBook:
                 continue  # it waits at its spot and no station or spot has changed hands since it was asked
             if since is not None or (plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9):
                 due.append((since or now, rid))
-        for _since, rid in sorted(due):
-            goal = tasks.next_goal(rid, now, self._where(rid))
+        due.sort()
+        for _since, rid in due[:per_pass] if per_pass > 0 else due:
+            where = self._where(rid)
+            if self._first_due.pop(rid, None) is not None:
+                goal = tasks.first_goal(self._robots.get(rid) or rid, now, where)
+            else:
+                goal = tasks.next_goal(rid, now, where)
             self._asked[rid] = tasks.changes
             if goal is not None:
-                self._state.plans[rid].set_goal(goal)
+                plans[rid].set_goal(goal)
 
     def _where(self, robot_id: str) -> tuple[float, float] | None:
         """The robot's latest position the registry holds (None: none)."""

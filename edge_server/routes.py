@@ -48,6 +48,7 @@ class RouteConfig:
     retry_s: float = 1.0  # first wait after a failed plan, doubled per failure up to `max_retry_s`
     max_retry_s: float = 8.0
     goal_dwell_s: float = 1.0  # wait at a reached goal before the next task
+    tasks_per_pass: int = 8  # new tasks handed out in one loop pass at most (0: no limit)
 
 
 RouteCause = Literal["", "sighting", "goal"]

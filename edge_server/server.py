@@ -176,7 +176,7 @@ class EdgeServer:
             timer.mark("reroute")
         p.sender.apply(p.replanner.collect(now), now)
         timer.mark("collect")
-        p.plan_book.hand_out_tasks(now, self.cfg.routes.goal_dwell_s)
+        p.plan_book.hand_out_tasks(now, self.cfg.routes.goal_dwell_s, self.cfg.routes.tasks_per_pass)
         timer.mark("tasks")
         if self.cfg.planning.fast_goals:
             p.sender.apply(p.replanner.answer_goals(now), now)

@@ -1,0 +1,100 @@
+"""New tasks go out a few per loop pass (`RouteConfig.tasks_per_pass`): robots that come up together get
+their first tasks over several passes, those that waited longest first, each stamped with the pass that
+gave it (its goal-to-route latency starts there); a robot that has a client's goal before its turn gets
+no first task over it (edge_server.plan_book)."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from edge_server.routes import RouteConfig
+from shared.codec import encode
+from shared.keys import Keys
+from shared.maps import load_scenario
+from shared.messages import Goal
+from tests.support.memfleet import MemFleet
+
+DATA = Path(__file__).resolve().parents[2] / "data"
+ROBOTS = [f"r{i}" for i in range(6)]
+SCENARIO = (
+    'name = "handout"\n[map]\nfile = "crossing.map"\nresolution_m = 0.5\n'
+    + "".join(
+        f'[[robots]]\nid = "{rid}"\nstart = [{2.0 + 2.5 * i}, 2.0, 0.0]\n' for i, rid in enumerate(ROBOTS)
+    )
+    + "".join(f'[[stations]]\nname = "s{i}"\nposition = [{3.0 + 5.0 * i}, 10.0]\n' for i in range(8))
+)
+
+
+def _fleet(tmp_path: Path, per_pass: int) -> MemFleet:
+    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
+    (tmp_path / "s.toml").write_text(SCENARIO)
+    return MemFleet(
+        load_scenario(tmp_path / "s.toml"), tasks=True, routes=RouteConfig(tasks_per_pass=per_pass)
+    )
+
+
+@pytest.fixture
+def fleet(tmp_path: Path) -> Iterator[MemFleet]:
+    f = _fleet(tmp_path, per_pass=2)
+    yield f
+    f.close()
+
+
+def _with_goals(fleet: MemFleet) -> set[str]:
+    return {rid for rid, plan in fleet.edge.plans.items() if plan.goal is not None}
+
+
+def test_first_tasks_go_out_a_few_per_pass_each_stamped_by_its_pass(fleet: MemFleet) -> None:
+    passes: list[set[str]] = []
+    for _ in range(20):
+        before = _with_goals(fleet)
+        fleet.tick()
+        new = _with_goals(fleet) - before
+        if new:
+            passes.append(new)
+            goals = {rid: fleet.edge.plans[rid].goal for rid in new}
+            assert all(g is not None and g.stamp_ns == fleet.now for g in goals.values())
+            # each got a route in the pass that gave it its goal (answer_goals): none waits for the rest
+            answered = {(r.robot_id, r.goal_id) for r in fleet.drain_routes()}
+            assert {(rid, g.goal_id) for rid, g in goals.items() if g is not None} <= answered
+        if len(before | new) == len(ROBOTS):
+            break
+    assert set(fleet.edge.plans) == set(ROBOTS)
+    assert [len(p) for p in passes] == [2, 2, 2]  # 6 robots, 2 a pass, in 3 consecutive passes
+
+
+def test_without_a_limit_every_new_robot_gets_its_first_task_in_one_pass(tmp_path: Path) -> None:
+    fleet = _fleet(tmp_path, per_pass=0)
+    try:
+        for _ in range(20):
+            fleet.tick()
+            if fleet.edge.plans:
+                break
+        assert set(fleet.edge.plans) == set(ROBOTS)
+        assert _with_goals(fleet) == set(ROBOTS)
+    finally:
+        fleet.close()
+
+
+def test_a_client_goal_before_its_turn_stands_and_no_first_task_replaces_it(tmp_path: Path) -> None:
+    fleet = _fleet(tmp_path, per_pass=1)
+    try:
+        for _ in range(20):
+            fleet.tick()
+            if fleet.edge.plans:
+                break
+        waiting = sorted(set(ROBOTS) - _with_goals(fleet))
+        assert len(waiting) == len(ROBOTS) - 1
+        last = waiting[-1]  # the last in line (ties go by id)
+        fleet.probe.put(Keys("demo").goal(last), encode(Goal(last, "client-1", fleet.now, 30.0, 9.0)))
+        for _ in range(2 * len(ROBOTS)):
+            fleet.tick()
+        assert _with_goals(fleet) == set(ROBOTS)
+        goal = fleet.edge.plans[last].goal
+        assert goal is not None and goal.goal_id == "client-1"
+    finally:
+        fleet.close()
