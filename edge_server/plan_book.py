@@ -98,7 +98,13 @@ class PlanBook:
             plan = plans.get(rid)
             if plan is None or plan.goal is not None or plan.goal_reached_ns:
                 del self._first_due[rid]  # it has a goal from elsewhere (a client's, a peer's): no first task
-        due = [(since, rid) for rid, since in self._first_due.items() if rid in alive]
+        # a first task waits for the robot's first pose: its route starts there (and its spot is chosen
+        # by where it stands), so a goal given before would only wait for it
+        due = [
+            (since, rid)
+            for rid, since in self._first_due.items()
+            if rid in alive and self._where(rid) is not None
+        ]
         for rid, plan in plans.items():
             if rid not in alive or rid in self._first_due:
                 continue

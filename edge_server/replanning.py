@@ -279,10 +279,9 @@ class Replanner:
             log.exception("planning failed")
             results = []
         self._metrics.on_plan(len(self._tick_ids), (now - started) / 1e9)
-        decisions = []
+        done = []  # (tick index, result) of the routes still for their robot's goal
         for i, rid in enumerate(self._tick_ids):
             plan = self._state.plans[rid]
-            reason, cause = self._tick_causes[i]
             res = results[i] if i < len(results) else None
             if res is None or not res.ok:
                 why = res.failure.value if res is not None else "error"
@@ -290,17 +289,23 @@ class Replanner:
                     "no route for %s to goal %s: %s", rid, plan.goal.goal_id if plan.goal else "-", why
                 )
                 plan.failed(now, self._routes)
-                continue
-            if plan.goal is None or plan.goal.goal_id != self._tick_goals[i]:
-                continue  # the goal changed while this was planned: the new one is pending
-            if plan.resolved_ns >= started:
-                continue  # a way out of a deadlock came since: this route leads back into it
-            if version != self._fusion.version:
-                # planned on an older map: send it only if it is still valid, else plan again
-                current = self._fusion.planning_world(self._radii.default_m)
-                if current.first_invalid_segment(res.waypoints) is not None:
-                    plan.request(reason or ReplanReason.MAP, cause)
-                    continue
+            elif plan.goal is None or plan.goal.goal_id != self._tick_goals[i]:
+                pass  # the goal changed while this was planned: the new one is pending
+            elif plan.resolved_ns < started:  # else a way out of a deadlock came since: this leads back in
+                done.append((i, res))
+        if version != self._fusion.version and done:
+            # planned on an older map: send those still valid on the current one (all checked in one
+            # exact test: 50 routes one by one held the loop 90 ms), plan the others again
+            current = self._fusion.planning_world(self._radii.default_m)
+            valid = current.paths_valid([res.waypoints for _, res in done])
+            for (i, _), ok in zip(done, valid, strict=True):
+                if not ok:
+                    reason, cause = self._tick_causes[i]
+                    self._state.plans[self._tick_ids[i]].request(reason or ReplanReason.MAP, cause)
+            done = [d for d, ok in zip(done, valid, strict=True) if ok]
+        decisions = []
+        for i, res in done:
+            rid, (reason, cause) = self._tick_ids[i], self._tick_causes[i]
             start = np.asarray([self._tick_starts[i]])
             waypoints = (
                 res.waypoints

@@ -483,3 +483,30 @@ def test_a_ticks_problems_share_each_other_robots_timed_route(crossing: MemFleet
     assert fresh is not of_b
     assert np.array_equal(fresh.waypoints, of_b.waypoints) and fresh.radius_m == of_b.radius_m
     assert np.array_equal(fresh.knot_times_s(), of_b.knot_times_s())
+
+
+def test_a_ticks_routes_planned_on_an_older_map_are_checked_again_on_the_current_one(
+    crossing: MemFleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The map changed while a tick planned: its routes still valid on the new map are sent, one the new
+    map blocks is not; that robot is planned again for the same request."""
+    from edge_server.routes import ReplanReason
+
+    crossing.probe.put(Keys("demo").goal("a"), encode(Goal("a", "g-a", crossing.now, 30.0, 9.0)))
+    crossing.step(1.0)  # both robots have their routes: b's straight through the crate (not yet seen)
+    parts, plans, now = crossing.edge.parts, crossing.edge.plans, crossing.now
+    parts.planner_runner.wait(timeout_s=30)
+    parts.sender.apply(parts.replanner.collect(now), now)  # a tick the last step left in flight
+    for rid in ("a", "b"):
+        plans[rid].request(ReplanReason.REFINE, 0)
+    parts.replanner.start(now)
+    parts.planner_runner.wait(timeout_s=30)
+    crate = load_scenario(DATA / "crossing.toml").hidden_obstacles[0]
+    world = PlanningWorld(crossing.edge.scenario.grid, robot_radius_m=0.25, extra_obstacles=[crate])
+    monkeypatch.setattr(crossing.edge.fusion, "planning_world", lambda radius_m: world)
+    monkeypatch.setattr(crossing.edge.fusion, "version", crossing.edge.fusion.version + 1)
+    decisions = parts.replanner.collect(now)
+    assert [d.robot_id for d in decisions] == ["a"]  # a's route to (30, 9) passes north of the crate
+    assert world.path_valid(decisions[0].waypoints)
+    assert plans["b"].pending is ReplanReason.REFINE  # b's went through the crate: planned again
+    assert plans["a"].pending is None

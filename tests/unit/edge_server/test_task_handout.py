@@ -98,3 +98,21 @@ def test_a_client_goal_before_its_turn_stands_and_no_first_task_replaces_it(tmp_
         assert goal is not None and goal.goal_id == "client-1"
     finally:
         fleet.close()
+
+
+def test_a_first_task_waits_for_the_robots_first_pose(tmp_path: Path) -> None:
+    """A robot whose token came but no pose yet gets no task: its route would start where it stands, and
+    the goal would only wait for the pose (counted as goal-to-route latency). r5 runs no agent here: its
+    token is the probe's."""
+    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
+    (tmp_path / "s.toml").write_text(SCENARIO)
+    fleet = MemFleet(load_scenario(tmp_path / "s.toml"), robots=ROBOTS[:5], tasks=True)
+    try:
+        token = fleet.probe.declare_token(Keys("demo").alive_robot("r5"))
+        for _ in range(10):
+            fleet.tick()
+        assert "r5" in fleet.edge.plans and fleet.edge.registry.record("r5").alive
+        assert _with_goals(fleet) == set(ROBOTS[:5])
+        token.close()
+    finally:
+        fleet.close()
