@@ -28,6 +28,7 @@ COLUMNS = [
     ("sighting_to_route_p99_s", "sighting→route p99 s", "{:.3f}"),
     ("sighting_to_route_count", "sightings timed", "{:d}"),
     ("plan_per_problem_s", "plan s/problem", "{:.3f}"),
+    ("quick_per_problem_s", "first route s/problem", "{:.4f}"),
     ("plan_tick_p50_s", "plan tick p50 s", "{:.2f}"),
     ("plan_tick_p99_s", "p99 s", "{:.2f}"),
     ("plan_batch_mean", "batch mean", "{:.1f}"),
@@ -94,6 +95,27 @@ def ab_lines(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def plan_time_lines(rows: list[dict[str, Any]], reference: str = "visibility") -> list[str]:
+    """Per scenario and fleet size, each coordination's planning time per problem (the tick's, and the
+    first route's from the quick planner) over the `reference` planner's tick in the same sweep."""
+    refs = {(r["scenario"], r["robots"]): r.get("plan_per_problem_s") for r in rows if label(r) == reference}
+    if not refs:
+        return [f"(no {reference} run in this sweep: no ratio)"]
+    lines = [
+        f"| scenario | N | coordination | tick s/problem | ÷ {reference} | first route s/problem | ÷ {reference} |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        ref = refs.get((r["scenario"], r["robots"]))
+        tick, quick = r.get("plan_per_problem_s"), r.get("quick_per_problem_s")
+        lines.append(
+            f"| {r['scenario']} | {r['robots']} | {label(r)} | {_cell(tick, '{:.3f}')} | "
+            f"{_cell(tick / ref if tick is not None and ref else None, '{:.1f}')} | {_cell(quick, '{:.4f}')} | "
+            f"{_cell(quick / ref if quick is not None and ref else None, '{:.2f}')} |"
+        )
+    return lines
+
+
 def markdown(doc: dict[str, Any]) -> str:
     cfg, rows = doc["config"], doc["runs"]
     return "\n".join(
@@ -116,6 +138,10 @@ def markdown(doc: dict[str, Any]) -> str:
             "## Coordination A/B (same sweep, same host)",
             "",
             *ab_lines(rows),
+            "",
+            "## Planning time per problem against the exact visibility planner (same sweep)",
+            "",
+            *plan_time_lines(rows),
             "",
             "## Where the robots' time went",
             "",
@@ -144,7 +170,9 @@ def markdown(doc: dict[str, Any]) -> str:
             "blocked a route to the robot's receipt of the new route, as the robots report it to the edge "
             "(whole run; only the edge tells such a route from a replan it made on a pose); **sightings "
             "timed**: how many. **plan tick**, **batch**: the edge's planning ticks and the robots "
-            "planned in each; **plan s/problem**: the tick's p50 time over its mean batch.",
+            "planned in each; **plan s/problem**: the tick's p50 time over its mean batch; **first route "
+            "s/problem**: the quick planner's (the route a new goal or a blocked route gets at once, in "
+            "the edge's loop, before a tick refines it) mean time a call over its mean problems a call.",
             "- **coordination**: the edge's planner; *no resolution* when the edge left robots blocked "
             "by others to the planner (`edge --no-deadlock-resolution`), else it gave them a detour or "
             "made one yield (edge_server.deadlock).",

@@ -18,6 +18,7 @@ def edge_stats(m: dict[str, Any]) -> dict[str, Any]:
     goal = (m.get("goal_to_route_s") or {}).get("robot")
     sighting = (m.get("sighting_to_route_s") or {}).get("robot")
     plan, batch = m.get("plan_time_s"), m.get("plan_batch")
+    quick, quick_batch = m.get("quick_time_s"), m.get("quick_batch")
     return {  # the edge's own figures cover its whole run, start-up included (`edge_` prefix)
         "edge_goal_to_route_p99_s": p(goal, "p99"),
         "edge_goal_to_route_count": p(goal, "count") or 0,
@@ -35,13 +36,17 @@ def edge_stats(m: dict[str, Any]) -> dict[str, Any]:
         "plan_batch_mean": p(batch, "mean"),
         "plan_batch_max": p(batch, "max"),
         "plan_per_problem_s": per_problem(p(plan, "p50"), p(batch, "mean")),
+        # the routes robots get at once (a new goal's, a blocked route's detour), before a tick refines
+        # them: the quick planner's mean time a call over its mean problems a call
+        "quick_per_problem_s": per_problem(p(quick, "mean"), p(quick_batch, "mean")),
+        "quick_calls": p(quick, "count") or 0,
         "rejected_total": m.get("rejected_total"),
         "deadlock_resolutions": m.get("deadlock_resolutions"),
     }
 
 
 def per_problem(tick_s: float | None, batch_mean: float | None) -> float | None:
-    """The planning time per problem in the live fleet: the tick's p50 over its mean batch."""
+    """The planning time per problem in the live fleet: a tick's (or call's) time over its mean batch."""
     return tick_s / batch_mean if tick_s is not None and batch_mean else None
 
 

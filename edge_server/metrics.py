@@ -74,6 +74,8 @@ class EdgeMetrics:
         self._pose_age_hist = Histogram()  # every pose ever, for the percentiles of a whole run
         self._plan_time = SampleWindow(max_samples)
         self._plan_batch = SampleWindow(max_samples)
+        self._quick_time = SampleWindow(max_samples)
+        self._quick_batch = SampleWindow(max_samples)
         self._latency_robot = SampleWindow(max_samples)
         self._latency_edge = SampleWindow(max_samples)
         self._goal_latency_robot = SampleWindow(max_samples)
@@ -148,6 +150,12 @@ class EdgeMetrics:
         """One planning tick that solved `n_requests` routes in `duration_s` seconds."""
         self._plan_time.add(duration_s)
         self._plan_batch.add(n_requests)
+
+    def on_quick(self, n_problems: int, duration_s: float) -> None:
+        """One call of the quick planner (a new goal's or a blocked route's route at once, in the loop)
+        that solved `n_problems` in `duration_s` seconds."""
+        self._quick_time.add(duration_s)
+        self._quick_batch.add(n_problems)
 
     def on_sighting_to_route(self, robot_id: str, latency_ns: int, *, route_seq: int | None = None) -> None:
         """A sighting-to-route latency a robot reported (`Status.route_latency_ns`: cause stamp to route
@@ -234,6 +242,7 @@ class EdgeMetrics:
               "pose_age_s": STATS,                     # all robots together
               "pose_age_hist": {"bin_s": float, "counts": [[bin, count], ...]},  # every pose ever
               "plan_time_s": STATS, "plan_batch": STATS,   # per planning tick
+              "quick_time_s": STATS, "quick_batch": STATS,  # per call of the quick planner (goals, repairs)
               "sighting_to_route_s": {"robot": STATS,  # cause stamp -> route received (robot clock)
                                       "edge": STATS},  # cause stamp -> route published (edge clock)
               "goal_to_route_s": {"robot": STATS,  # goal stamp -> route received (robot clock)
@@ -269,6 +278,8 @@ class EdgeMetrics:
             "pose_age_hist": {"bin_s": self._pose_age_hist.bin_s, "counts": self._pose_age_hist.counts()},
             "plan_time_s": self._plan_time.stats(),
             "plan_batch": self._plan_batch.stats(),
+            "quick_time_s": self._quick_time.stats(),
+            "quick_batch": self._quick_batch.stats(),
             "sighting_to_route_s": {"robot": self._latency_robot.stats(), "edge": self._latency_edge.stats()},
             "goal_to_route_s": {
                 "robot": self._goal_latency_robot.stats(),

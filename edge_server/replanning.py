@@ -48,6 +48,8 @@ class CountsPlans(Protocol):
 
     def on_plan(self, n_requests: int, duration_s: float) -> None: ...
 
+    def on_quick(self, n_problems: int, duration_s: float) -> None: ...
+
 
 class Replanner:
     """Decides the routes of the robots in `state` (the module docstring)."""
@@ -173,6 +175,8 @@ class Replanner:
             return []
         t0 = time.perf_counter()
         results = self._repairer.plan(world, [problem for *_, problem in todo])
+        took_s = time.perf_counter() - t0
+        self._metrics.on_quick(len(todo), took_s)
         decisions = []
         for (rid, here, _), res in zip(todo, results, strict=True):
             if not res.ok:  # the planning tick will try with its planner (and say why it fails)
@@ -190,12 +194,7 @@ class Replanner:
                     repair=True,
                 )
             )
-        log.debug(
-            "quick routes (%s) for %d robot(s) in %.1f ms",
-            reason,
-            len(todo),
-            1e3 * (time.perf_counter() - t0),
-        )
+        log.debug("quick routes (%s) for %d robot(s) in %.1f ms", reason, len(todo), 1e3 * took_s)
         return decisions
 
     # ---- the planning tick ------------------------------------------------------------------------------

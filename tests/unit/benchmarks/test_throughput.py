@@ -285,14 +285,39 @@ def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_
         "goal_to_route_s": {"robot": {"count": 9, "p99": 0.3}},
         "plan_time_s": {"count": 10, "p50": 0.4, "p99": 0.9},
         "plan_batch": {"p50": 2, "mean": 4.0, "max": 9},
+        "quick_time_s": {"count": 30, "mean": 0.006},
+        "quick_batch": {"count": 30, "mean": 3.0},
         "deadlock_resolutions": {"detour": 3, "yield": 1, "released": 1},
     }
     row = edge_stats(metrics)
     assert (row["sighting_to_route_p99_s"], row["sighting_to_route_count"]) == (0.09, 40)
     assert row["sighting_to_route_max_s"] == 0.2 and row["edge_goal_to_route_p99_s"] == 0.3
     assert row["plan_per_problem_s"] == pytest.approx(0.1)
+    assert row["quick_per_problem_s"] == pytest.approx(0.002) and row["quick_calls"] == 30
     assert row["deadlock_resolutions"] == {"detour": 3, "yield": 1, "released": 1}
     assert edge_stats({})["sighting_to_route_p99_s"] is None and edge_stats({})["plan_per_problem_s"] is None
+    assert edge_stats({})["quick_per_problem_s"] is None
+
+
+def test_the_report_gives_each_coordinations_plan_time_over_the_visibility_planners() -> None:
+    from benchmarks.throughput_report import plan_time_lines
+
+    rows = [
+        {
+            "scenario": "s",
+            "robots": 10,
+            "planner": "tiered",
+            "plan_per_problem_s": 0.3,
+            "quick_per_problem_s": 0.002,
+        },
+        {"scenario": "s", "robots": 10, "planner": "visibility", "plan_per_problem_s": 0.1},
+        {"scenario": "s", "robots": 25, "planner": "tiered", "plan_per_problem_s": 0.5},
+    ]
+    _head, _rule, tiered, vis, alone = plan_time_lines(rows)
+    assert tiered == "| s | 10 | tiered | 0.300 | 3.0 | 0.0020 | 0.02 |"
+    assert vis == "| s | 10 | visibility | 0.100 | 1.0 | - | - |"
+    assert alone == "| s | 25 | tiered | 0.500 | - | - | - |"  # no visibility run at 25
+    assert plan_time_lines(rows[:1]) == ["(no visibility run in this sweep: no ratio)"]
 
 
 def test_each_robot_process_s_control_loop_summary_is_read_from_its_log(tmp_path: Path) -> None:

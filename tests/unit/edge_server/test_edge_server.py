@@ -167,6 +167,8 @@ def test_a_new_goal_is_answered_in_the_pass_that_takes_it_then_refined_by_the_ti
         fleet.step(1.5)  # a status at 1 Hz: the robot reports the latency of the route the goal caused,
         # also when a refined route replaced the quick one before the status went out
         assert _latency_counts(fleet)["goal"][0] == counted + 1
+        quick = fleet.edge.snapshot(fleet.now)["quick_batch"]
+        assert quick["count"] == (2 if fast else 0)  # the scenario goal's quick route, then client-1's
     finally:
         fleet.close()
 
