@@ -31,6 +31,10 @@ from shared.maps.lanes import Lane
 log = logging.getLogger(__name__)
 
 
+SLOW_REROUTE_MS = 30.0
+"""A map change whose check and repair take longer than this is logged with its parts."""
+
+
 class MapSource(Protocol):
     """The fused map as the replanner reads it (edge_server.fusion.FusedMap)."""
 
@@ -91,14 +95,28 @@ class Replanner:
         the whole burst."""
         if change.blocked_m is None:
             return []  # cells were only cleared: no route can have become blocked
+        t0 = time.perf_counter()
         world = self._fusion.planning_world(self._radii.default_m)
+        t1 = time.perf_counter()
         blocked = self._blocked(world, change.blocked_m)
+        t2 = time.perf_counter()
         for rid in blocked:
             log.info("map v%d blocks the route of %s: replanning", change.version, rid)
             self._state.plans[rid].request(ReplanReason.MAP, change.cause_ns)
-        if blocked and self._cfg.fast_repair:
-            return self.repair(blocked, world, now, change.cause_ns)
-        return []
+        decisions = (
+            self.repair(blocked, world, now, change.cause_ns) if blocked and self._cfg.fast_repair else []
+        )
+        if (took_ms := 1e3 * (time.perf_counter() - t0)) > SLOW_REROUTE_MS:  # where a sighting's route waited
+            log.info(
+                "map v%d rerouted in %.1f ms: world %.1f, %d blocked route(s) found in %.1f, repair %.1f",
+                change.version,
+                took_ms,
+                1e3 * (t1 - t0),
+                len(blocked),
+                1e3 * (t2 - t1),
+                took_ms - 1e3 * (t2 - t0),
+            )
+        return decisions
 
     def _blocked(self, world: PlanningWorld, area: tuple[float, float, float, float]) -> list[str]:
         """The robots whose rest of route passes through `area` and is not free on `world`."""

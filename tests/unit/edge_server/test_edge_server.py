@@ -512,3 +512,16 @@ def test_a_ticks_routes_planned_on_an_older_map_are_checked_again_on_the_current
     assert world.path_valid(decisions[0].waypoints)
     assert plans["b"].pending is ReplanReason.REFINE  # b's went through the crate: planned again
     assert plans["a"].pending is None
+
+
+def test_a_slow_reroute_is_logged_with_its_parts(
+    crossing: MemFleet, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import edge_server.replanning as replanning
+
+    crossing.step(0.5)
+    monkeypatch.setattr(replanning, "SLOW_REROUTE_MS", -1.0)  # every reroute counts as slow
+    version = crossing.edge.fusion.version
+    with caplog.at_level("INFO", logger="edge_server.replanning"):
+        crossing.edge.reroute(MapChange(version, (35.0, 9.0, 36.0, 10.0), crossing.now), crossing.now)
+    assert f"map v{version} rerouted in" in caplog.text and "0 blocked route(s) found in" in caplog.text
