@@ -96,23 +96,30 @@ def ab_lines(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def plan_time_lines(rows: list[dict[str, Any]], reference: str = "visibility") -> list[str]:
-    """Per scenario and fleet size, each coordination's planning time per problem (the tick's, and the
-    first route's from the quick planner) over the `reference` planner's tick in the same sweep."""
+    """Per scenario and fleet size, each coordination's planning time per problem (the whole tick's, its
+    fast stage's, and the first route's from the quick planner) over the `reference` planner's tick in
+    the same sweep."""
     refs = {(r["scenario"], r["robots"]): r.get("plan_per_problem_s") for r in rows if label(r) == reference}
     if not refs:
         return [f"(no {reference} run in this sweep: no ratio)"]
+    cols = [
+        ("plan_per_problem_s", "tick"),
+        ("plan_fast_per_problem_s", "fast stage"),
+        ("quick_per_problem_s", "first route"),
+    ]
     lines = [
-        f"| scenario | N | coordination | tick s/problem | ÷ {reference} | first route s/problem | ÷ {reference} |",
-        "|---|---:|---|---:|---:|---:|---:|",
+        "| scenario | N | coordination | "
+        + " | ".join(f"{name} s/problem | ÷ {reference}" for _, name in cols)
+        + " |",
+        "|---|---:|---|" + "---:|---:|" * len(cols),
     ]
     for r in rows:
         ref = refs.get((r["scenario"], r["robots"]))
-        tick, quick = r.get("plan_per_problem_s"), r.get("quick_per_problem_s")
-        lines.append(
-            f"| {r['scenario']} | {r['robots']} | {label(r)} | {_cell(tick, '{:.3f}')} | "
-            f"{_cell(tick / ref if tick is not None and ref else None, '{:.1f}')} | {_cell(quick, '{:.4f}')} | "
-            f"{_cell(quick / ref if quick is not None and ref else None, '{:.2f}')} |"
-        )
+        cells = []
+        for key, _ in cols:
+            v = r.get(key)
+            cells += [_cell(v, "{:.4f}"), _cell(v / ref if v is not None and ref else None, "{:.2f}")]
+        lines.append(f"| {r['scenario']} | {r['robots']} | {label(r)} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -170,7 +177,9 @@ def markdown(doc: dict[str, Any]) -> str:
             "blocked a route to the robot's receipt of the new route, as the robots report it to the edge "
             "(whole run; only the edge tells such a route from a replan it made on a pose); **sightings "
             "timed**: how many. **plan tick**, **batch**: the edge's planning ticks and the robots "
-            "planned in each; **plan s/problem**: the tick's p50 time over its mean batch; **first route "
+            "planned in each; **plan s/problem**: the tick's p50 time over its mean batch; **fast stage**: "
+            "the same of the tick's fast stage (`tiered`'s exact shortest paths, before its separation "
+            "checks and its refinement); **first route "
             "s/problem**: the quick planner's (the route a new goal or a blocked route gets at once, in "
             "the edge's loop, before a tick refines it) mean time a call over its mean problems a call.",
             "- **coordination**: the edge's planner; *no resolution* when the edge left robots blocked "

@@ -36,6 +36,9 @@ def edge_stats(m: dict[str, Any]) -> dict[str, Any]:
         "plan_batch_mean": p(batch, "mean"),
         "plan_batch_max": p(batch, "max"),
         "plan_per_problem_s": per_problem(p(plan, "p50"), p(batch, "mean")),
+        # the tick's fast stage alone (`tiered`'s exact shortest paths, before its separation checks
+        # and the refinement within its own budget)
+        "plan_fast_per_problem_s": per_problem(p(m.get("plan_fast_s"), "p50"), p(batch, "mean")),
         # the routes robots get at once (a new goal's, a blocked route's detour), before a tick refines
         # them: the quick planner's mean time a call over its mean problems a call
         "quick_per_problem_s": per_problem(p(quick, "mean"), p(quick_batch, "mean")),

@@ -27,6 +27,7 @@ class PlanningConfig:
     iterations: int = 100
     time_budget_s: float = 1.5
     fast_repair: bool = True  # a blocked route gets an A* detour at once, refined by the planner later
+    local_repair: bool = True  # ... round the changed area onto the rest of its route where one is near
     fast_goals: bool = True  # a new goal gets a route at once (the same planner), refined later
     separation: bool = True  # other robots' routes enter the energy (time-aware)
     speed_mps: float = 0.5  # robots' nominal speed, for route timing

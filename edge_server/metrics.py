@@ -74,6 +74,7 @@ class EdgeMetrics:
         self._pose_age_hist = Histogram()  # every pose ever, for the percentiles of a whole run
         self._plan_time = SampleWindow(max_samples)
         self._plan_batch = SampleWindow(max_samples)
+        self._plan_fast = SampleWindow(max_samples)
         self._quick_time = SampleWindow(max_samples)
         self._quick_batch = SampleWindow(max_samples)
         self._latency_robot = SampleWindow(max_samples)
@@ -146,10 +147,14 @@ class EdgeMetrics:
         "yield", or "released" one from its hold."""
         self.deadlock_resolutions[kind] = self.deadlock_resolutions.get(kind, 0) + 1
 
-    def on_plan(self, n_requests: int, duration_s: float) -> None:
-        """One planning tick that solved `n_requests` routes in `duration_s` seconds."""
+    def on_plan(self, n_requests: int, duration_s: float, fast_s: float | None = None) -> None:
+        """One planning tick that solved `n_requests` routes in `duration_s` seconds; `fast_s`: the time
+        of its fast stage, where the planner has one (`tiered`: the exact shortest paths, before the
+        separation checks and the refinement)."""
         self._plan_time.add(duration_s)
         self._plan_batch.add(n_requests)
+        if fast_s is not None:
+            self._plan_fast.add(fast_s)
 
     def on_quick(self, n_problems: int, duration_s: float) -> None:
         """One call of the quick planner (a new goal's or a blocked route's route at once, in the loop)
@@ -242,6 +247,7 @@ class EdgeMetrics:
               "pose_age_s": STATS,                     # all robots together
               "pose_age_hist": {"bin_s": float, "counts": [[bin, count], ...]},  # every pose ever
               "plan_time_s": STATS, "plan_batch": STATS,   # per planning tick
+              "plan_fast_s": STATS,  # per planning tick, its fast stage (`tiered`'s exact paths)
               "quick_time_s": STATS, "quick_batch": STATS,  # per call of the quick planner (goals, repairs)
               "sighting_to_route_s": {"robot": STATS,  # cause stamp -> route received (robot clock)
                                       "edge": STATS},  # cause stamp -> route published (edge clock)
@@ -278,6 +284,7 @@ class EdgeMetrics:
             "pose_age_hist": {"bin_s": self._pose_age_hist.bin_s, "counts": self._pose_age_hist.counts()},
             "plan_time_s": self._plan_time.stats(),
             "plan_batch": self._plan_batch.stats(),
+            "plan_fast_s": self._plan_fast.stats(),
             "quick_time_s": self._quick_time.stats(),
             "quick_batch": self._quick_batch.stats(),
             "sighting_to_route_s": {"robot": self._latency_robot.stats(), "edge": self._latency_edge.stats()},

@@ -3,7 +3,8 @@
 Three ways to a route. A new goal is answered at once by the "repair" planner (`answer_goals`, with
 `fast_goals`). A map change (`on_map_change`, from the fusion stage's `MapChange`) is checked
 against the routes near the area it newly blocked; each route it blocks is asked to be replanned and,
-with `fast_repair`, repaired at once by the "repair" planner (edge_server.planning.repair). The planning
+with `fast_repair`, repaired at once by the "repair" planner (edge_server.planning.repair; a local
+detour round the change where one is near, edge_server.detour). The planning
 tick (`start`, then `collect`) hands every ready robot's problem to the planner runner as one batch and
 takes the results when they are done. Both return `RouteDecision`s; the send stage publishes them. Works
 from the loop thread only; the runner (edge_server.planner_runner) is where the planner runs.
@@ -19,6 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from edge_server.config import PlanningConfig
+from edge_server.detour import REACH, DetourJob, LocalDetours
 from edge_server.fleet_state import FleetState, Radii
 from edge_server.fusion import MapChange
 from edge_server.planner_runner import PlannerRunner
@@ -50,7 +52,7 @@ class MapSource(Protocol):
 class CountsPlans(Protocol):
     """Where planning ticks are counted (edge_server.metrics.EdgeMetrics)."""
 
-    def on_plan(self, n_requests: int, duration_s: float) -> None: ...
+    def on_plan(self, n_requests: int, duration_s: float, fast_s: float | None = None) -> None: ...
 
     def on_quick(self, n_problems: int, duration_s: float) -> None: ...
 
@@ -78,6 +80,7 @@ class Replanner:
         self._routes = routes
         self._radii = radii
         self._repairer = lane_planner("repair", lanes)
+        self._local = LocalDetours(lane_planner("repair", lanes, reach=REACH)) if cfg.local_repair else None
         # the tick in flight: its robots, where each stood, its request and goal; its map version, start
         self._tick_ids: list[str] = []
         self._tick_starts: list[tuple[float, float]] = []
@@ -104,7 +107,9 @@ class Replanner:
             log.info("map v%d blocks the route of %s: replanning", change.version, rid)
             self._state.plans[rid].request(ReplanReason.MAP, change.cause_ns)
         decisions = (
-            self.repair(blocked, world, now, change.cause_ns) if blocked and self._cfg.fast_repair else []
+            self.repair(blocked, world, now, change.cause_ns, area=self._grown(change.blocked_m))
+            if blocked and self._cfg.fast_repair
+            else []
         )
         if (took_ms := 1e3 * (time.perf_counter() - t0)) > SLOW_REROUTE_MS:  # where a sighting's route waited
             log.info(
@@ -118,11 +123,14 @@ class Replanner:
             )
         return decisions
 
+    def _grown(self, area: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        """`area` grown by a robot radius and a cell: a route the new cells can block passes within it."""
+        reach = self._radii.default_m + self._fusion.resolution_m
+        return (area[0] - reach, area[1] - reach, area[2] + reach, area[3] + reach)
+
     def _blocked(self, world: PlanningWorld, area: tuple[float, float, float, float]) -> list[str]:
         """The robots whose rest of route passes through `area` and is not free on `world`."""
-        # a route the new cells can block passes within a robot radius of them (a cell of slack)
-        reach = self._radii.default_m + self._fusion.resolution_m
-        x0, y0, x1, y1 = area[0] - reach, area[1] - reach, area[2] + reach, area[3] + reach
+        x0, y0, x1, y1 = self._grown(area)
         near_ids: list[str] = []
         starts: list[np.ndarray] = []
         ends: list[np.ndarray] = []
@@ -151,13 +159,43 @@ class Replanner:
         return [rid for rid, ok in zip(near_ids, per_route, strict=True) if not ok.all()]
 
     def repair(
-        self, robot_ids: list[str], world: PlanningWorld, now: int, cause_ns: int
+        self,
+        robot_ids: list[str],
+        world: PlanningWorld,
+        now: int,
+        cause_ns: int,
+        *,
+        area: tuple[float, float, float, float] | None = None,
     ) -> list[RouteDecision]:
-        """A valid detour on `world` for each robot whose route a map change blocked, by the "repair"
-        planner, from where the robot is; the planning tick then refines it. `cause_ns` is the stamp of
-        the sighting that made the change: the detour answers it, also when a robot had another request
+        """A valid detour on `world` for each robot whose route a map change blocked, from where the
+        robot is; the planning tick then refines it. With the changed `area` (grown: `_grown`) and
+        `local_repair`, a local detour round it onto the rest of the route (edge_server.detour) where
+        one is found, else the "repair" planner's route to the goal. `cause_ns` is the stamp of the
+        sighting that made the change: the detour answers it, also when a robot had another request
         pending (a new goal's, whose stamp is older)."""
-        return self._quick(robot_ids, world, ReplanReason.MAP, dict.fromkeys(robot_ids, cause_ns))
+        decisions = []
+        if area is not None and self._local is not None:
+            jobs = []
+            for rid in robot_ids:
+                plan, rec = self._state.plans[rid], self._state.registry.peek(rid)
+                if plan.waypoints is None or rec is None or rec.pose is None:
+                    continue
+                here = (rec.pose.x_m, rec.pose.y_m)
+                jobs.append(DetourJob(rid, here, free_start(world, here), plan.rest_of_route(*here)))
+            cause, version, t0 = (
+                route_cause(ReplanReason.MAP, cause_ns),
+                self._fusion.version,
+                time.perf_counter(),
+            )
+            local = self._local.plan(world, jobs, area)
+            if jobs:
+                self._metrics.on_quick(len(jobs), time.perf_counter() - t0)
+            for rid, path in local.items():
+                decisions.append(RouteDecision(rid, path, version, cause_ns, cause=cause, repair=True))
+            done = {d.robot_id for d in decisions}
+            robot_ids = [rid for rid in robot_ids if rid not in done]
+        full = self._quick(robot_ids, world, ReplanReason.MAP, dict.fromkeys(robot_ids, cause_ns))
+        return decisions + full
 
     def answer_goals(self, now: int) -> list[RouteDecision]:
         """A route at once for every alive robot whose new goal waits for one, by the "repair" planner
@@ -295,7 +333,8 @@ class Replanner:
         except Exception:
             log.exception("planning failed")
             results = []
-        self._metrics.on_plan(len(self._tick_ids), (now - started) / 1e9)
+        fast_s = next((r.info.get("fast_time_s") for r in results if r is not None), None)
+        self._metrics.on_plan(len(self._tick_ids), (now - started) / 1e9, fast_s)
         done = []  # (tick index, result) of the routes still for their robot's goal
         for i, rid in enumerate(self._tick_ids):
             plan = self._state.plans[rid]

@@ -144,7 +144,9 @@ def _walk(pred: IntArray, src: int, dst: int) -> IntArray | None:
     return np.array(nodes[::-1], dtype=np.int64)
 
 
-def _cell_paths(world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[IntArray | None]:
+def _cell_paths(
+    world: PlanningWorld, problems: Sequence[PlanProblem], limit_m: float = math.inf
+) -> list[IntArray | None]:
     """The exact 8-connected node path of each problem (None: an endpoint cell is not a free search cell,
     or the cells are not connected). Problems sharing a start cell share one Dijkstra run; distinct
     starts are solved `_SOURCES_PER_CALL` at a time by one multi-source csgraph.dijkstra call."""
@@ -154,7 +156,7 @@ def _cell_paths(world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[I
     sources = sorted({s for s, t in ends if s is not None and t is not None})
     for k in range(0, len(sources), _SOURCES_PER_CALL):
         chunk = sources[k : k + _SOURCES_PER_CALL]
-        _, pred = dijkstra(g.graph, indices=chunk, return_predecessors=True)
+        _, pred = dijkstra(g.graph, indices=chunk, return_predecessors=True, limit=limit_m)
         row = {s: i for i, s in enumerate(chunk)}
         for i, (s, t) in enumerate(ends):
             if s is not None and t is not None and s in row:
@@ -162,13 +164,17 @@ def _cell_paths(world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[I
     return out
 
 
-def grid_paths(world: PlanningWorld, problems: Sequence[PlanProblem]) -> list[FloatArray | None]:
+def grid_paths(
+    world: PlanningWorld, problems: Sequence[PlanProblem], *, limit_m: float = math.inf
+) -> list[FloatArray | None]:
     """The A* (8-connected, exact) path of each problem as (P, 2) metres: start, turning cell centres,
-    goal; None when an endpoint's cell is not a free search cell or the cells are not connected."""
+    goal; None when an endpoint's cell is not a free search cell or the cells are not connected, or
+    (with `limit_m`) when the goal's cell is farther than that along the grid: the search stops there,
+    so a bounded search costs what its disc holds, not the whole map."""
     centres = grid_graph(world).centres
     return [
         None if nodes is None else _polyline(p.start, centres[nodes], p.goal)
-        for p, nodes in zip(problems, _cell_paths(world, problems), strict=True)
+        for p, nodes in zip(problems, _cell_paths(world, problems, limit_m), strict=True)
     ]
 
 

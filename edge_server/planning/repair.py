@@ -10,6 +10,7 @@ tautened path is not valid INVALID_PATH (the planning tick then tries with its p
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import ClassVar
@@ -29,9 +30,17 @@ from edge_server.planning.world import PlanningWorld
 
 @register("repair")
 class RepairPlanner:
-    """Grid optimum, tautened, validated (the module docstring); budgets and seeds do not apply."""
+    """Grid optimum, tautened, validated (the module docstring); budgets and seeds do not apply.
+    `reach`: search no farther along the grid than `reach` times the batch's longest straight start-goal
+    distance plus `reach_pad_m` (a local detour: a problem whose path is longer fails NO_PATH)."""
 
     name: ClassVar[str] = "repair"
+
+    def __init__(self, reach: float | None = None, reach_pad_m: float = 4.0) -> None:
+        if reach is not None and not reach >= 1.0:
+            raise ValueError(f"reach must be at least 1, got {reach}")
+        self.reach = reach
+        self.reach_pad_m = reach_pad_m
 
     def plan(
         self,
@@ -42,7 +51,13 @@ class RepairPlanner:
         seed: int = 0,
     ) -> list[PlanResult]:
         t0 = time.perf_counter()
-        found = [(i, path) for i, path in enumerate(grid_paths(world, problems)) if path is not None]
+        limit = math.inf
+        if self.reach is not None and problems:
+            longest = max(math.dist(p.start, p.goal) for p in problems)
+            limit = self.reach * longest + self.reach_pad_m
+        found = [
+            (i, path) for i, path in enumerate(grid_paths(world, problems, limit_m=limit)) if path is not None
+        ]
         paths = tauten_many(world, [path for _, path in found])
         results = [PlanResult.failed(PlanFailure.NO_PATH) for _ in problems]
         for (i, _), path, ok in zip(found, paths, world.paths_valid(paths), strict=True):

@@ -285,6 +285,7 @@ def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_
         "goal_to_route_s": {"robot": {"count": 9, "p99": 0.3}},
         "plan_time_s": {"count": 10, "p50": 0.4, "p99": 0.9},
         "plan_batch": {"p50": 2, "mean": 4.0, "max": 9},
+        "plan_fast_s": {"count": 10, "p50": 0.08},
         "quick_time_s": {"count": 30, "mean": 0.006},
         "quick_batch": {"count": 30, "mean": 3.0},
         "deadlock_resolutions": {"detour": 3, "yield": 1, "released": 1},
@@ -294,6 +295,7 @@ def test_the_row_takes_sighting_to_route_and_the_plan_time_per_problem_from_the_
     assert row["sighting_to_route_max_s"] == 0.2 and row["edge_goal_to_route_p99_s"] == 0.3
     assert row["plan_per_problem_s"] == pytest.approx(0.1)
     assert row["quick_per_problem_s"] == pytest.approx(0.002) and row["quick_calls"] == 30
+    assert row["plan_fast_per_problem_s"] == pytest.approx(0.02)
     assert row["deadlock_resolutions"] == {"detour": 3, "yield": 1, "released": 1}
     assert edge_stats({})["sighting_to_route_p99_s"] is None and edge_stats({})["plan_per_problem_s"] is None
     assert edge_stats({})["quick_per_problem_s"] is None
@@ -308,15 +310,16 @@ def test_the_report_gives_each_coordinations_plan_time_over_the_visibility_plann
             "robots": 10,
             "planner": "tiered",
             "plan_per_problem_s": 0.3,
+            "plan_fast_per_problem_s": 0.05,
             "quick_per_problem_s": 0.002,
         },
         {"scenario": "s", "robots": 10, "planner": "visibility", "plan_per_problem_s": 0.1},
         {"scenario": "s", "robots": 25, "planner": "tiered", "plan_per_problem_s": 0.5},
     ]
     _head, _rule, tiered, vis, alone = plan_time_lines(rows)
-    assert tiered == "| s | 10 | tiered | 0.300 | 3.0 | 0.0020 | 0.02 |"
-    assert vis == "| s | 10 | visibility | 0.100 | 1.0 | - | - |"
-    assert alone == "| s | 25 | tiered | 0.500 | - | - | - |"  # no visibility run at 25
+    assert tiered == "| s | 10 | tiered | 0.3000 | 3.00 | 0.0500 | 0.50 | 0.0020 | 0.02 |"
+    assert vis == "| s | 10 | visibility | 0.1000 | 1.00 | - | - | - | - |"
+    assert alone == "| s | 25 | tiered | 0.5000 | - | - | - | - | - |"  # no visibility run at 25
     assert plan_time_lines(rows[:1]) == ["(no visibility run in this sweep: no ratio)"]
 
 

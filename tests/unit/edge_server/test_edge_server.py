@@ -167,8 +167,10 @@ def test_a_new_goal_is_answered_in_the_pass_that_takes_it_then_refined_by_the_ti
         fleet.step(1.5)  # a status at 1 Hz: the robot reports the latency of the route the goal caused,
         # also when a refined route replaced the quick one before the status went out
         assert _latency_counts(fleet)["goal"][0] == counted + 1
-        quick = fleet.edge.snapshot(fleet.now)["quick_batch"]
-        assert quick["count"] == (2 if fast else 0)  # the scenario goal's quick route, then client-1's
+        snap = fleet.edge.snapshot(fleet.now)
+        assert snap["quick_batch"]["count"] == (2 if fast else 0)  # the scenario goal's, then client-1's
+        # every tick of the tiered planner says how long its fast stage (the exact paths) took
+        assert snap["plan_fast_s"]["count"] == snap["plan_time_s"]["count"] > 0
     finally:
         fleet.close()
 
@@ -375,18 +377,26 @@ def test_one_map_change_repairs_every_route_it_blocks_in_one_pass(
     calls: list[list[str]] = []
     replanner = crossing.edge.parts.replanner
     repair = replanner.repair
-    monkeypatch.setattr(replanner, "repair", lambda ids, *a: (calls.append(list(ids)), repair(ids, *a))[1])
+    monkeypatch.setattr(
+        replanner, "repair", lambda ids, *a, **k: (calls.append(list(ids)), repair(ids, *a, **k))[1]
+    )
     far = MapChange(version, (35.0, 9.0, 36.0, 10.0), sighting_ns)  # far from both routes
     crossing.edge.reroute(far, crossing.now)
     assert calls == [] and plans["a"].pending is None and plans["b"].pending is None
+    full: list[list[str]] = []  # the robots that needed the full repair (no local detour)
+    quick = replanner._quick
+    monkeypatch.setattr(replanner, "_quick", lambda ids, *a: (full.append(list(ids)), quick(ids, *a))[1])
     crossing.edge.reroute(MapChange(version, (19.0, 0.5, 21.0, 6.5), sighting_ns), crossing.now)
     assert calls == [["a", "b"]]
+    assert full == [[]]  # both got a local detour round the crate onto the rest of their routes
     routes = [decode(r.payload, expected=Route) for r in crossing.routes.drain()]
     assert sorted(r.robot_id for r in routes) == ["a", "b"]
     for route in routes:
         assert route.cause_stamp_ns == sighting_ns
         assert plans[route.robot_id].awaited_receipts.get(route.seq) == "sighting"
         assert world.path_valid(plans[route.robot_id].waypoints)  # the detour goes round the crate
+        goal = plans[route.robot_id].goal
+        assert goal is not None and plans[route.robot_id].waypoints[-1].tolist() == [goal.x_m, goal.y_m]
 
 
 @pytest.mark.timeout(60)

@@ -134,7 +134,7 @@ def test_histogram_bins_clamp_at_both_ends() -> None:
 def test_plan_time_and_sighting_to_route_latency_from_both_ends() -> None:
     m = EdgeMetrics()
     m.on_plan(3, 0.02)
-    m.on_plan(1, 0.04)
+    m.on_plan(1, 0.04, fast_s=0.01)
     m.on_quick(4, 0.008)
     status = Status(
         robot_id="r1", seq=1, stamp_ns=0, mode="tracking", route_seq=4, route_latency_ns=80 * MS_NS
@@ -149,6 +149,7 @@ def test_plan_time_and_sighting_to_route_latency_from_both_ends() -> None:
     snap = m.snapshot(2 * S_NS)
     assert snap["plan_time_s"]["count"] == 2 and snap["plan_time_s"]["max"] == pytest.approx(0.04)
     assert snap["plan_batch"]["mean"] == pytest.approx(2)
+    assert snap["plan_fast_s"]["count"] == 1 and snap["plan_fast_s"]["max"] == pytest.approx(0.01)
     assert snap["quick_time_s"]["count"] == 1 and snap["quick_batch"]["mean"] == pytest.approx(4)
     robot = snap["sighting_to_route_s"]["robot"]
     assert robot["count"] == 4 and robot["max"] == pytest.approx(0.12)
@@ -218,6 +219,7 @@ def test_snapshot_is_plain_json_and_msgpack() -> None:
         "pose_age_hist",
         "plan_time_s",
         "plan_batch",
+        "plan_fast_s",
         "quick_time_s",
         "quick_batch",
         "sighting_to_route_s",
