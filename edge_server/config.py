@@ -29,6 +29,7 @@ class PlanningConfig:
     fast_repair: bool = True  # a blocked route gets an A* detour at once, refined by the planner later
     local_repair: bool = True  # ... round the changed area onto the rest of its route where one is near
     fast_goals: bool = True  # a new goal gets a route at once (the same planner), refined later
+    goals_budget_s: float = 0.015  # ... as many in one loop pass as fit in this (at least two)
     separation: bool = True  # other robots' routes enter the energy (time-aware)
     speed_mps: float = 0.5  # robots' nominal speed, for route timing
     separation_margin_m: float = 0.3  # kept between two robots' discs, on top of their radii

@@ -90,6 +90,26 @@ def _leaves(a: FloatArray, b: FloatArray, area: tuple[float, float, float, float
     return float(t1)
 
 
+def free_start(world: PlanningWorld, xy: tuple[float, float]) -> tuple[float, float]:
+    """`xy` if a robot there is clear of the (inflated) obstacles, else the nearest clear cell centre
+    within 1.5 m (a robot brushing a wall still gets a route out), else `xy` (the planner will say why)."""
+    if world.point_free(xy):
+        return xy
+    res = world.resolution_m
+    steps = int(1.5 / res) + 1
+    offs = (
+        np.array([(dx, dy) for dx in range(-steps, steps + 1) for dy in range(-steps, steps + 1)], float)
+        * res
+    )
+    offs = offs[np.argsort(np.hypot(*offs.T))]
+    cands = np.asarray(xy) + offs
+    idx = np.flatnonzero(world.points_free(cands))
+    if len(idx):
+        x, y = cands[idx[0]]
+        return float(x), float(y)
+    return xy
+
+
 class LocalDetours:
     """Detours round a changed area by `planner` (the quick "repair" planner built with a `reach`), each
     spliced onto the rest of its route (the module docstring)."""
@@ -124,4 +144,4 @@ class LocalDetours:
         return out
 
 
-__all__ = ["PAST_M", "REACH", "DetourJob", "LocalDetours", "rejoin"]
+__all__ = ["PAST_M", "REACH", "DetourJob", "LocalDetours", "free_start", "rejoin"]

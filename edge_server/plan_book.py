@@ -88,7 +88,8 @@ class PlanBook:
     def hand_out_tasks(self, now: int, dwell_s: float, per_pass: int = 0) -> None:
         """Hand the next task's goal (a new plan's first) to every alive robot that has dwelt at its goal
         `dwell_s`, waits for a free station or has a new plan, those that have waited longest first; at
-        most `per_pass` of them (0: all), the rest in the next passes."""
+        most `per_pass` of them (0: all), the rest in the next passes. A goal is stamped when it is
+        decided (its goal-to-route latency starts there), not at `now`, the pass's start."""
         if not (self._tasks_on and self._tasks.stations):
             return
         alive = set(self._state.registry.alive_ids())
@@ -118,12 +119,13 @@ class PlanBook:
             if since is not None or (plan.goal_reached_ns and now - plan.goal_reached_ns >= dwell_s * 1e9):
                 due.append((since or now, rid))
         due.sort()
+        stamp = self._clock_ns()  # when the goals are decided: later than `now`, the pass's start
         for _since, rid in due[:per_pass] if per_pass > 0 else due:
             where = self._where(rid)
             if self._first_due.pop(rid, None) is not None:
-                goal = tasks.first_goal(self._robots.get(rid) or rid, now, where)
+                goal = tasks.first_goal(self._robots.get(rid) or rid, stamp, where)
             else:
-                goal = tasks.next_goal(rid, now, where)
+                goal = tasks.next_goal(rid, stamp, where)
             self._asked[rid] = tasks.changes
             if goal is not None:
                 plans[rid].set_goal(goal)

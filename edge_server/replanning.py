@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from edge_server.config import PlanningConfig
-from edge_server.detour import REACH, DetourJob, LocalDetours
+from edge_server.detour import REACH, DetourJob, LocalDetours, free_start
 from edge_server.fleet_state import FleetState, Radii
 from edge_server.fusion import MapChange
 from edge_server.planner_runner import PlannerRunner
@@ -33,6 +33,7 @@ from shared.maps.lanes import Lane
 log = logging.getLogger(__name__)
 
 
+GOALS_A_CALL = 2  # new goals' quick routes planned together (`answer_goals`)
 SLOW_REROUTE_MS = 30.0
 """A map change whose check and repair take longer than this is logged with its parts."""
 
@@ -82,6 +83,7 @@ class Replanner:
         self._repairer = lane_planner("repair", lanes)
         self._local = LocalDetours(lane_planner("repair", lanes, reach=REACH)) if cfg.local_repair else None
         # the tick in flight: its robots, where each stood, its request and goal; its map version, start
+        self._goal_tried: dict[str, int] = {}  # robot -> the goal stamp `answer_goals` last tried
         self._tick_ids: list[str] = []
         self._tick_starts: list[tuple[float, float]] = []
         self._tick_causes: list[tuple[ReplanReason | None, int]] = []
@@ -200,8 +202,9 @@ class Replanner:
     def answer_goals(self, now: int) -> list[RouteDecision]:
         """A route at once for every alive robot whose new goal waits for one, by the "repair" planner
         (milliseconds, in this thread: a goal is answered within the loop pass that took it, not a
-        planning tick later); the planning tick then refines it with its planner and the other robots'
-        routes. Each answers its goal's stamp, so the goal-to-route latency is this route's."""
+        planning tick later), the oldest first, `GOALS_A_CALL` a call until `goals_budget_s` is spent
+        (the rest in the next passes); the planning tick then refines it with its planner and the other
+        robots' routes. Each answers its goal's stamp, so the goal-to-route latency is this route's."""
         goals = [rid for rid, plan in self._state.plans.items() if plan.pending is ReplanReason.GOAL]
         if not goals:  # every loop pass asks: most find none, at the cost of one look per plan
             return []
@@ -213,7 +216,19 @@ class Replanner:
         if not waiting:
             return []
         world = self._fusion.planning_world(self._radii.default_m)
-        return self._quick(list(waiting), world, ReplanReason.GOAL, waiting)
+        decisions: list[RouteDecision] = []
+        # the oldest first; a goal the quick planner could not answer is left to the tick, not tried again
+        order = sorted(
+            (r for r in waiting if self._goal_tried.get(r) != waiting[r]), key=lambda r: (waiting[r], r)
+        )
+        t0 = time.perf_counter()
+        for k in range(0, len(order), GOALS_A_CALL):  # the rest wait a pass: a sighting is taken between
+            chunk = order[k : k + GOALS_A_CALL]
+            self._goal_tried.update((rid, waiting[rid]) for rid in chunk)
+            decisions += self._quick(chunk, world, ReplanReason.GOAL, waiting)
+            if time.perf_counter() - t0 > self._cfg.goals_budget_s:
+                break
+        return decisions
 
     def _quick(
         self, robot_ids: list[str], world: PlanningWorld, reason: ReplanReason, causes: dict[str, int]
@@ -376,24 +391,4 @@ class Replanner:
         return decisions
 
 
-def free_start(world: PlanningWorld, xy: tuple[float, float]) -> tuple[float, float]:
-    """`xy` if a robot there is clear of the (inflated) obstacles, else the nearest clear cell centre
-    within 1.5 m (a robot brushing a wall still gets a route out), else `xy` (the planner will say why)."""
-    if world.point_free(xy):
-        return xy
-    res = world.resolution_m
-    steps = int(1.5 / res) + 1
-    offs = (
-        np.array([(dx, dy) for dx in range(-steps, steps + 1) for dy in range(-steps, steps + 1)], float)
-        * res
-    )
-    offs = offs[np.argsort(np.hypot(*offs.T))]
-    cands = np.asarray(xy) + offs
-    idx = np.flatnonzero(world.points_free(cands))
-    if len(idx):
-        x, y = cands[idx[0]]
-        return float(x), float(y)
-    return xy
-
-
-__all__ = ["CountsPlans", "MapSource", "Replanner", "free_start"]
+__all__ = ["CountsPlans", "MapSource", "Replanner"]

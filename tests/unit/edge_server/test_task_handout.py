@@ -116,3 +116,63 @@ def test_a_first_task_waits_for_the_robots_first_pose(tmp_path: Path) -> None:
         token.close()
     finally:
         fleet.close()
+
+
+def test_new_goals_get_their_quick_routes_two_a_call_within_the_passs_budget(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With no time left in a pass's budget for goals, each pass answers one call's worth (two), the
+    oldest goals first (ties by id); the others wait for the next passes (or a planning tick: none runs
+    here)."""
+    from edge_server.replanning import GOALS_A_CALL
+    from edge_server.server import PlanningConfig
+
+    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
+    (tmp_path / "s.toml").write_text(SCENARIO)
+    fleet = MemFleet(
+        load_scenario(tmp_path / "s.toml"),
+        tasks=True,
+        routes=RouteConfig(tasks_per_pass=0),
+        planning=PlanningConfig(iterations=60, goals_budget_s=0.0),
+    )
+    monkeypatch.setattr(fleet.edge.parts.replanner, "start", lambda now: None)  # no planning tick
+    try:
+        answered: list[list[str]] = []
+        for _ in range(20):
+            fleet.tick()
+            got = sorted({r.robot_id for r in fleet.drain_routes()})
+            if got:
+                answered.append(got)
+            if sum(map(len, answered)) == len(ROBOTS):
+                break
+        assert GOALS_A_CALL == 2
+        assert answered == [ROBOTS[0:2], ROBOTS[2:4], ROBOTS[4:6]]  # all six goals came in one pass
+    finally:
+        fleet.close()
+
+
+def test_a_goal_the_quick_planner_cannot_answer_is_left_to_the_tick_not_tried_every_pass(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from edge_server.planning import PlanFailure, PlanResult
+
+    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
+    (tmp_path / "s.toml").write_text(SCENARIO)
+    fleet = MemFleet(load_scenario(tmp_path / "s.toml"), robots=ROBOTS[:1], tasks=True)
+    replanner = fleet.edge.parts.replanner
+    monkeypatch.setattr(replanner, "start", lambda now: None)  # no planning tick
+    tried: list[int] = []
+
+    def failing(world: object, problems: list[object], **_: object) -> list[PlanResult]:
+        tried.append(len(problems))
+        return [PlanResult.failed(PlanFailure.NO_PATH) for _ in problems]
+
+    monkeypatch.setattr(replanner._repairer, "plan", failing)
+    try:
+        for _ in range(10):
+            fleet.tick()
+        assert tried == [1]  # tried once for its goal, then left pending for the tick
+        plan = fleet.edge.plans[ROBOTS[0]]
+        assert plan.goal is not None and plan.pending is not None
+    finally:
+        fleet.close()
