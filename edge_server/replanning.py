@@ -230,6 +230,10 @@ class Replanner:
                 break
         return decisions
 
+    def _untried_goal(self, rid: str) -> bool:
+        plan = self._state.plans[rid]
+        return plan.pending is ReplanReason.GOAL and self._goal_tried.get(rid) != plan.pending_cause_ns
+
     def _quick(
         self, robot_ids: list[str], world: PlanningWorld, reason: ReplanReason, causes: dict[str, int]
     ) -> list[RouteDecision]:
@@ -270,12 +274,14 @@ class Replanner:
 
     # ---- the planning tick ------------------------------------------------------------------------------
     def start(self, now: int) -> None:
-        """Hand every ready robot's problem to the planner runner as one batch (one tick in flight)."""
+        """Hand every ready robot's problem to the planner runner as one batch (one tick in flight); a
+        new goal `answer_goals` has not tried yet (left for the next pass by its budget) waits for it."""
         alive = set(self._state.registry.alive_ids())
         ready = []
         for rid, plan in sorted(self._state.plans.items()):
             rec = self._state.registry.peek(rid)
-            if rid in alive and rec is not None and rec.pose is not None and plan.ready(now):
+            untried = self._cfg.fast_goals and self._untried_goal(rid)
+            if rid in alive and rec is not None and rec.pose is not None and plan.ready(now) and not untried:
                 ready.append((rid, plan, rec.pose))
         if not ready:
             return

@@ -176,3 +176,25 @@ def test_a_goal_the_quick_planner_cannot_answer_is_left_to_the_tick_not_tried_ev
         assert plan.goal is not None and plan.pending is not None
     finally:
         fleet.close()
+
+
+def test_goals_left_for_the_next_pass_are_not_taken_by_the_planning_tick(tmp_path: Path) -> None:
+    """A goal the pass's budget left untried waits for the next pass's quick route: the planning tick
+    that starts meanwhile does not take it (its route would come a tick later, seconds at 50 robots)."""
+    from edge_server.server import PlanningConfig
+
+    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
+    (tmp_path / "s.toml").write_text(SCENARIO)
+    fleet = MemFleet(
+        load_scenario(tmp_path / "s.toml"),
+        tasks=True,
+        routes=RouteConfig(tasks_per_pass=0),
+        planning=PlanningConfig(iterations=60, goals_budget_s=0.0),
+    )
+    try:
+        for _ in range(10):
+            fleet.tick()
+        quick = fleet.edge.snapshot(fleet.now)["quick_batch"]
+        assert (quick["count"], quick["mean"]) == (3, 2.0)  # all six goals answered at once, two a pass
+    finally:
+        fleet.close()
