@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -27,7 +27,7 @@ from edge_server.planner_runner import PlannerRunner
 from edge_server.planning import PlanningWorld, PlanProblem
 from edge_server.planning.lanes import lane_planner
 from edge_server.planning.separation import TimedPath
-from edge_server.routes import ReplanReason, RouteConfig, RouteDecision, route_cause
+from edge_server.routes import ReplanReason, RobotPlan, RouteConfig, RouteDecision, route_cause
 from shared.maps.lanes import Lane
 
 log = logging.getLogger(__name__)
@@ -177,18 +177,13 @@ class Replanner:
         pending (a new goal's, whose stamp is older)."""
         decisions = []
         if area is not None and self._local is not None:
-            jobs = []
-            for rid in robot_ids:
-                plan, rec = self._state.plans[rid], self._state.registry.peek(rid)
-                if plan.waypoints is None or rec is None or rec.pose is None:
-                    continue
-                here = (rec.pose.x_m, rec.pose.y_m)
-                jobs.append(DetourJob(rid, here, free_start(world, here), plan.rest_of_route(*here)))
-            cause, version, t0 = (
-                route_cause(ReplanReason.MAP, cause_ns),
-                self._fusion.version,
-                time.perf_counter(),
-            )
+            jobs = [
+                DetourJob(rid, here, free_start(world, here), plan.rest_of_route(*here))
+                for rid, plan, here in self._posed(robot_ids)
+                if plan.waypoints is not None
+            ]
+            cause, version = route_cause(ReplanReason.MAP, cause_ns), self._fusion.version
+            t0 = time.perf_counter()
             local = self._local.plan(world, jobs, area)
             if jobs:
                 self._metrics.on_quick(len(jobs), time.perf_counter() - t0)
@@ -230,6 +225,12 @@ class Replanner:
                 break
         return decisions
 
+    def _posed(self, robot_ids: Sequence[str]) -> Iterator[tuple[str, RobotPlan, tuple[float, float]]]:
+        """Each of `robot_ids` whose pose is known: its id, plan and position."""
+        for rid in robot_ids:
+            if (rec := self._state.registry.peek(rid)) is not None and rec.pose is not None:
+                yield rid, self._state.plans[rid], (rec.pose.x_m, rec.pose.y_m)
+
     def _untried_goal(self, rid: str) -> bool:
         plan = self._state.plans[rid]
         return plan.pending is ReplanReason.GOAL and self._goal_tried.get(rid) != plan.pending_cause_ns
@@ -239,13 +240,11 @@ class Replanner:
     ) -> list[RouteDecision]:
         """The "repair" planner's routes for `robot_ids` from where each is, answering `reason` stamped
         `causes[rid]`: decisions marked `repair` (the planning tick refines them)."""
-        todo = []
-        for rid in robot_ids:
-            plan, rec = self._state.plans[rid], self._state.registry.peek(rid)
-            if plan.goal is None or rec is None or rec.pose is None:
-                continue
-            here = (rec.pose.x_m, rec.pose.y_m)
-            todo.append((rid, here, PlanProblem(free_start(world, here), (plan.goal.x_m, plan.goal.y_m))))
+        todo = [
+            (rid, here, PlanProblem(free_start(world, here), (plan.goal.x_m, plan.goal.y_m)))
+            for rid, plan, here in self._posed(robot_ids)
+            if plan.goal is not None
+        ]
         if not todo:
             return []
         t0 = time.perf_counter()

@@ -44,6 +44,14 @@ def fleet(tmp_path: Path) -> Iterator[MemFleet]:
     f.close()
 
 
+def _until_planned(fleet: MemFleet) -> None:
+    """Tick until the edge has made its plans (the robots' tokens and poses came)."""
+    for _ in range(20):
+        fleet.tick()
+        if fleet.edge.plans:
+            return
+
+
 def _with_goals(fleet: MemFleet) -> set[str]:
     return {rid for rid, plan in fleet.edge.plans.items() if plan.goal is not None}
 
@@ -70,10 +78,7 @@ def test_first_tasks_go_out_a_few_per_pass_each_stamped_by_its_pass(fleet: MemFl
 def test_without_a_limit_every_new_robot_gets_its_first_task_in_one_pass(tmp_path: Path) -> None:
     fleet = _fleet(tmp_path, per_pass=0)
     try:
-        for _ in range(20):
-            fleet.tick()
-            if fleet.edge.plans:
-                break
+        _until_planned(fleet)
         assert set(fleet.edge.plans) == set(ROBOTS)
         assert _with_goals(fleet) == set(ROBOTS)
     finally:
@@ -83,10 +88,7 @@ def test_without_a_limit_every_new_robot_gets_its_first_task_in_one_pass(tmp_pat
 def test_a_client_goal_before_its_turn_stands_and_no_first_task_replaces_it(tmp_path: Path) -> None:
     fleet = _fleet(tmp_path, per_pass=1)
     try:
-        for _ in range(20):
-            fleet.tick()
-            if fleet.edge.plans:
-                break
+        _until_planned(fleet)
         waiting = sorted(set(ROBOTS) - _with_goals(fleet))
         assert len(waiting) == len(ROBOTS) - 1
         last = waiting[-1]  # the last in line (ties go by id)
