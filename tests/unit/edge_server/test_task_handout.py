@@ -8,6 +8,7 @@ from __future__ import annotations
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -29,11 +30,13 @@ SCENARIO = (
 )
 
 
-def _fleet(tmp_path: Path, per_pass: int) -> MemFleet:
+def _fleet(tmp_path: Path, per_pass: int, **options: Any) -> MemFleet:
+    """All six robots on the crossing floor with stations, `per_pass` tasks a pass; `options`: more
+    edge options (MemFleet's)."""
     shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
     (tmp_path / "s.toml").write_text(SCENARIO)
     return MemFleet(
-        load_scenario(tmp_path / "s.toml"), tasks=True, routes=RouteConfig(tasks_per_pass=per_pass)
+        load_scenario(tmp_path / "s.toml"), tasks=True, routes=RouteConfig(tasks_per_pass=per_pass), **options
     )
 
 
@@ -129,14 +132,7 @@ def test_new_goals_get_their_quick_routes_two_a_call_within_the_passs_budget(
     from edge_server.replanning import GOALS_A_CALL
     from edge_server.server import PlanningConfig
 
-    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
-    (tmp_path / "s.toml").write_text(SCENARIO)
-    fleet = MemFleet(
-        load_scenario(tmp_path / "s.toml"),
-        tasks=True,
-        routes=RouteConfig(tasks_per_pass=0),
-        planning=PlanningConfig(iterations=60, goals_budget_s=0.0),
-    )
+    fleet = _fleet(tmp_path, 0, planning=PlanningConfig(iterations=60, goals_budget_s=0.0))
     monkeypatch.setattr(fleet.edge.parts.replanner, "start", lambda now: None)  # no planning tick
     try:
         answered: list[list[str]] = []
@@ -185,14 +181,7 @@ def test_goals_left_for_the_next_pass_are_not_taken_by_the_planning_tick(tmp_pat
     that starts meanwhile does not take it (its route would come a tick later, seconds at 50 robots)."""
     from edge_server.server import PlanningConfig
 
-    shutil.copy(DATA / "crossing.map", tmp_path / "crossing.map")
-    (tmp_path / "s.toml").write_text(SCENARIO)
-    fleet = MemFleet(
-        load_scenario(tmp_path / "s.toml"),
-        tasks=True,
-        routes=RouteConfig(tasks_per_pass=0),
-        planning=PlanningConfig(iterations=60, goals_budget_s=0.0),
-    )
+    fleet = _fleet(tmp_path, 0, planning=PlanningConfig(iterations=60, goals_budget_s=0.0))
     try:
         for _ in range(10):
             fleet.tick()
